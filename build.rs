@@ -1,0 +1,50 @@
+//! Links the project's libtorch so binaries and tests run with nothing exported.
+//!
+//! torch-sys emits no rpath and rustc links with `--as-needed`, which would drop libtorch_cuda
+//! (and with it CUDA support) from every binary; see ../shared/design/libtorch-setup.md.
+use std::path::PathBuf;
+
+const EXPECTED: &str = "2.13.0";
+
+fn main() {
+    println!("cargo:rerun-if-env-changed=LIBTORCH");
+    println!("cargo:rerun-if-changed=build.rs");
+    let Some(root) = std::env::var_os("LIBTORCH").map(PathBuf::from) else {
+        panic!("LIBTORCH is not set: run scripts/setup.sh (it makes .venv and .cargo/config.toml points there)");
+    };
+    let lib = root.join("lib");
+    if !lib.join("libtorch_cpu.so").exists() {
+        panic!(
+            "no libtorch at {} (lib/libtorch_cpu.so missing): run scripts/setup.sh",
+            root.display()
+        );
+    }
+    // A pip torch has version.py; a plain libtorch zip has build-version.
+    let version = std::fs::read_to_string(root.join("version.py"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("__version__"))
+                .and_then(|l| l.split('\'').nth(1).map(str::to_owned))
+        })
+        .or_else(|| std::fs::read_to_string(root.join("build-version")).ok());
+    match version {
+        Some(v) if v.trim().starts_with(EXPECTED) => {}
+        Some(v) => panic!(
+            "libtorch at {} is version {}, but tch 0.26 needs {EXPECTED}: run scripts/setup.sh",
+            root.display(),
+            v.trim()
+        ),
+        None => panic!(
+            "cannot read the libtorch version at {} (no version.py or build-version)",
+            root.display()
+        ),
+    }
+    println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
+    if lib.join("libtorch_cuda.so").exists() {
+        println!("cargo:rustc-link-arg=-Wl,--no-as-needed");
+        println!("cargo:rustc-link-arg=-L{}", lib.display());
+        println!("cargo:rustc-link-arg=-ltorch_cuda");
+        println!("cargo:rustc-link-arg=-Wl,--as-needed");
+    }
+}

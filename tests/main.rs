@@ -1,0 +1,9 @@
+//! The integration tests: one crate, so libtorch links once.
+mod common;
+
+/// libtorch links and runs with nothing exported (build.rs sets the rpath).
+#[test]
+fn libtorch_runs() {
+    let t = tch::Tensor::from_slice(&[1f32, 2., 3.]);
+    assert_eq!(f64::try_from(t.sum(tch::Kind::Float)).unwrap(), 6.0);
+}
