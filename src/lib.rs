@@ -27,6 +27,7 @@ pub mod model;
 pub mod runtime;
 pub mod synth;
 pub mod training;
+pub mod viz;
 
 pub use camera::{Camera, DepthRange};
 pub use error::{Error, Result};
