@@ -36,27 +36,30 @@ pub enum ColorMap {
 impl ColorMap {
     /// The colour at `t` in [0, 1] (clamped).
     pub fn color(self, t: f64) -> [u8; 3] {
-        let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+        let t = if t.is_finite() {
+            t.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         // Polynomial fits of matplotlib's maps (Matt Zucker, CC0): max error under 1/255 per channel.
         let c: [[f64; 3]; 7] = match self {
             ColorMap::Viridis => [
-                    [0.277_727_3, 0.005_407_344, 0.334_099_8],
-                    [0.105_093_0, 1.404_613, 1.384_590],
-                    [-0.330_861_8, 0.214_847_6, 0.095_095_16],
-                    [-4.634_230, -5.799_101, -19.332_44],
-                    [6.228_270, 14.179_93, 56.690_55],
-                    [4.776_385, -13.745_14, -65.353_03],
-                    [-5.435_456, 4.645_852, 26.312_44],
+                [0.277_727_3, 0.005_407_344, 0.334_099_8],
+                [0.105_093_0, 1.404_613, 1.384_590],
+                [-0.330_861_8, 0.214_847_6, 0.095_095_16],
+                [-4.634_230, -5.799_101, -19.332_44],
+                [6.228_270, 14.179_93, 56.690_55],
+                [4.776_385, -13.745_14, -65.353_03],
+                [-5.435_456, 4.645_852, 26.312_44],
             ],
             ColorMap::Magma => [
-                [
-                    [-0.002_136_485, -0.000_749_655_4, -0.005_386_127],
-                    [0.251_660_5, 0.677_523_2, 2.494_026],
-                    [8.353_717, -3.577_719, 0.314_467_9],
-                    [-27.668_73, 14.264_73, -13.649_21],
-                    [52.176_14, -27.943_6, 12.944_16],
-                    [-50.768_52, 29.046_58, 4.234_153],
-                    [18.655_70, -11.489_77, -5.601_962],
+                [-0.002_136_485, -0.000_749_655_4, -0.005_386_127],
+                [0.251_660_5, 0.677_523_2, 2.494_026],
+                [8.353_717, -3.577_719, 0.314_467_9],
+                [-27.668_73, 14.264_73, -13.649_21],
+                [52.176_14, -27.943_6, 12.944_16],
+                [-50.768_52, 29.046_58, 4.234_153],
+                [18.655_70, -11.489_77, -5.601_962],
             ],
             ColorMap::Gray => {
                 let g = (t * 255.0).round() as u8;
@@ -97,7 +100,11 @@ pub fn colorize(
 
 /// The `lo`-th and `hi`-th quantiles (0..1) of the finite values of `data` that pass `keep`.
 pub fn quantiles(data: &[f32], keep: impl Fn(f32) -> bool, lo: f64, hi: f64) -> Option<(f64, f64)> {
-    let mut v: Vec<f32> = data.iter().copied().filter(|x| x.is_finite() && keep(*x)).collect();
+    let mut v: Vec<f32> = data
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite() && keep(*x))
+        .collect();
     if v.is_empty() {
         return None;
     }
@@ -128,7 +135,12 @@ const BAR_H: u32 = 34;
 const PAD: u32 = 6;
 
 /// Draws rows of panels (each panel resized to `panel_w` wide, keeping its aspect) into one PNG.
-pub fn save_panel_grid(path: &Path, rows: &[Vec<Panel>], panel_w: u32, heading: &str) -> Result<()> {
+pub fn save_panel_grid(
+    path: &Path,
+    rows: &[Vec<Panel>],
+    panel_w: u32,
+    heading: &str,
+) -> Result<()> {
     init_fonts();
     let cols = rows.iter().map(Vec::len).max().unwrap_or(0).max(1) as u32;
     let panel_h = rows
@@ -179,15 +191,23 @@ pub fn save_panel_grid(path: &Path, rows: &[Vec<Panel>], panel_w: u32, heading: 
         let title_font = ("sans-serif", 15).into_font().color(&BLACK);
         let small = ("sans-serif", 12).into_font().color(&BLACK);
         if !heading.is_empty() {
-            root.draw(&Text::new(heading.to_owned(), (PAD as i32, 6), ("sans-serif", 18).into_font()))
-                .map_err(draw_err)?;
+            root.draw(&Text::new(
+                heading.to_owned(),
+                (PAD as i32, 6),
+                ("sans-serif", 18).into_font(),
+            ))
+            .map_err(draw_err)?;
         }
         for (r, row) in rows.iter().enumerate() {
             for (c, panel) in row.iter().enumerate() {
                 let x0 = (PAD + c as u32 * (panel_w + PAD)) as i32;
                 let y0 = (head_h + r as u32 * cell_h) as i32;
-                root.draw(&Text::new(panel.title.clone(), (x0, y0 + 4), title_font.clone()))
-                    .map_err(draw_err)?;
+                root.draw(&Text::new(
+                    panel.title.clone(),
+                    (x0, y0 + 4),
+                    title_font.clone(),
+                ))
+                .map_err(draw_err)?;
                 if let Some(bar) = &panel.colorbar {
                     let by = y0 + TITLE_H as i32 + panel_h as i32 + 14;
                     let fmt = |v: f64| {
@@ -240,8 +260,14 @@ mod tests {
         // Known endpoints of viridis: #440154 and #fde725 (within the fit's error).
         let a = ColorMap::Viridis.color(0.0);
         let b = ColorMap::Viridis.color(1.0);
-        assert!((a[0] as i32 - 0x44).abs() <= 3 && (a[2] as i32 - 0x54).abs() <= 3, "{a:?}");
-        assert!((b[0] as i32 - 0xfd).abs() <= 3 && (b[1] as i32 - 0xe7).abs() <= 3, "{b:?}");
+        assert!(
+            (a[0] as i32 - 0x44).abs() <= 3 && (a[2] as i32 - 0x54).abs() <= 3,
+            "{a:?}"
+        );
+        assert!(
+            (b[0] as i32 - 0xfd).abs() <= 3 && (b[1] as i32 - 0xe7).abs() <= 3,
+            "{b:?}"
+        );
     }
 
     #[test]
