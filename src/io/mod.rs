@@ -5,6 +5,20 @@ use std::path::{Path, PathBuf};
 
 use crate::{Error, Result};
 
+pub mod cam;
+pub mod colmap;
+pub mod image;
+pub mod pair;
+pub mod pfm;
+pub mod ply;
+
+pub use cam::{read_cam, write_cam};
+pub use colmap::{read_colmap_array, write_colmap_array, ColmapArray};
+pub use image::{network_to_rgb, read_rgb, rgb_to_network, write_gray, write_rgb};
+pub use pair::{read_pair, write_pair, PairEntry, PairList};
+pub use pfm::{count_non_finite, read_pfm, read_pfm_map, write_pfm, write_pfm_map, Pfm};
+pub use ply::{read_ply, write_ply, PointCloud};
+
 /// A single-channel float map (depth, probability, uncertainty), row-major, top row first.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Map {

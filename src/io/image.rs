@@ -1,0 +1,132 @@
+//! Images: JPEG/PNG files to and from the network's input layout (reference §5.4).
+//!
+//! The network sees what the official code gets from `cv2.imread` + `image_net_center`: float32
+//! `[3, H, W]` in **BGR** order, `(x / 255 - mean) / (std + 1e-8)` with ImageNet statistics in BGR order.
+use std::path::Path;
+
+use image::{GrayImage, ImageEncoder, RgbImage};
+use tch::{Kind, Tensor};
+
+use crate::io::{atomic_write, read_bytes};
+use crate::{Error, Result};
+
+/// ImageNet mean, BGR order.
+pub const MEAN_BGR: [f32; 3] = [0.406, 0.456, 0.485];
+/// ImageNet standard deviation, BGR order.
+pub const STD_BGR: [f32; 3] = [0.225, 0.224, 0.229];
+
+/// Reads a JPEG or PNG file as 8-bit RGB; the format is taken from the content, not the extension.
+pub fn read_rgb(path: &Path) -> Result<RgbImage> {
+    decode_rgb_bytes(&read_bytes(path)?, path)
+}
+
+/// [`read_rgb`] on bytes already in memory; `origin` names them in errors.
+pub fn decode_rgb_bytes(bytes: &[u8], origin: &Path) -> Result<RgbImage> {
+    let img = image::load_from_memory(bytes)
+        .map_err(|e| Error::invalid(origin, format!("not a readable JPEG/PNG image: {e}")))?;
+    Ok(img.into_rgb8())
+}
+
+enum Encoding {
+    Jpeg,
+    Png,
+}
+
+fn encoding_of(path: &Path) -> Result<Encoding> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("jpg" | "jpeg") => Ok(Encoding::Jpeg),
+        Some("png") => Ok(Encoding::Png),
+        _ => Err(Error::invalid(
+            path,
+            "unknown image extension: use .jpg, .jpeg or .png",
+        )),
+    }
+}
+
+fn write_image(
+    path: &Path,
+    raw: &[u8],
+    width: u32,
+    height: u32,
+    color: image::ExtendedColorType,
+) -> Result<()> {
+    let encoding = encoding_of(path)?;
+    atomic_write(path, |w| {
+        let result = match encoding {
+            Encoding::Jpeg => image::codecs::jpeg::JpegEncoder::new_with_quality(w, 95)
+                .write_image(raw, width, height, color),
+            Encoding::Png => {
+                image::codecs::png::PngEncoder::new(w).write_image(raw, width, height, color)
+            }
+        };
+        result.map_err(std::io::Error::other)
+    })
+}
+
+/// Writes an RGB image; JPEG (quality 95) or PNG by the extension of `path`.
+pub fn write_rgb(path: &Path, img: &RgbImage) -> Result<()> {
+    write_image(
+        path,
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::Rgb8,
+    )
+}
+
+/// Writes a grey image; JPEG (quality 95) or PNG by the extension of `path`.
+pub fn write_gray(path: &Path, img: &GrayImage) -> Result<()> {
+    write_image(
+        path,
+        img.as_raw(),
+        img.width(),
+        img.height(),
+        image::ExtendedColorType::L8,
+    )
+}
+
+/// RGB image to the network's input: float32 `[3, H, W]` on the CPU, BGR, ImageNet-normalised.
+pub fn rgb_to_network(img: &RgbImage) -> Tensor {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let plane = w * h;
+    let mut v = vec![0f32; 3 * plane];
+    for (i, px) in img.pixels().enumerate() {
+        for c in 0..3 {
+            // Output channel c is BGR: B = RGB channel 2.
+            let x = px.0[2 - c] as f32 / 255.0;
+            v[c * plane + i] = (x - MEAN_BGR[c]) / (STD_BGR[c] + 1e-8);
+        }
+    }
+    Tensor::from_slice(&v).view([3, h as i64, w as i64])
+}
+
+/// The inverse of [`rgb_to_network`]: `[3, H, W]` BGR normalised (any float kind, any device) to
+/// RGB u8, rounded and clamped to 0-255 (the official inverse casts without clamping).
+pub fn network_to_rgb(t: &Tensor) -> Result<RgbImage> {
+    let size = t.size();
+    let [3, h, w] = size[..] else {
+        return Err(Error::Msg(format!(
+            "network_to_rgb expects a [3, H, W] tensor, got {size:?}"
+        )));
+    };
+    let v: Vec<f32> = Vec::try_from(
+        t.f_to_device(tch::Device::Cpu)?
+            .f_to_kind(Kind::Float)?
+            .f_contiguous()?
+            .f_view([-1])?,
+    )?;
+    let (h, w) = (h as usize, w as usize);
+    let plane = h * w;
+    let mut img = RgbImage::new(w as u32, h as u32);
+    for (i, px) in img.pixels_mut().enumerate() {
+        for c in 0..3 {
+            let x = (v[c * plane + i] * (STD_BGR[c] + 1e-8) + MEAN_BGR[c]) * 255.0;
+            px.0[2 - c] = x.round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    Ok(img)
+}

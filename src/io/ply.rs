@@ -1,0 +1,427 @@
+//! PLY point clouds. The writer writes binary little-endian `x y z` (float), optional `nx ny nz`
+//! (float) and optional `red green blue` (uchar). The reader accepts `ascii`,
+//! `binary_little_endian` and `binary_big_endian` files whose `vertex` element has at least
+//! `x y z`, any scalar property types, colours as `red/green/blue` or `r/g/b` (float colours are
+//! read as 0-1 and scaled by 255), and normals `nx/ny/nz`. Other elements (faces, ...) before the
+//! vertices are skipped, those after them ignored.
+use std::io::Write;
+use std::path::Path;
+
+use crate::io::{atomic_write, read_bytes};
+use crate::{Error, Result};
+
+/// Points with optional per-point normals and colours (same length as `points`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PointCloud {
+    /// `[x, y, z]` per point.
+    pub points: Vec<[f32; 3]>,
+    /// Unit normals, if any.
+    pub normals: Option<Vec<[f32; 3]>>,
+    /// 8-bit RGB, if any.
+    pub colors: Option<Vec<[u8; 3]>>,
+}
+
+/// Reads a PLY file.
+pub fn read_ply(path: &Path) -> Result<PointCloud> {
+    parse_ply_bytes(&read_bytes(path)?, path)
+}
+
+/// Writes `cloud` as binary little-endian PLY.
+pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<()> {
+    let n = cloud.points.len();
+    if cloud.normals.as_ref().is_some_and(|v| v.len() != n) {
+        return Err(Error::invalid(path, "the normals are not one per point"));
+    }
+    if cloud.colors.as_ref().is_some_and(|v| v.len() != n) {
+        return Err(Error::invalid(path, "the colours are not one per point"));
+    }
+    atomic_write(path, |w| {
+        let mut header = format!(
+            "ply\nformat binary_little_endian 1.0\nelement vertex {n}\n\
+             property float x\nproperty float y\nproperty float z\n"
+        );
+        if cloud.normals.is_some() {
+            header += "property float nx\nproperty float ny\nproperty float nz\n";
+        }
+        if cloud.colors.is_some() {
+            header += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
+        }
+        header += "end_header\n";
+        w.write_all(header.as_bytes())?;
+        let mut rec = Vec::with_capacity(27);
+        for i in 0..n {
+            rec.clear();
+            for v in cloud.points[i] {
+                rec.extend_from_slice(&v.to_le_bytes());
+            }
+            if let Some(normals) = &cloud.normals {
+                for v in normals[i] {
+                    rec.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            if let Some(colors) = &cloud.colors {
+                rec.extend_from_slice(&colors[i]);
+            }
+            w.write_all(&rec)?;
+        }
+        Ok(())
+    })
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Scalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl Scalar {
+    fn parse(name: &str) -> Option<Scalar> {
+        Some(match name {
+            "char" | "int8" => Scalar::I8,
+            "uchar" | "uint8" => Scalar::U8,
+            "short" | "int16" => Scalar::I16,
+            "ushort" | "uint16" => Scalar::U16,
+            "int" | "int32" => Scalar::I32,
+            "uint" | "uint32" => Scalar::U32,
+            "float" | "float32" => Scalar::F32,
+            "double" | "float64" => Scalar::F64,
+            _ => return None,
+        })
+    }
+    fn size(self) -> usize {
+        match self {
+            Scalar::I8 | Scalar::U8 => 1,
+            Scalar::I16 | Scalar::U16 => 2,
+            Scalar::I32 | Scalar::U32 | Scalar::F32 => 4,
+            Scalar::F64 => 8,
+        }
+    }
+    fn is_float(self) -> bool {
+        matches!(self, Scalar::F32 | Scalar::F64)
+    }
+    /// Decodes one value from exactly `self.size()` bytes.
+    fn decode(self, b: &[u8], little: bool) -> f64 {
+        macro_rules! num {
+            ($t:ty, $n:expr) => {{
+                let mut a = [0u8; $n];
+                a.copy_from_slice(b);
+                (if little {
+                    <$t>::from_le_bytes(a)
+                } else {
+                    <$t>::from_be_bytes(a)
+                }) as f64
+            }};
+        }
+        match self {
+            Scalar::I8 => b[0] as i8 as f64,
+            Scalar::U8 => b[0] as f64,
+            Scalar::I16 => num!(i16, 2),
+            Scalar::U16 => num!(u16, 2),
+            Scalar::I32 => num!(i32, 4),
+            Scalar::U32 => num!(u32, 4),
+            Scalar::F32 => num!(f32, 4),
+            Scalar::F64 => num!(f64, 8),
+        }
+    }
+}
+
+#[derive(Debug)]
+enum Property {
+    Scalar(Scalar, String),
+    List(Scalar, Scalar),
+}
+
+#[derive(Debug)]
+struct Element {
+    name: String,
+    count: usize,
+    properties: Vec<Property>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Encoding {
+    Ascii,
+    Binary { little: bool },
+}
+
+/// Where the vertex properties we want sit in a record (property indices).
+struct Slots {
+    xyz: [usize; 3],
+    normal: Option<[usize; 3]>,
+    color: Option<[usize; 3]>,
+}
+
+fn find_slots(vertex: &Element, origin: &Path, line: usize) -> Result<Slots> {
+    let index = |names: &[&str]| {
+        vertex.properties.iter().position(|p| match p {
+            Property::Scalar(_, n) => names.contains(&n.as_str()),
+            Property::List(..) => false,
+        })
+    };
+    let triple = |a: &[&str], b: &[&str], c: &[&str]| match (index(a), index(b), index(c)) {
+        (Some(x), Some(y), Some(z)) => Some([x, y, z]),
+        _ => None,
+    };
+    let xyz = triple(&["x"], &["y"], &["z"]).ok_or_else(|| {
+        Error::parse(
+            origin,
+            line,
+            "the vertex element lacks one of the scalar properties x, y, z",
+        )
+    })?;
+    Ok(Slots {
+        xyz,
+        normal: triple(&["nx"], &["ny"], &["nz"]),
+        color: triple(&["red", "r"], &["green", "g"], &["blue", "b"]),
+    })
+}
+
+/// [`read_ply`] on bytes already in memory; `origin` names them in errors.
+pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
+    // Header: text lines up to and including "end_header\n".
+    let mut pos = 0;
+    let mut line_no = 0;
+    let mut encoding = None;
+    let mut elements: Vec<Element> = Vec::new();
+    let mut vertex_line = 0;
+    loop {
+        let Some(len) = bytes[pos..].iter().position(|&b| b == b'\n') else {
+            return Err(Error::parse(
+                origin,
+                line_no + 1,
+                "truncated header: no end_header line",
+            ));
+        };
+        line_no += 1;
+        let raw = &bytes[pos..pos + len];
+        pos += len + 1;
+        let line = String::from_utf8_lossy(raw);
+        let words: Vec<&str> = line.split_whitespace().collect();
+        let bad = |msg: String| Error::parse(origin, line_no, msg);
+        if line_no == 1 {
+            if words != ["ply"] {
+                return Err(bad(format!(
+                    "not a PLY file: the first line is {:?}, expected \"ply\"",
+                    line.trim_end()
+                )));
+            }
+            continue;
+        }
+        match words.as_slice() {
+            [] => {}
+            ["comment", ..] | ["obj_info", ..] => {}
+            ["format", fmt, _version] => {
+                encoding = Some(match *fmt {
+                    "ascii" => Encoding::Ascii,
+                    "binary_little_endian" => Encoding::Binary { little: true },
+                    "binary_big_endian" => Encoding::Binary { little: false },
+                    other => return Err(bad(format!("unknown PLY format {other:?}"))),
+                })
+            }
+            ["element", name, count] => {
+                let count = count.parse().map_err(|_| {
+                    bad(format!(
+                        "the element count {count:?} is not a non-negative integer"
+                    ))
+                })?;
+                if *name == "vertex" {
+                    vertex_line = line_no;
+                }
+                elements.push(Element {
+                    name: name.to_string(),
+                    count,
+                    properties: Vec::new(),
+                });
+            }
+            ["property", "list", count_ty, item_ty, _name] => {
+                let (Some(c), Some(i)) = (Scalar::parse(count_ty), Scalar::parse(item_ty)) else {
+                    return Err(bad(format!(
+                        "unknown list property types {count_ty} {item_ty}"
+                    )));
+                };
+                if c.is_float() {
+                    return Err(bad(format!("a list count cannot be of type {count_ty}")));
+                }
+                elements
+                    .last_mut()
+                    .ok_or_else(|| bad("a property before any element".into()))?
+                    .properties
+                    .push(Property::List(c, i));
+            }
+            ["property", ty, name] => {
+                let s = Scalar::parse(ty)
+                    .ok_or_else(|| bad(format!("unknown property type {ty:?}")))?;
+                elements
+                    .last_mut()
+                    .ok_or_else(|| bad("a property before any element".into()))?
+                    .properties
+                    .push(Property::Scalar(s, name.to_string()));
+            }
+            ["end_header"] => break,
+            _ => return Err(bad(format!("unexpected header line {:?}", line.trim_end()))),
+        }
+    }
+    let encoding =
+        encoding.ok_or_else(|| Error::parse(origin, line_no, "the header has no format line"))?;
+    let Some(vi) = elements.iter().position(|e| e.name == "vertex") else {
+        return Err(Error::parse(
+            origin,
+            line_no,
+            "the header has no vertex element",
+        ));
+    };
+    let slots = find_slots(&elements[vi], origin, vertex_line)?;
+    let n = elements[vi].count;
+    let mut cloud = PointCloud {
+        points: Vec::with_capacity(n.min(1 << 24)),
+        normals: slots.normal.map(|_| Vec::with_capacity(n.min(1 << 24))),
+        colors: slots.color.map(|_| Vec::with_capacity(n.min(1 << 24))),
+    };
+    let color_is_float = slots.color.map(|c| {
+        c.map(|i| matches!(&elements[vi].properties[i], Property::Scalar(s, _) if s.is_float()))
+    });
+    let mut push = |rec: &[f64]| {
+        let p = slots.xyz.map(|i| rec[i] as f32);
+        cloud.points.push(p);
+        if let (Some(ns), Some(idx)) = (cloud.normals.as_mut(), slots.normal) {
+            ns.push(idx.map(|i| rec[i] as f32));
+        }
+        if let (Some(cs), Some(idx), Some(fl)) =
+            (cloud.colors.as_mut(), slots.color, color_is_float)
+        {
+            let mut c = [0u8; 3];
+            for k in 0..3 {
+                let v = if fl[k] {
+                    rec[idx[k]] * 255.0
+                } else {
+                    rec[idx[k]]
+                };
+                c[k] = v.round().clamp(0.0, 255.0) as u8;
+            }
+            cs.push(c);
+        }
+    };
+    match encoding {
+        Encoding::Binary { little } => {
+            let mut rec = Vec::new();
+            for (ei, el) in elements.iter().enumerate().take(vi + 1) {
+                for k in 0..el.count {
+                    rec.clear();
+                    for p in &el.properties {
+                        let truncated = |at: usize| {
+                            Error::format(
+                                origin,
+                                at as u64,
+                                format!(
+                                    "truncated: the header says {} {} records but the data ends in record {k}",
+                                    el.count, el.name
+                                ),
+                            )
+                        };
+                        match p {
+                            Property::Scalar(s, _) => {
+                                let b = bytes
+                                    .get(pos..pos + s.size())
+                                    .ok_or_else(|| truncated(bytes.len()))?;
+                                rec.push(s.decode(b, little));
+                                pos += s.size();
+                            }
+                            Property::List(c, item) => {
+                                let b = bytes
+                                    .get(pos..pos + c.size())
+                                    .ok_or_else(|| truncated(bytes.len()))?;
+                                let len = c.decode(b, little);
+                                if len < 0.0 {
+                                    return Err(Error::format(
+                                        origin,
+                                        pos as u64,
+                                        "negative list length",
+                                    ));
+                                }
+                                pos += c.size();
+                                let skip = (len as usize).saturating_mul(item.size());
+                                if bytes.len() - pos < skip {
+                                    return Err(truncated(bytes.len()));
+                                }
+                                pos += skip;
+                                rec.push(f64::NAN);
+                            }
+                        }
+                    }
+                    if ei == vi {
+                        push(&rec);
+                    }
+                }
+            }
+        }
+        Encoding::Ascii => {
+            let text = String::from_utf8_lossy(&bytes[pos..]);
+            let mut tokens = text
+                .lines()
+                .enumerate()
+                .flat_map(|(i, l)| l.split_whitespace().map(move |t| (line_no + 1 + i, t)));
+            let end_line = line_no + text.lines().count();
+            let mut rec = Vec::new();
+            for (ei, el) in elements.iter().enumerate().take(vi + 1) {
+                for k in 0..el.count {
+                    rec.clear();
+                    let mut next = || {
+                        tokens.next().ok_or_else(|| {
+                            Error::parse(
+                                origin,
+                                end_line.max(line_no),
+                                format!(
+                                    "truncated: the header says {} {} records but the data ends in record {k}",
+                                    el.count, el.name
+                                ),
+                            )
+                        })
+                    };
+                    let mut number = |s: Scalar| -> Result<f64> {
+                        let (line, tok) = next()?;
+                        let v: f64 = tok.parse().map_err(|_| {
+                            Error::parse(origin, line, format!("{tok:?} is not a number"))
+                        })?;
+                        if !s.is_float() && v.fract() != 0.0 {
+                            return Err(Error::parse(
+                                origin,
+                                line,
+                                format!("{tok:?} is not an integer"),
+                            ));
+                        }
+                        Ok(v)
+                    };
+                    for p in &el.properties {
+                        match p {
+                            Property::Scalar(s, _) => rec.push(number(*s)?),
+                            Property::List(c, item) => {
+                                let len = number(*c)?;
+                                if len < 0.0 {
+                                    return Err(Error::parse(
+                                        origin,
+                                        line_no,
+                                        "negative list length",
+                                    ));
+                                }
+                                for _ in 0..len as usize {
+                                    number(*item)?;
+                                }
+                                rec.push(f64::NAN);
+                            }
+                        }
+                    }
+                    if ei == vi {
+                        push(&rec);
+                    }
+                }
+            }
+        }
+    }
+    Ok(cloud)
+}
