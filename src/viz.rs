@@ -295,3 +295,155 @@ mod tests {
         assert_eq!(back.width(), 2 * (80 + PAD) + PAD);
     }
 }
+
+/// What [`demo_overview`] draws: a scene in the BlendedMVS layout and an inference output folder.
+#[derive(Debug, Clone)]
+pub struct OverviewInputs<'a> {
+    /// The scene folder (`blended_images/`, `cams/`, `rendered_depth_maps/`, `occlusion/`).
+    pub scene: &'a Path,
+    /// The `vismvs-infer` output folder (official layout, plus `%08d_flow3_uncert_%08d.pfm`).
+    pub pred: &'a Path,
+    /// Reference views, one row each.
+    pub views: &'a [usize],
+}
+
+fn find_image(dir: &Path, id: usize) -> Option<std::path::PathBuf> {
+    ["jpg", "png"]
+        .iter()
+        .map(|ext| dir.join(format!("{id:08}.{ext}")))
+        .find(|p| p.exists())
+}
+
+/// Nearest-neighbour resampling of `map` to `width` x `height` (for display only).
+fn resample_nearest(map: &Map, width: usize, height: usize) -> Map {
+    let mut data = Vec::with_capacity(width * height);
+    for y in 0..height {
+        let sy = ((y as f64 + 0.5) * map.height as f64 / height as f64) as usize;
+        for x in 0..width {
+            let sx = ((x as f64 + 0.5) * map.width as f64 / width as f64) as usize;
+            data.push(map.at(sx.min(map.width - 1), sy.min(map.height - 1)));
+        }
+    }
+    Map {
+        width,
+        height,
+        data,
+    }
+}
+
+/// The demo's `overview.png`: per reference view a row of reference image | GT depth | predicted
+/// depth | error (in depth intervals) | confidence (stage-3 prob) | pair uncertainty S of the first
+/// source | the GT occlusion mask of that source (white = visible).
+pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Result<()> {
+    use crate::io::{cam::read_cam, image::read_rgb, pfm::read_pfm_map};
+    let mut rows = Vec::new();
+    for &view in inputs.views {
+        let img_path = find_image(&inputs.scene.join("blended_images"), view).ok_or_else(|| {
+            Error::invalid(
+                inputs.scene,
+                format!("no image for view {view} in blended_images/"),
+            )
+        })?;
+        let image = read_rgb(&img_path)?;
+        let (_, range) = read_cam(&inputs.scene.join(format!("cams/{view:08}_cam.txt")))?;
+        let gt_full = read_pfm_map(
+            &inputs
+                .scene
+                .join(format!("rendered_depth_maps/{view:08}.pfm")),
+        )?;
+        let pred = read_pfm_map(&inputs.pred.join(format!("{view:08}_flow3.pfm")))?;
+        let prob = read_pfm_map(&inputs.pred.join(format!("{view:08}_flow3_prob.pfm")))?;
+        let gt = resample_nearest(&gt_full, pred.width, pred.height);
+        let (lo, hi) = quantiles(&gt.data, |d| d > 0.0, 0.02, 0.98).unwrap_or((0.0, 1.0));
+        let depth_bar = |title: &str, m: &Map| Panel {
+            title: title.to_owned(),
+            image: colorize(m, lo, hi, ColorMap::Viridis, |d| d > 0.0, [0, 0, 0]),
+            colorbar: Some(ColorBar {
+                cmap: ColorMap::Viridis,
+                lo,
+                hi,
+                unit: "depth".into(),
+            }),
+        };
+        let err = Map {
+            width: pred.width,
+            height: pred.height,
+            data: pred
+                .data
+                .iter()
+                .zip(&gt.data)
+                .map(|(p, g)| {
+                    if *g > 0.0 {
+                        (p - g).abs() / range.interval as f32
+                    } else {
+                        f32::NAN
+                    }
+                })
+                .collect(),
+        };
+        let mut row = vec![
+            Panel {
+                title: format!("view {view}"),
+                image,
+                colorbar: None,
+            },
+            depth_bar("GT depth", &gt),
+            depth_bar("predicted depth", &pred),
+            Panel {
+                title: "|error|".into(),
+                image: colorize(&err, 0.0, 10.0, ColorMap::Magma, |_| true, [0, 0, 0]),
+                colorbar: Some(ColorBar {
+                    cmap: ColorMap::Magma,
+                    lo: 0.0,
+                    hi: 10.0,
+                    unit: "intervals".into(),
+                }),
+            },
+            Panel {
+                title: "confidence (prob 3)".into(),
+                image: colorize(&prob, 0.0, 1.0, ColorMap::Magma, |_| true, [0, 0, 0]),
+                colorbar: Some(ColorBar {
+                    cmap: ColorMap::Magma,
+                    lo: 0.0,
+                    hi: 1.0,
+                    unit: "".into(),
+                }),
+            },
+        ];
+        // The first source that has both an uncertainty map and a GT occlusion mask.
+        let pair = crate::io::pair::read_pair(&inputs.scene.join("cams/pair.txt"))?;
+        let sources = pair.sources_of(view).unwrap_or(&[]);
+        if let Some((src, uncert, mask)) = sources.iter().find_map(|&(src, _)| {
+            let u = inputs
+                .pred
+                .join(format!("{view:08}_flow3_uncert_{src:08}.pfm"));
+            let m = inputs
+                .scene
+                .join(format!("occlusion/{view:08}_{src:08}.png"));
+            (u.exists() && m.exists()).then_some((src, u, m))
+        }) {
+            let s = read_pfm_map(&uncert)?;
+            let (slo, shi) = quantiles(&s.data, |_| true, 0.02, 0.98).unwrap_or((0.0, 1.0));
+            row.push(Panel {
+                title: format!("uncertainty S, src {src}"),
+                image: colorize(&s, slo, shi, ColorMap::Magma, |_| true, [0, 0, 0]),
+                colorbar: Some(ColorBar {
+                    cmap: ColorMap::Magma,
+                    lo: slo,
+                    hi: shi,
+                    unit: "log σ".into(),
+                }),
+            });
+            let m = image::open(&mask)
+                .map_err(|e| Error::invalid(&mask, format!("not an image: {e}")))?
+                .to_rgb8();
+            row.push(Panel {
+                title: format!("GT visible in src {src}"),
+                image: m,
+                colorbar: None,
+            });
+        }
+        rows.push(row);
+    }
+    save_panel_grid(out, &rows, 240, heading)
+}
