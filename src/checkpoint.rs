@@ -1,1 +1,114 @@
-//! (in progress)
+//! Strict safetensors checkpoints keyed by VarStore path (= the official state_dict key without
+//! `module.`). Official `.tar` checkpoints are converted by `scripts/convert_checkpoint.py` first.
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::Path;
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use tch::{Kind, Tensor};
+
+use crate::{Error, Result};
+
+/// PyTorch BatchNorm buffers that tch does not have (they change nothing with a fixed momentum).
+const IGNORED_SUFFIX: &str = "num_batches_tracked";
+
+fn checkpoint_err(path: &Path, msg: impl Into<String>) -> Error {
+    Error::Checkpoint {
+        path: path.to_path_buf(),
+        msg: msg.into(),
+    }
+}
+
+fn kind_of(dtype: Dtype) -> Option<Kind> {
+    Some(match dtype {
+        Dtype::F32 => Kind::Float,
+        Dtype::F64 => Kind::Double,
+        Dtype::F16 => Kind::Half,
+        Dtype::BF16 => Kind::BFloat16,
+        _ => return None,
+    })
+}
+
+/// Loads every variable of `vs` from the safetensors file `path`, strictly: a missing,
+/// unexpected, mis-shaped or non-float tensor is an [`Error::Checkpoint`] naming it (all such
+/// tensors are listed). `*.num_batches_tracked` entries are accepted and ignored. Values are
+/// converted to each variable's kind.
+pub fn load_weights(vs: &mut tch::nn::VarStore, path: &Path) -> Result<()> {
+    let bytes = crate::io::read_bytes(path)?;
+    let file = SafeTensors::deserialize(&bytes)
+        .map_err(|e| checkpoint_err(path, format!("not a safetensors file: {e}")))?;
+    let mut vars = vs.variables();
+    let mut problems = Vec::new();
+    let mut loaded: HashMap<String, (Tensor, Tensor)> = HashMap::new();
+    let mut names: Vec<String> = file.names().into_iter().cloned().collect();
+    names.sort();
+    for name in names {
+        let view = file
+            .tensor(&name)
+            .map_err(|e| checkpoint_err(path, format!("{name}: {e}")))?;
+        let Some(var) = vars.remove(&name) else {
+            if !name.ends_with(IGNORED_SUFFIX) {
+                problems.push(format!("unexpected tensor {name}"));
+            }
+            continue;
+        };
+        let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
+        if shape != var.size() {
+            problems.push(format!(
+                "tensor {name} has shape {:?}, the model needs {:?}",
+                shape,
+                var.size()
+            ));
+            continue;
+        }
+        let Some(kind) = kind_of(view.dtype()) else {
+            problems.push(format!("tensor {name} has dtype {:?}, not a float", view.dtype()));
+            continue;
+        };
+        let value = Tensor::f_from_data_size(view.data(), &shape, kind)
+            .map_err(|e| checkpoint_err(path, format!("{name}: {e}")))?;
+        loaded.insert(name, (var, value));
+    }
+    let mut missing: Vec<&String> = vars.keys().collect();
+    missing.sort();
+    problems.extend(missing.into_iter().map(|n| format!("missing tensor {n}")));
+    if !problems.is_empty() {
+        return Err(checkpoint_err(path, problems.join("; ")));
+    }
+    tch::no_grad(|| -> Result<()> {
+        for (mut var, value) in loaded.into_values() {
+            let value = value.to_kind(var.kind()).to_device(var.device());
+            var.f_copy_(&value)?;
+        }
+        Ok(())
+    })
+}
+
+/// Saves every variable of `vs` (float32, CPU) as safetensors at `path`, atomically.
+pub fn save_weights(vs: &tch::nn::VarStore, path: &Path) -> Result<()> {
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut data: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(vars.len());
+    for (name, t) in vars {
+        let t = t
+            .detach()
+            .to_device(tch::Device::Cpu)
+            .to_kind(Kind::Float)
+            .contiguous();
+        let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
+        let values = Vec::<f32>::try_from(t.view([-1]))?;
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        data.push((name, shape, bytes));
+    }
+    let views = data
+        .iter()
+        .map(|(name, shape, bytes)| {
+            TensorView::new(Dtype::F32, shape.clone(), bytes)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| checkpoint_err(path, format!("{name}: {e}")))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let encoded = safetensors::serialize(views, &None)
+        .map_err(|e| checkpoint_err(path, format!("serialising: {e}")))?;
+    crate::io::atomic_write(path, |w| w.write_all(&encoded))
+}

@@ -1,1 +1,95 @@
-//! (in progress)
+//! Pixel grids and the plane-sweep homography warp (reference §1.4), shared by the model and by
+//! fusion. Everything here is tensor code (no host round trips), so a traced model keeps the
+//! cameras as inputs.
+//!
+//! Cameras are in the official layout (`[.., 2, 4, 4]`: `[0]` world->camera extrinsic,
+//! `[1][:3, :3]` = K, `[1][3]` = (d_min, Δ, d_num, d_max)); pixel centres are at +0.5.
+use tch::{Device, Kind, Tensor};
+
+/// Homogeneous continuous pixel coordinates of an `h x w` grid, pixel centres at +0.5:
+/// `[3, h*w]` rows (x, y, 1), row-major over pixels.
+pub fn pixel_grid(h: i64, w: i64, kind: Kind, device: Device) -> Tensor {
+    let opts = (kind, device);
+    let ys = Tensor::arange(h, opts) + 0.5;
+    let xs = Tensor::arange(w, opts) + 0.5;
+    let grid = Tensor::meshgrid_indexing(&[ys, xs], "ij"); // [h, w] each
+    let y = grid[0].reshape([1, h * w]);
+    let x = grid[1].reshape([1, h * w]);
+    Tensor::cat(&[x, y, Tensor::ones([1, h * w], opts)], 0)
+}
+
+/// The intrinsics of `cams` (`[.., 2, 4, 4]`) for features at 1/`scale` of the input:
+/// fx, fy, cx, cy divided by `scale`, as the official `scale_camera` (the skew stays). `[.., 3, 3]`.
+pub fn scaled_intrinsics(cams: &Tensor, scale: f64) -> Tensor {
+    let k = cams.select(-3, 1).narrow(-2, 0, 3).narrow(-1, 0, 3);
+    let s = 1.0 / scale;
+    let factors = Tensor::from_slice(&[s, 1.0, s, 1.0, s, s, 1.0, 1.0, 1.0])
+        .view([3, 3])
+        .to_kind(k.kind())
+        .to_device(k.device());
+    k * factors
+}
+
+/// The depth range row of the reference camera: `(d_min, Δ)`, each `[B, 1, 1, 1]`.
+pub fn depth_start_interval(ref_cam: &Tensor) -> (Tensor, Tensor) {
+    let row = ref_cam.select(-3, 1).select(-2, 3); // [B, 4]
+    let b = row.size()[0];
+    (
+        row.select(-1, 0).view([b, 1, 1, 1]),
+        row.select(-1, 1).view([b, 1, 1, 1]),
+    )
+}
+
+/// Normalised sampling coordinates (grid_sample convention, align_corners = false) of the source
+/// pixel that sees each reference pixel at each hypothesis depth.
+///
+/// `ref_k`, `src_k`: `[B, 3, 3]` intrinsics at the feature resolution; `ref_e`, `src_e`: `[B, 4, 4]`
+/// extrinsics; `depths`: `[B, D, h, w]` hypotheses. Returns `[B, D*h, w, 2]` (x, y), clamped to
+/// ±1.1, without gradient. Implements H(d) = K_s R_s (I - (c_s - c_r) n_r^T / (d + 1e-9)) R_r^T K_r^-1
+/// applied to (x + 0.5, y + 0.5, 1) and divided by (z + 1e-9), normalised by the reference grid size.
+pub fn homography_grid(
+    ref_k: &Tensor,
+    ref_e: &Tensor,
+    src_k: &Tensor,
+    src_e: &Tensor,
+    depths: &Tensor,
+) -> Tensor {
+    tch::no_grad(|| {
+        let size = depths.size();
+        let (b, d, h, w) = (size[0], size[1], size[2], size[3]);
+        let kind = depths.kind();
+        // Small per-batch matrices in double precision.
+        let f64_ = |t: &Tensor| t.detach().to_kind(Kind::Double);
+        let (rk, re, sk, se) = (f64_(ref_k), f64_(ref_e), f64_(src_k), f64_(src_e));
+        let r_ref = re.narrow(1, 0, 3).narrow(2, 0, 3);
+        let t_ref = re.narrow(1, 0, 3).narrow(2, 3, 1);
+        let r_src = se.narrow(1, 0, 3).narrow(2, 0, 3);
+        let t_src = se.narrow(1, 0, 3).narrow(2, 3, 1);
+        let r_rel = r_src.matmul(&r_ref.transpose(1, 2)); // [B, 3, 3]
+        // A maps a reference pixel to the source image at infinite depth; b/d adds the parallax
+        // of the baseline: b = K_s R_s (c_r - c_s) = K_s (t_s - R_rel t_r).
+        let a = sk.matmul(&r_rel).matmul(&rk.inverse()).to_kind(kind);
+        let t = sk.matmul(&(t_src - r_rel.matmul(&t_ref))).to_kind(kind); // [B, 3, 1]
+        let pix = pixel_grid(h, w, kind, depths.device()); // [3, hw]
+        let rays = a.matmul(&pix).unsqueeze(1); // [B, 1, 3, hw]
+        let inv_depth = (depths.reshape([b, d, 1, h * w]) + 1e-9).reciprocal(); // [B, D, 1, hw]
+        let proj = rays + t.unsqueeze(1) * inv_depth; // [B, D, 3, hw]
+        let z = proj.select(2, 2) + 1e-9;
+        let x = proj.select(2, 0) / &z * (2.0 / w as f64) - 1.0;
+        let y = proj.select(2, 1) / &z * (2.0 / h as f64) - 1.0;
+        Tensor::stack(&[x, y], -1)
+            .clamp(-1.1, 1.1)
+            .view([b, d * h, w, 2])
+    })
+}
+
+/// Bilinearly samples `src` (`[B, C, h, w]`) at `grid` (`[B, D*h, w, 2]` from
+/// [`homography_grid`]) with zeros padding and align_corners = false, all D hypotheses in one
+/// grid_sampler call. Returns `[B, C, D, h, w]`.
+pub fn warp(src: &Tensor, grid: &Tensor) -> Tensor {
+    let s = src.size();
+    let (b, c, h, w) = (s[0], s[1], s[2], s[3]);
+    let d = grid.size()[1] / h;
+    // interpolation 0 = bilinear, padding 0 = zeros.
+    src.grid_sampler(grid, 0, 0, false).view([b, c, d, h, w])
+}

@@ -1,0 +1,341 @@
+//! Building blocks shared by the 2D feature net and the 3D regularisers (reference §1.0-1.2):
+//! bias-free convolutions, BatchNorm, the ResNet BasicBlock, `_make_layer` and the generic UNet.
+//!
+//! Every block works for 2D (NCHW) and 3D (NCDHW) inputs alike: [`Dim`] only decides the kernel
+//! rank, libtorch's `convolution` and `batch_norm` handle both.
+use tch::nn::{self, Init};
+use tch::Tensor;
+
+/// Spatial rank of a block: 2 (images) or 3 (cost volumes).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dim {
+    /// NCHW.
+    Two,
+    /// NCDHW.
+    Three,
+}
+
+impl Dim {
+    fn rank(self) -> usize {
+        match self {
+            Dim::Two => 2,
+            Dim::Three => 3,
+        }
+    }
+}
+
+/// A bias-free convolution or transposed convolution with a square/cubic kernel.
+///
+/// Weight layout is PyTorch's: `[out, in, k..]`, transposed `[in, out, k..]`. Initialised
+/// xavier-uniform as the official training script does (reference §4).
+#[derive(Debug)]
+pub struct Conv {
+    /// The weight tensor (a VarStore variable named `weight`).
+    pub weight: Tensor,
+    stride: Vec<i64>,
+    padding: Vec<i64>,
+    output_padding: Vec<i64>,
+    transposed: bool,
+    groups: i64,
+}
+
+/// Geometry of a [`Conv`].
+#[derive(Clone, Copy, Debug)]
+pub struct ConvSpec {
+    /// Kernel size along every axis.
+    pub kernel: i64,
+    /// Stride along every axis.
+    pub stride: i64,
+    /// Zero padding along every axis.
+    pub padding: i64,
+    /// Transposed convolution with this output padding (None: ordinary convolution).
+    pub transposed_output_padding: Option<i64>,
+}
+
+impl ConvSpec {
+    /// `k`x`k` kernel, stride `s`, padding `pad`.
+    pub const fn new(kernel: i64, stride: i64, padding: i64) -> Self {
+        ConvSpec {
+            kernel,
+            stride,
+            padding,
+            transposed_output_padding: None,
+        }
+    }
+    /// The 3x3 stride-2 upsampling deconvolution of the UNet decoders (exactly doubles the size).
+    pub const fn deconv3x3() -> Self {
+        ConvSpec {
+            kernel: 3,
+            stride: 2,
+            padding: 1,
+            transposed_output_padding: Some(1),
+        }
+    }
+}
+
+impl Conv {
+    /// A conv `cin -> cout` at `p / "weight"`.
+    pub fn new(p: &nn::Path, dim: Dim, cin: i64, cout: i64, spec: ConvSpec) -> Self {
+        let r = dim.rank();
+        let transposed = spec.transposed_output_padding.is_some();
+        let mut shape = if transposed {
+            vec![cin, cout]
+        } else {
+            vec![cout, cin]
+        };
+        shape.extend(std::iter::repeat_n(spec.kernel, r));
+        let receptive = spec.kernel.pow(r as u32);
+        // torch.nn.init.xavier_uniform_: bound = sqrt(6 / (fan_in + fan_out)).
+        let bound = (6.0 / ((cin + cout) * receptive) as f64).sqrt();
+        let weight = p.var(
+            "weight",
+            &shape,
+            Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        );
+        Conv {
+            weight,
+            stride: vec![spec.stride; r],
+            padding: vec![spec.padding; r],
+            output_padding: vec![spec.transposed_output_padding.unwrap_or(0); r],
+            transposed,
+            groups: 1,
+        }
+    }
+
+    /// Applies the convolution to `[N, C, (D,) H, W]`.
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let dilation = vec![1i64; self.stride.len()];
+        x.convolution(
+            &self.weight,
+            None::<&Tensor>,
+            self.stride.as_slice(),
+            self.padding.as_slice(),
+            dilation.as_slice(),
+            self.transposed,
+            self.output_padding.as_slice(),
+            self.groups,
+        )
+    }
+}
+
+/// `nn.BatchNorm2d/3d` with PyTorch's defaults (eps 1e-5, momentum 0.1, affine, running stats).
+///
+/// Variables: `weight`, `bias` (trainable), `running_mean`, `running_var` (buffers, no gradient).
+/// PyTorch's `num_batches_tracked` is not kept: with a fixed momentum it changes nothing.
+#[derive(Debug)]
+pub struct BatchNorm {
+    weight: Tensor,
+    bias: Tensor,
+    running_mean: Tensor,
+    running_var: Tensor,
+}
+
+impl BatchNorm {
+    /// A BatchNorm over `c` channels at `p`.
+    pub fn new(p: &nn::Path, c: i64) -> Self {
+        BatchNorm {
+            weight: p.var("weight", &[c], Init::Const(1.0)),
+            bias: p.var("bias", &[c], Init::Const(0.0)),
+            running_mean: p.zeros_no_train("running_mean", &[c]),
+            running_var: p.ones_no_train("running_var", &[c]),
+        }
+    }
+
+    /// Normalises `[N, C, ...]`: with batch statistics (and a running-stat update) when `train`,
+    /// with the running statistics otherwise.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        x.batch_norm(
+            Some(&self.weight),
+            Some(&self.bias),
+            Some(&self.running_mean),
+            Some(&self.running_var),
+            train,
+            0.1,
+            1e-5,
+            false,
+        )
+    }
+}
+
+/// The ResNet BasicBlock (reference §1.1): conv3x3(stride) -> BN -> ReLU -> conv3x3 -> BN,
+/// plus the input (or its 1x1 `downsample` projection), then ReLU.
+#[derive(Debug)]
+pub struct BasicBlock {
+    conv1: Conv,
+    bn1: BatchNorm,
+    conv2: Conv,
+    bn2: BatchNorm,
+    downsample: Option<(Conv, BatchNorm)>,
+}
+
+impl BasicBlock {
+    /// `cin -> cout` with `stride`; the projection exists iff `stride != 1 || cin != cout`.
+    pub fn new(p: &nn::Path, dim: Dim, cin: i64, cout: i64, stride: i64) -> Self {
+        let downsample = (stride != 1 || cin != cout).then(|| {
+            let d = p / "downsample";
+            (
+                Conv::new(&(&d / 0), dim, cin, cout, ConvSpec::new(1, stride, 0)),
+                BatchNorm::new(&(&d / 1), cout),
+            )
+        });
+        BasicBlock {
+            conv1: Conv::new(&(p / "conv1"), dim, cin, cout, ConvSpec::new(3, stride, 1)),
+            bn1: BatchNorm::new(&(p / "bn1"), cout),
+            conv2: Conv::new(&(p / "conv2"), dim, cout, cout, ConvSpec::new(3, 1, 1)),
+            bn2: BatchNorm::new(&(p / "bn2"), cout),
+            downsample,
+        }
+    }
+
+    /// `[N, cin, ...] -> [N, cout, .../stride]`.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        let out = self
+            .bn1
+            .forward_t(&self.conv1.forward(x), train)
+            .relu();
+        let out = self.bn2.forward_t(&self.conv2.forward(&out), train);
+        let residual = match &self.downsample {
+            Some((conv, bn)) => bn.forward_t(&conv.forward(x), train),
+            None => x.shallow_clone(),
+        };
+        (out + residual).relu()
+    }
+}
+
+/// `_make_layer`: `blocks` BasicBlocks named `0, 1, ...`; the first has the stride and projection.
+#[derive(Debug)]
+pub struct Layer {
+    blocks: Vec<BasicBlock>,
+}
+
+impl Layer {
+    /// `cin -> cout`, first block strided.
+    pub fn new(p: &nn::Path, dim: Dim, cin: i64, cout: i64, blocks: usize, stride: i64) -> Self {
+        let blocks = (0..blocks)
+            .map(|i| {
+                let (c, s) = if i == 0 { (cin, stride) } else { (cout, 1) };
+                BasicBlock::new(&(p / i), dim, c, cout, s)
+            })
+            .collect();
+        Layer { blocks }
+    }
+
+    /// Runs the blocks in order.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        let mut x = x.shallow_clone();
+        for b in &self.blocks {
+            x = b.forward_t(&x, train);
+        }
+        x
+    }
+}
+
+/// One decoder level: deconv (x2) -> concat with the skip -> conv -> optional res blocks.
+/// No BN or activation after the deconv or the post-concat conv (reference §1.2).
+#[derive(Debug)]
+struct DecoderLevel {
+    upsample: Conv,
+    fuse: Conv,
+    refine: Option<Layer>,
+}
+
+/// The generic UNet of the official code (reference §1.2), with its module names
+/// `{prefix}{scale}_{index}` under `enc_blocks` and `dec_blocks`.
+#[derive(Debug)]
+pub struct UNet {
+    encoder: Vec<Layer>,
+    decoder: Vec<DecoderLevel>,
+}
+
+/// Shape of a [`UNet`].
+#[derive(Clone, Debug)]
+pub struct UNetSpec {
+    /// Input channels.
+    pub in_channels: i64,
+    /// BasicBlocks per encoder level.
+    pub enc_blocks: usize,
+    /// BasicBlocks per decoder level (0: none).
+    pub dec_blocks: usize,
+    /// The scale label of the first level (names only).
+    pub initial_scale: i64,
+    /// Channels per encoder level, finest first.
+    pub filters: Vec<i64>,
+    /// Name prefix (`2d`, `reg1`, `reg2`).
+    pub prefix: &'static str,
+    /// 2D or 3D.
+    pub dim: Dim,
+}
+
+impl UNet {
+    /// Builds the UNet at `p` (`p/enc_blocks/...`, `p/dec_blocks/...`).
+    pub fn new(p: &nn::Path, spec: &UNetSpec) -> Self {
+        let enc = p / "enc_blocks";
+        let dec = p / "dec_blocks";
+        let mut scale = spec.initial_scale;
+        let mut index = 0;
+        let mut prev = spec.in_channels;
+        let mut encoder = Vec::new();
+        for (i, &f) in spec.filters.iter().enumerate() {
+            let name = format!("{}{}_{}", spec.prefix, scale, index);
+            let stride = if i == 0 { 1 } else { 2 };
+            encoder.push(Layer::new(
+                &(&enc / name.as_str()),
+                spec.dim,
+                prev,
+                f,
+                spec.enc_blocks,
+                stride,
+            ));
+            prev = f;
+            scale *= 2;
+            index += 1;
+        }
+        let mut decoder = Vec::new();
+        for &f in spec.filters.iter().rev().skip(1) {
+            let name = format!("{}{}_{}", spec.prefix, scale, index);
+            let d = &dec / name.as_str();
+            decoder.push(DecoderLevel {
+                upsample: Conv::new(&(&d / 0), spec.dim, prev, f, ConvSpec::deconv3x3()),
+                fuse: Conv::new(&(&d / 1), spec.dim, 2 * f, f, ConvSpec::new(3, 1, 1)),
+                refine: (spec.dec_blocks > 0)
+                    .then(|| Layer::new(&(&d / 2), spec.dim, f, f, spec.dec_blocks, 1)),
+            });
+            prev = f;
+            scale /= 2;
+            index += 1;
+        }
+        UNet { encoder, decoder }
+    }
+
+    /// Returns the bottom (coarsest encoder output) followed by every decoder output,
+    /// coarse to fine: `[bottom, dec_0, dec_1, ...]`.
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
+        let mut skips = Vec::with_capacity(self.encoder.len());
+        let mut x = x.shallow_clone();
+        for level in &self.encoder {
+            x = level.forward_t(&x, train);
+            skips.push(x.shallow_clone());
+        }
+        // The bottom is not a skip connection of any decoder level.
+        skips.pop();
+        let mut outputs = vec![x.shallow_clone()];
+        for level in &self.decoder {
+            let skip = skips.pop().expect("one skip per decoder level");
+            let up = level.upsample.forward(&x);
+            x = level.fuse.forward(&Tensor::cat(&[up, skip], 1));
+            if let Some(refine) = &level.refine {
+                x = refine.forward_t(&x, train);
+            }
+            outputs.push(x.shallow_clone());
+        }
+        outputs
+    }
+
+    /// The finest output only (multi_scale = 1); drops the coarser ones as soon as possible.
+    pub fn forward_last(&self, x: &Tensor, train: bool) -> Tensor {
+        self.forward_t(x, train).pop().expect("a UNet has an output")
+    }
+}
