@@ -15,7 +15,6 @@ import os
 import pickle
 import sys
 import tempfile
-import warnings
 
 import torch
 from safetensors.torch import save_file
@@ -33,8 +32,9 @@ def load_checkpoint(path):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, AttributeError, TypeError) as e:
-        warnings.warn(f"{path}: weights_only=True failed ({str(e).splitlines()[0]}); "
-                      "retrying with weights_only=False (trusted files only)")
+        print(f"warning: {path}: torch.load(weights_only=True) refused it ({type(e).__name__}); "
+              "retrying with weights_only=False, which runs pickled code: use only files you trust",
+              file=sys.stderr)
     try:
         return torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # noqa: BLE001 (any unpickling failure is a bad input file)
