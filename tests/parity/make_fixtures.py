@@ -66,19 +66,19 @@ def look_at(centre, target, gen):
     return E
 
 
-def make_cams(gen, stages):
-    """[1, V+1, 2, 4, 4]: ref at the origin looking down +z, sources 0.1-0.3 away looking at the same point."""
+def make_cams(gen, stages, h=H, w=W, num_src=V):
+    """[1, num_src+1, 2, 4, 4]: ref at the origin looking down +z, sources 0.1-0.3 away looking at the same point."""
     d1, s1 = stages[0][1], stages[0][2]
     interval = (SCENE_FAR - SCENE_NEAR) / (d1 * s1)
     K = torch.eye(4, dtype=torch.float64)
-    f = W * (0.95 + 0.1 * torch.rand((), generator=gen, dtype=torch.float64))
+    f = w * (0.95 + 0.1 * torch.rand((), generator=gen, dtype=torch.float64))
     K[0, 0], K[1, 1] = f, f * (0.98 + 0.04 * torch.rand((), generator=gen, dtype=torch.float64))
-    K[0, 2] = W / 2 + torch.randn((), generator=gen, dtype=torch.float64)
-    K[1, 2] = H / 2 + torch.randn((), generator=gen, dtype=torch.float64)
+    K[0, 2] = w / 2 + torch.randn((), generator=gen, dtype=torch.float64)
+    K[1, 2] = h / 2 + torch.randn((), generator=gen, dtype=torch.float64)
     K[3] = torch.tensor([SCENE_NEAR, interval, d1 * s1, SCENE_NEAR + (d1 * s1 - 1) * interval])
     target = torch.tensor([0.0, 0.0, 3.0], dtype=torch.float64)
     cams = []
-    for v in range(V + 1):
+    for v in range(num_src + 1):
         if v == 0:
             E = torch.eye(4, dtype=torch.float64)
         else:
@@ -91,23 +91,23 @@ def make_cams(gen, stages):
 
 
 def smooth_noise(gen, shape, cells):
-    """Sum of bicubically upsampled noise octaves, [*, H, W] normalised to zero mean and unit std."""
+    """Sum of bicubically upsampled noise octaves, `shape` [..., h, w], normalised to zero mean and unit std."""
     out = torch.zeros(shape)
     for octave, amp in zip(cells, (1.0, 0.6, 0.35)):
-        coarse = torch.randn(*shape[:-2], octave, octave * W // H, generator=gen)
+        coarse = torch.randn(*shape[:-2], octave, octave * shape[-1] // shape[-2], generator=gen)
         flat = coarse.reshape(-1, 1, *coarse.shape[-2:])
         out = out + amp * F.interpolate(flat, size=shape[-2:], mode="bicubic", align_corners=False).reshape(shape)
     out = out + 0.1 * torch.randn(shape, generator=gen)
     return (out - out.mean()) / out.std()
 
 
-def make_gt(gen, cams):
-    """[1, 1, H, W]: a smooth surface inside the range, a patch beyond it and some zero (invalid) pixels."""
+def make_gt(gen, cams, h=H, w=W):
+    """[1, 1, h, w]: a smooth surface inside the range, a patch beyond it and some zero (invalid) pixels."""
     d0, interval, dnum = cams[0, 0, 1, 3, :3].tolist()
     mid = d0 + 0.5 * dnum * interval
-    depth = mid + 0.25 * dnum * interval * smooth_noise(gen, (1, 1, H, W), (2, 3, 5)).clamp(-1.8, 1.8)
-    depth[..., : H // 8, : W // 8] = d0 + (dnum + 10) * interval  # beyond the strict range
-    depth[torch.rand(1, 1, H, W, generator=gen) < 0.1] = 0.0
+    depth = mid + 0.25 * dnum * interval * smooth_noise(gen, (1, 1, h, w), (2, 3, 5)).clamp(-1.8, 1.8)
+    depth[..., : h // 8, : w // 8] = d0 + (dnum + 10) * interval  # beyond the strict range
+    depth[torch.rand(1, 1, h, w, generator=gen) < 0.1] = 0.0
     return depth.contiguous()
 
 
