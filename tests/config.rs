@@ -42,9 +42,13 @@ fn config_msg<T: std::fmt::Debug>(r: vismvsnet::Result<T>) -> String {
 fn config_round_trip_and_defaults() {
     let dir = tmpdir();
     let p = dir.path().join("run.yaml");
-    let mut run = Run::default();
-    run.name = "blended".into();
-    run.train.steps = 12;
+    let run = Run {
+        name: "blended".into(),
+        train: Train {
+            steps: 12,
+            ..Train::default()
+        },
+    };
     config::save(&p, &run).unwrap();
     assert_eq!(config::load::<Run>(&p).unwrap(), run);
     let partial: Run = config::from_str("train:\n  steps: 5\n", Path::new("x.yaml")).unwrap();
