@@ -1,0 +1,3 @@
+//! Fuzz target: the config parser must return Ok or Err on any input, never panic.
+#![no_main]
+libfuzzer_sys::fuzz_target!(|data: &[u8]| vismvsnet_fuzz::config(data));
