@@ -79,7 +79,7 @@ pub fn parse_pair_bytes(bytes: &[u8], origin: &Path) -> Result<PairList> {
     };
     let n = int(next("the view count")?, "the view count")?;
     let mut entries: Vec<PairEntry> = Vec::new();
-    let mut seen = vec![false; n.min(1 << 20)];
+    let mut seen = std::collections::HashSet::new();
     for k in 0..n {
         let what = format!("record {} of {n} (the file says N = {n})", k + 1);
         let tok = next(&what)?;
@@ -91,15 +91,12 @@ pub fn parse_pair_bytes(bytes: &[u8], origin: &Path) -> Result<PairList> {
                 format!("reference view id {ref_id} is out of range: the file has N = {n} views"),
             ));
         }
-        if seen.get(ref_id).copied().unwrap_or(false) {
+        if !seen.insert(ref_id) {
             return Err(Error::parse(
                 origin,
                 tok.0,
                 format!("reference view {ref_id} has a second record"),
             ));
-        }
-        if let Some(s) = seen.get_mut(ref_id) {
-            *s = true;
         }
         let m = int(next("the source count")?, "the source count")?;
         let mut sources = Vec::with_capacity(m.min(1024));

@@ -61,65 +61,52 @@ pub fn parse_pfm_map_bytes(bytes: &[u8], origin: &Path) -> Result<Map> {
 
 /// Writes `pfm` little-endian (scale -1), rows bottom to top.
 pub fn write_pfm(path: &Path, pfm: &Pfm) -> Result<()> {
-    if pfm.channels != 1 && pfm.channels != 3 {
+    write_pfm_data(path, pfm.width, pfm.height, pfm.channels, &pfm.data)
+}
+
+/// Writes a [`Map`] as a 1-channel PFM.
+pub fn write_pfm_map(path: &Path, map: &Map) -> Result<()> {
+    write_pfm_data(path, map.width, map.height, 1, &map.data)
+}
+
+/// Writes `height * width * channels` HWC values, top row first, as a PFM.
+fn write_pfm_data(
+    path: &Path,
+    width: usize,
+    height: usize,
+    channels: usize,
+    data: &[f32],
+) -> Result<()> {
+    if channels != 1 && channels != 3 {
         return Err(Error::invalid(
             path,
-            format!("a PFM has 1 or 3 channels, not {}", pfm.channels),
+            format!("a PFM has 1 or 3 channels, not {channels}"),
         ));
     }
-    let row = pfm.width * pfm.channels;
-    if pfm.data.len() != row * pfm.height {
+    let row = width * channels;
+    if data.len() != row * height {
         return Err(Error::invalid(
             path,
             format!(
-                "{}x{}x{} PFM needs {} values, got {}",
-                pfm.width,
-                pfm.height,
-                pfm.channels,
-                row * pfm.height,
-                pfm.data.len()
+                "{width}x{height}x{channels} PFM needs {} values, got {}",
+                row * height,
+                data.len()
             ),
         ));
     }
-    let magic = if pfm.channels == 3 { "PF" } else { "Pf" };
+    let magic = if channels == 3 { "PF" } else { "Pf" };
     atomic_write(path, |w| {
-        write!(w, "{magic}\n{} {}\n-1\n", pfm.width, pfm.height)?;
+        write!(w, "{magic}\n{width} {height}\n-1\n")?;
         let mut buf = Vec::with_capacity(row * 4);
-        for y in (0..pfm.height).rev() {
+        for y in (0..height).rev() {
             buf.clear();
-            for v in &pfm.data[y * row..(y + 1) * row] {
+            for v in &data[y * row..(y + 1) * row] {
                 buf.extend_from_slice(&v.to_le_bytes());
             }
             w.write_all(&buf)?;
         }
         Ok(())
     })
-}
-
-/// Writes a [`Map`] as a 1-channel PFM.
-pub fn write_pfm_map(path: &Path, map: &Map) -> Result<()> {
-    if map.data.len() != map.width * map.height {
-        return Err(Error::invalid(
-            path,
-            format!(
-                "{}x{} map needs {} values, got {}",
-                map.width,
-                map.height,
-                map.width * map.height,
-                map.data.len()
-            ),
-        ));
-    }
-    // Borrowing would need a second writer; maps are small next to the cost of the write itself.
-    write_pfm(
-        path,
-        &Pfm {
-            width: map.width,
-            height: map.height,
-            channels: 1,
-            data: map.data.clone(),
-        },
-    )
 }
 
 /// Skips whitespace from `pos`, then returns the next whitespace-free token and its offset.

@@ -278,10 +278,12 @@ pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
     };
     let slots = find_slots(&elements[vi], origin, vertex_line)?;
     let n = elements[vi].count;
+    // Every record takes at least a byte, so a lying count cannot make us allocate beyond the file.
+    let cap = n.min(bytes.len() - pos);
     let mut cloud = PointCloud {
-        points: Vec::with_capacity(n.min(1 << 24)),
-        normals: slots.normal.map(|_| Vec::with_capacity(n.min(1 << 24))),
-        colors: slots.color.map(|_| Vec::with_capacity(n.min(1 << 24))),
+        points: Vec::with_capacity(cap),
+        normals: slots.normal.map(|_| Vec::with_capacity(cap)),
+        colors: slots.color.map(|_| Vec::with_capacity(cap)),
     };
     let color_is_float = slots.color.map(|c| {
         c.map(|i| matches!(&elements[vi].properties[i], Property::Scalar(s, _) if s.is_float()))
