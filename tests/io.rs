@@ -348,6 +348,10 @@ fn pair_source_out_of_range_or_non_numeric() {
     assert_err(pair::read_pair(&p), &p, &[":3:", "\"x\""]);
     let p = write(dir.path(), "score.txt", b"2\n0\n1 1 high\n1\n1 0 1.0\n");
     assert_err(pair::read_pair(&p), &p, &[":3:", "score \"high\""]);
+    let p = write(dir.path(), "dup.txt", b"2\n0\n1 1 1.0\n0\n1 1 1.0\n");
+    assert_err(pair::read_pair(&p), &p, &[":4:", "second record"]);
+    let p = write(dir.path(), "refrange.txt", b"2\n0\n1 1 1.0\n2\n1 0 1.0\n");
+    assert_err(pair::read_pair(&p), &p, &[":4:", "reference view id 2"]);
 }
 
 // ---------------------------------------------------------------- PLY
