@@ -62,7 +62,10 @@ pub fn load_weights(vs: &mut tch::nn::VarStore, path: &Path) -> Result<()> {
             continue;
         }
         let Some(kind) = kind_of(view.dtype()) else {
-            problems.push(format!("tensor {name} has dtype {:?}, not a float", view.dtype()));
+            problems.push(format!(
+                "tensor {name} has dtype {:?}, not a float",
+                view.dtype()
+            ));
             continue;
         };
         let value = Tensor::f_from_data_size(view.data(), &shape, kind)

@@ -66,8 +66,8 @@ pub fn homography_grid(
         let r_src = se.narrow(1, 0, 3).narrow(2, 0, 3);
         let t_src = se.narrow(1, 0, 3).narrow(2, 3, 1);
         let r_rel = r_src.matmul(&r_ref.transpose(1, 2)); // [B, 3, 3]
-        // A maps a reference pixel to the source image at infinite depth; b/d adds the parallax
-        // of the baseline: b = K_s R_s (c_r - c_s) = K_s (t_s - R_rel t_r).
+                                                          // A maps a reference pixel to the source image at infinite depth; b/d adds the parallax
+                                                          // of the baseline: b = K_s R_s (c_r - c_s) = K_s (t_s - R_rel t_r).
         let a = sk.matmul(&r_rel).matmul(&rk.inverse()).to_kind(kind);
         let t = sk.matmul(&(t_src - r_rel.matmul(&t_ref))).to_kind(kind); // [B, 3, 1]
         let pix = pixel_grid(h, w, kind, depths.device()); // [3, hw]

@@ -1,5 +1,6 @@
 //! The integration tests: one crate, so libtorch links once.
 mod common;
+mod model;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]

@@ -192,10 +192,7 @@ impl BasicBlock {
 
     /// `[N, cin, ...] -> [N, cout, .../stride]`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let out = self
-            .bn1
-            .forward_t(&self.conv1.forward(x), train)
-            .relu();
+        let out = self.bn1.forward_t(&self.conv1.forward(x), train).relu();
         let out = self.bn2.forward_t(&self.conv2.forward(&out), train);
         let residual = match &self.downsample {
             Some((conv, bn)) => bn.forward_t(&conv.forward(x), train),
@@ -336,6 +333,8 @@ impl UNet {
 
     /// The finest output only (multi_scale = 1); drops the coarser ones as soon as possible.
     pub fn forward_last(&self, x: &Tensor, train: bool) -> Tensor {
-        self.forward_t(x, train).pop().expect("a UNet has an output")
+        self.forward_t(x, train)
+            .pop()
+            .expect("a UNet has an output")
     }
 }

@@ -122,7 +122,9 @@ impl ModelConfig {
 
 fn validate_stages(stages: &[StageSpec]) -> Result<()> {
     if stages.is_empty() {
-        return Err(Error::Msg("model.stages: at least one stage is needed".into()));
+        return Err(Error::Msg(
+            "model.stages: at least one stage is needed".into(),
+        ));
     }
     for (i, s) in stages.iter().enumerate() {
         let k = i + 1;
@@ -237,7 +239,11 @@ impl VisMvsNet {
             return Err(Error::Msg(format!(
                 "stages {:?} do not match the network's feature scales {:?}",
                 stages.iter().map(|s| s.feature_scale).collect::<Vec<_>>(),
-                self.cfg.stages.iter().map(|s| s.feature_scale).collect::<Vec<_>>()
+                self.cfg
+                    .stages
+                    .iter()
+                    .map(|s| s.feature_scale)
+                    .collect::<Vec<_>>()
             )));
         }
         Ok(())
@@ -275,9 +281,7 @@ impl VisMvsNet {
         if train {
             // One batch (ref batch, then src0 batch, ...), so that BatchNorm's statistics cover
             // every image as in the official code.
-            let all = images
-                .transpose(0, 1)
-                .reshape([n * b, s[2], s[3], s[4]]);
+            let all = images.transpose(0, 1).reshape([n * b, s[2], s[3], s[4]]);
             let f = self.feat_ext.forward_t(&all, true);
             (0..n)
                 .map(|v| {
@@ -349,7 +353,14 @@ impl VisMvsNet {
                 num: spec.depth_num,
             };
             let srcs: Vec<Tensor> = feats[1..].iter().map(|f| f[fi].shallow_clone()).collect();
-            outputs.push(stage.forward_t(ref_feat, &srcs, &stage_cams, &hyp, self.cfg.fusion, train));
+            outputs.push(stage.forward_t(
+                ref_feat,
+                &srcs,
+                &stage_cams,
+                &hyp,
+                self.cfg.fusion,
+                train,
+            ));
         }
         drop(feats);
         let last = outputs.last().expect("at least one stage");

@@ -140,7 +140,9 @@ impl Stage {
             Fusion::Visibility => Accumulator::Weighted(None),
             Fusion::Average => Accumulator::Sum(None, n_src),
             Fusion::MaxPool => Accumulator::Max(None),
-            Fusion::Variance => Accumulator::Moments(reference.shallow_clone(), reference.square(), 1),
+            Fusion::Variance => {
+                Accumulator::Moments(reference.shallow_clone(), reference.square(), 1)
+            }
         };
         let warp_view = |v: usize| {
             let (k, e) = &cams.src[v];
@@ -176,7 +178,8 @@ impl Stage {
                 let latent = latent.chunk(c, 0);
                 let pair_depth = pair_depth.chunk(c, 0);
                 let log_uncertainty = log_uncertainty.chunk(c, 0);
-                for ((latent, depth), s) in latent.into_iter().zip(pair_depth).zip(log_uncertainty) {
+                for ((latent, depth), s) in latent.into_iter().zip(pair_depth).zip(log_uncertainty)
+                {
                     acc = match acc {
                         Accumulator::Weighted(sums) => {
                             let weight = (-&s).exp().unsqueeze(2); // [B, 1, 1, h, w]
@@ -211,7 +214,14 @@ impl Stage {
                 let variance = sq / n - mean.square(); // [B, 32, D, h, w]
                 let vs = variance.size();
                 variance
-                    .view([b, VOLUME_CHANNELS, FEATURE_CHANNELS / VOLUME_CHANNELS, vs[2], h, w])
+                    .view([
+                        b,
+                        VOLUME_CHANNELS,
+                        FEATURE_CHANNELS / VOLUME_CHANNELS,
+                        vs[2],
+                        h,
+                        w,
+                    ])
                     .mean_dim(2, false, Kind::Float)
             }
             _ => panic!("a stage needs at least one source view"),
