@@ -6,6 +6,8 @@ Deterministic: every case seeds its own generator (weights, cameras, images, GT)
 depend on which other cases are written. `official_checkpoint` uses the same seed as `eval_visibility`, so its
 converted checkpoint equals eval_visibility's weights.safetensors and its expected outputs are the same.
 weights.safetensors holds the keys of the configured stages only (a single-stage case has no stage2/stage3).
+Beyond the protocol, each case also gets prob_margin.safetensors (`stage{k}.prob_margin`, see prob_margins()):
+pixels where the prob map's hard window is within a float error of flipping a bin.
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from vismvsnet_ref import FEATURE_SCALES, PAPER_STAGE_WEIGHTS, Fusion, VisMVSNet, vis_mvsnet_loss  # noqa: E402
+from vismvsnet_ref import (  # noqa: E402
+    FEATURE_SCALES, PAPER_STAGE_WEIGHTS, PROB_WINDOW, Fusion, VisMVSNet, vis_mvsnet_loss,
+)
 
 H, W, V = 64, 80, 2
 THREE_STAGES = [[8, 16, 4], [4, 8, 2], [2, 8, 1]]
@@ -194,6 +198,17 @@ def expected_outputs(out):
     return exp
 
 
+def prob_margins(out, stages):
+    """stage{k}.prob_margin [1, 1, h, w]: min over bins k of | |k - E| - 2 |. The prob map's window is a hard
+    comparison, so where this is below an implementation's error in E, one bin can flip in or out of the sum."""
+    margins = OrderedDict()
+    for k, (st, (_, depth_num, _)) in enumerate(zip(out.stages, stages), start=1):
+        e = st.expected_index.detach()
+        idx = torch.arange(depth_num, dtype=e.dtype).view(1, -1, 1, 1)
+        margins[f"stage{k}.prob_margin"] = ((idx - e).abs() - PROB_WINDOW).abs().amin(1, keepdim=True)
+    return margins
+
+
 def tensors(d):
     return OrderedDict((k, v.detach().float().contiguous().clone()) for k, v in d.items())
 
@@ -245,6 +260,7 @@ def make_case(name, out_dir):
         json.dump(config, f, indent=1)
     save_file(tensors(inputs), os.path.join(case_dir, "inputs.safetensors"))
     save_file(tensors(expected), os.path.join(case_dir, "expected.safetensors"))
+    save_file(tensors(prob_margins(out, stages)), os.path.join(case_dir, "prob_margin.safetensors"))
     if name == "official_checkpoint":
         full = model.state_dict()  # after eval: running stats are those of `weights`
         state = OrderedDict(("module." + k, v.detach().clone()) for k, v in full.items())

@@ -329,6 +329,7 @@ class PairResult:
 class StageResult:
     depth: torch.Tensor  # [B, 1, h, w]
     prob: torch.Tensor  # [B, 1, h, w], window +-2 bins
+    expected_index: torch.Tensor  # E [B, 1, h, w] (depth = E * interval + start)
     pairs: list = field(default_factory=list)  # [PairResult] per source (empty for variance)
 
 
@@ -390,7 +391,7 @@ class SingleStage(nn.Module):
                 fused = fused / len(warped)
 
         e, prob, _ = soft_argmax(self.reg_fuse(fused), window=PROB_WINDOW)
-        return StageResult(e * depth_interval + depth_start, prob, pairs)
+        return StageResult(e * depth_interval + depth_start, prob, e, pairs)
 
 
 class VisMVSNet(nn.Module):
