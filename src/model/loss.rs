@@ -2,7 +2,7 @@
 //! has a pair branch, the mean pair L1 and (visibility fusion) the mean pair uncertainty loss
 //! |err|·exp(−S) + S; all in units of the base interval Δ, over pixels whose bilinearly
 //! downsampled GT lies in [d_min, d_min + (max_d − 2)Δ]; stages weighted 0.5 / 1 / 2.
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use super::{Fusion, ModelOutput};
 use crate::geometry;
@@ -61,7 +61,7 @@ pub struct LossOutput {
 }
 
 fn masked_mean(x: &Tensor, mask: &Tensor) -> Tensor {
-    x.masked_select(mask).mean(Kind::Float)
+    x.masked_select(mask).mean(x.kind())
 }
 
 /// `gt` `[B, 1, H, W]` at input resolution (0 = unknown), `cams` `[B, V+1, 2, 4, 4]` (the
@@ -91,8 +91,8 @@ pub fn loss(
         let (less1, less3) = tch::no_grad(|| {
             let e = err.masked_select(&valid);
             (
-                e.lt(1.0).to_kind(Kind::Float).mean(Kind::Float),
-                e.lt(3.0).to_kind(Kind::Float).mean(Kind::Float),
+                e.lt(1.0).to_kind(e.kind()).mean(e.kind()),
+                e.lt(3.0).to_kind(e.kind()).mean(e.kind()),
             )
         });
         let (mut pair_l1, mut pair_uncert) = (None, None);
@@ -103,7 +103,7 @@ pub fn loss(
                 .map(|p| (&p.depth - &gt_k).abs() / &interval)
                 .collect();
             let l1s: Vec<Tensor> = errs.iter().map(|e| masked_mean(e, &valid)).collect();
-            pair_l1 = Some(Tensor::stack(&l1s, 0).mean(Kind::Float));
+            pair_l1 = Some(Tensor::stack(&l1s, 0).mean(l1.kind()));
             if fusion.has_uncertainty_loss() {
                 let terms: Vec<Tensor> = errs
                     .iter()
@@ -113,7 +113,7 @@ pub fn loss(
                         masked_mean(&(e * (-s).exp() + s), &valid)
                     })
                     .collect();
-                pair_uncert = Some(Tensor::stack(&terms, 0).mean(Kind::Float));
+                pair_uncert = Some(Tensor::stack(&terms, 0).mean(l1.kind()));
             }
         }
         let stage_loss = StageLoss {

@@ -3,7 +3,7 @@
 //! pair depth and its log-uncertainty S; fuse the latent volumes; regularise the fused volume
 //! and read the stage depth and its probability map.
 use tch::nn;
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use super::feature::FEATURE_CHANNELS;
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
@@ -61,9 +61,9 @@ pub struct Stage {
 /// Softmax over D of a score volume `[N, D, h, w]` and its expected bin index `[N, 1, h, w]`.
 fn soft_argmax(score: &Tensor) -> (Tensor, Tensor) {
     let d = score.size()[1];
-    let prob = score.softmax(1, Kind::Float);
+    let prob = score.softmax(1, score.kind());
     let bins = Tensor::arange(d, (prob.kind(), prob.device())).view([1, d, 1, 1]);
-    let expectation = (&prob * &bins).sum_dim_intlist(1, true, Kind::Float);
+    let expectation = (&prob * &bins).sum_dim_intlist(1, true, prob.kind());
     (prob, expectation)
 }
 
@@ -75,12 +75,12 @@ fn prob_map(prob: &Tensor, expectation: &Tensor) -> Tensor {
         .abs()
         .le(PROB_WINDOW)
         .to_kind(prob.kind());
-    (prob * window).sum_dim_intlist(1, true, Kind::Float)
+    (prob * window).sum_dim_intlist(1, true, prob.kind())
 }
 
 /// Unnormalised entropy −Σ p ln(clamp(p, 1e-9, 1)): `[N, 1, h, w]`.
 fn entropy(prob: &Tensor) -> Tensor {
-    -(prob * prob.clamp(1e-9, 1.0).log()).sum_dim_intlist(1, true, Kind::Float)
+    -(prob * prob.clamp(1e-9, 1.0).log()).sum_dim_intlist(1, true, prob.kind())
 }
 
 /// Group-wise correlation: `[B, 32, 1|D, h, w]` x `[B, 32, D, h, w]` -> `[B, 8, D, h, w]`, the
@@ -90,7 +90,7 @@ fn group_correlation(reference: &Tensor, warped: &Tensor) -> Tensor {
     let per_group = FEATURE_CHANNELS / VOLUME_CHANNELS;
     (reference * warped)
         .view([s[0], VOLUME_CHANNELS, per_group, s[2], s[3], s[4]])
-        .sum_dim_intlist(2, false, Kind::Float)
+        .sum_dim_intlist(2, false, warped.kind())
 }
 
 /// The running fusion of latent volumes.
@@ -222,7 +222,7 @@ impl Stage {
                         h,
                         w,
                     ])
-                    .mean_dim(2, false, Kind::Float)
+                    .mean_dim(2, false, variance.kind())
             }
             _ => panic!("a stage needs at least one source view"),
         }; // [B, 8, D, h, w]
