@@ -2,6 +2,8 @@
 mod common;
 mod config;
 mod io;
+mod model;
+mod parity;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
