@@ -41,7 +41,7 @@ CASES = OrderedDict(
     eval_average=("average", THREE_STAGES, False, 2),
     eval_maxpool=("maxpool", THREE_STAGES, False, 3),
     eval_variance=("variance", THREE_STAGES, False, 4),
-    eval_single_stage=("visibility", SINGLE_STAGE, False, 5),
+    eval_single_stage=("visibility", SINGLE_STAGE, False, 15),  # seed 5 put a pixel 6e-6 from a prob-window edge
     train_visibility=("visibility", THREE_STAGES, True, 6),
     train_average=("average", THREE_STAGES, True, 7),
     train_variance=("variance", THREE_STAGES, True, 8),
@@ -59,8 +59,8 @@ def look_at(centre, target, gen):
     small random roll."""
     z = target - centre
     z = z / z.norm()
-    up = torch.tensor([0.0, -1.0, 0.0]) + 0.05 * torch.randn(3, generator=gen, dtype=torch.float64)
-    x = torch.linalg.cross(up, z)
+    down = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64) + 0.05 * torch.randn(3, generator=gen, dtype=torch.float64)
+    x = torch.linalg.cross(down, z)
     x = x / x.norm()
     y = torch.linalg.cross(z, x)
     R = torch.stack([x, y, z])  # rows = camera axes in world coordinates

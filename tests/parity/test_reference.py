@@ -59,6 +59,19 @@ def test_homography_matches_backprojection():
     assert err32 < 1e-3, err32
 
 
+def test_fixture_cameras_are_consistent():
+    """Sources: small rotations (< 10 deg) toward the scene centre, which projects near every image centre."""
+    cams = make_cams(torch.Generator().manual_seed(5), [[8, 16, 4]]).double()[0]
+    target = torch.tensor([0.0, 0.0, 3.0, 1.0], dtype=torch.float64)
+    for cam in cams:
+        R = cam[0, :3, :3]
+        assert torch.allclose(R @ R.T, torch.eye(3, dtype=torch.float64), atol=1e-6) and torch.det(R) > 0
+        angle = torch.rad2deg(torch.arccos(((torch.trace(R) - 1) / 2).clamp(-1, 1))).item()
+        assert angle < 10, angle
+        x = cam[1, :3, :3] @ (cam[0] @ target)[:3]
+        assert x[2] > 2 and (x[:2] / x[2] - torch.tensor([40.0, 32.0], dtype=torch.float64)).abs().max() < 4
+
+
 def test_warp_identity_camera():
     """Warping with src = ref camera reproduces the feature at every depth (pixel centres hit exactly)."""
     gen = torch.Generator().manual_seed(1)
