@@ -363,14 +363,13 @@ class SingleStage(nn.Module):
         k = torch.arange(depth_num, dtype=ref_feat.dtype, device=ref_feat.device).view(1, -1, 1, 1)
         depth = depth_start + depth_interval * k  # [B, D, 1|h, 1|w]
         ref_vol = ref_feat.unsqueeze(2).repeat(1, 1, depth_num, 1, 1)  # [B, C, D, h, w]
-        warped = [warp_source(f, ref_cam, c, depth) for f, c in zip(src_feats, src_cams)]
-
         pairs = []
         if self.fusion == Fusion.VARIANCE:
-            fused = variance_cost(ref_vol, warped)
+            fused = variance_cost(ref_vol, [warp_source(f, ref_cam, c, depth) for f, c in zip(src_feats, src_cams)])
         else:
             fused, weight_sum = None, None
-            for w in warped:
+            for src_feat, src_cam in zip(src_feats, src_cams):  # one source at a time, as the official loop
+                w = warp_source(src_feat, ref_cam, src_cam, depth)  # [B, C, D, h, w]
                 latent = self.reg(group_correlation(ref_vol, w))  # [B, 8, D, h, w]
                 e, _, p = soft_argmax(self.reg_pair(latent))
                 pair_depth = e * depth_interval + depth_start
@@ -388,7 +387,7 @@ class SingleStage(nn.Module):
             if self.fusion == Fusion.VISIBILITY:
                 fused = fused / weight_sum
             elif self.fusion == Fusion.AVERAGE:
-                fused = fused / len(warped)
+                fused = fused / len(src_feats)
 
         e, prob, _ = soft_argmax(self.reg_fuse(fused), window=PROB_WINDOW)
         return StageResult(e * depth_interval + depth_start, prob, e, pairs)
