@@ -1,0 +1,136 @@
+//! Similarity alignment of two point sets (Umeyama 1991, "Least-squares estimation of
+//! transformation parameters between two point patterns"), used to compare an SfM reconstruction,
+//! which has its own gauge, with ground-truth cameras.
+use tch::{Kind, Tensor};
+
+use crate::camera::{Mat3, Vec3};
+use crate::{Error, Result};
+
+/// `x -> scale * rotation * x + translation`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Similarity {
+    /// Isotropic scale.
+    pub scale: f64,
+    /// Rotation, row-major.
+    pub rotation: Mat3,
+    /// Translation.
+    pub translation: Vec3,
+}
+
+impl Similarity {
+    /// Maps a point.
+    pub fn apply(&self, x: Vec3) -> Vec3 {
+        let r = &self.rotation;
+        let mut y = self.translation;
+        for (i, yi) in y.iter_mut().enumerate() {
+            *yi += self.scale * (r[i][0] * x[0] + r[i][1] * x[1] + r[i][2] * x[2]);
+        }
+        y
+    }
+}
+
+/// The similarity minimizing `Σ |dst_i − (s R src_i + t)|²` (Umeyama's closed form with the
+/// reflection fix). Needs at least 3 non-collinear pairs.
+pub fn umeyama(src: &[Vec3], dst: &[Vec3]) -> Result<Similarity> {
+    if src.len() != dst.len() || src.len() < 3 {
+        return Err(Error::Msg(format!(
+            "umeyama: need at least 3 point pairs of equal count, got {} and {}",
+            src.len(),
+            dst.len()
+        )));
+    }
+    let n = src.len() as f64;
+    let mean = |p: &[Vec3]| {
+        let mut m = [0.0; 3];
+        for q in p {
+            for k in 0..3 {
+                m[k] += q[k] / n;
+            }
+        }
+        m
+    };
+    let (ms, md) = (mean(src), mean(dst));
+    let mut cov = [0.0f64; 9];
+    let mut var_src = 0.0;
+    for (s, d) in src.iter().zip(dst) {
+        for i in 0..3 {
+            for j in 0..3 {
+                cov[i * 3 + j] += (d[i] - md[i]) * (s[j] - ms[j]) / n;
+            }
+            var_src += (s[i] - ms[i]).powi(2) / n;
+        }
+    }
+    if var_src <= 0.0 {
+        return Err(Error::Msg("umeyama: the source points coincide".into()));
+    }
+    // [3, 3] SVD of the cross-covariance: cov = U diag(σ) Vᵀ.
+    let (u, sigma, vt) = Tensor::from_slice(&cov)
+        .view([3, 3])
+        .f_linalg_svd(true, None::<&str>)?;
+    let to_mat = |t: &Tensor| -> Result<Mat3> {
+        let v = Vec::<f64>::try_from(t.to_kind(Kind::Double).contiguous().view([-1]))?;
+        Ok([[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]])
+    };
+    let (u, vt) = (to_mat(&u)?, to_mat(&vt)?);
+    let sigma = Vec::<f64>::try_from(sigma.to_kind(Kind::Double))?;
+    if sigma[1] <= 1e-12 * sigma[0].max(1e-300) {
+        return Err(Error::Msg("umeyama: the points are collinear".into()));
+    }
+    let sign = if det(&u) * det(&vt) < 0.0 { -1.0 } else { 1.0 };
+    let diag = [1.0, 1.0, sign];
+    let mut rotation = [[0.0; 3]; 3];
+    for (i, row) in rotation.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (0..3).map(|k| u[i][k] * diag[k] * vt[k][j]).sum();
+        }
+    }
+    let scale = (sigma[0] * diag[0] + sigma[1] * diag[1] + sigma[2] * diag[2]) / var_src;
+    let mut similarity = Similarity {
+        scale,
+        rotation,
+        translation: [0.0; 3],
+    };
+    let moved = similarity.apply(ms);
+    similarity.translation = [md[0] - moved[0], md[1] - moved[1], md[2] - moved[2]];
+    Ok(similarity)
+}
+
+/// The angle in degrees of the rotation `a bᵀ` (the angle between rotations `a` and `b`).
+pub fn rotation_angle_deg(a: &Mat3, b: &Mat3) -> f64 {
+    let trace: f64 = (0..3)
+        .map(|i| (0..3).map(|k| a[i][k] * b[i][k]).sum::<f64>())
+        .sum();
+    ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+fn det(m: &Mat3) -> f64 {
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn recovers_a_known_similarity() {
+        let rotation = crate::colmap::model::quaternion_to_rotation([0.8, -0.2, 0.5, 0.1]);
+        let truth = Similarity { scale: 2.5, rotation, translation: [1.0, -3.0, 0.5] };
+        let src: Vec<Vec3> = (0..8)
+            .map(|i| {
+                let a = i as f64;
+                [a.cos() * 3.0, a.sin() * 2.0, 0.3 * a - 1.0]
+            })
+            .collect();
+        let dst: Vec<Vec3> = src.iter().map(|p| truth.apply(*p)).collect();
+        let fit = umeyama(&src, &dst).unwrap();
+        assert!((fit.scale - 2.5).abs() < 1e-9);
+        assert!(rotation_angle_deg(&fit.rotation, &rotation) < 1e-6);
+        for k in 0..3 {
+            assert!((fit.translation[k] - truth.translation[k]).abs() < 1e-9);
+        }
+        assert!(umeyama(&src[..2], &dst[..2]).is_err());
+        let line: Vec<Vec3> = (0..5).map(|i| [i as f64, 0.0, 0.0]).collect();
+        assert!(umeyama(&line, &line).is_err());
+    }
+}
