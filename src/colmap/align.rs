@@ -63,10 +63,9 @@ pub fn umeyama(src: &[Vec3], dst: &[Vec3]) -> Result<Similarity> {
     if var_src <= 0.0 {
         return Err(Error::Msg("umeyama: the source points coincide".into()));
     }
-    // [3, 3] SVD of the cross-covariance: cov = U diag(σ) Vᵀ.
-    let (u, sigma, vt) = Tensor::from_slice(&cov)
-        .view([3, 3])
-        .f_linalg_svd(true, None::<&str>)?;
+    // [3, 3] SVD of the cross-covariance: cov = U diag(σ) Vᵀ (torch.svd returns V).
+    let (u, sigma, v) = Tensor::from_slice(&cov).view([3, 3]).f_svd(true, true)?;
+    let vt = v.tr();
     let to_mat = |t: &Tensor| -> Result<Mat3> {
         let v = Vec::<f64>::try_from(t.to_kind(Kind::Double).contiguous().view([-1]))?;
         Ok([[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]])
@@ -104,7 +103,8 @@ pub fn rotation_angle_deg(a: &Mat3, b: &Mat3) -> f64 {
 }
 
 fn det(m: &Mat3) -> f64 {
-    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+    m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
 }
 
@@ -115,7 +115,11 @@ mod tests {
     #[test]
     fn recovers_a_known_similarity() {
         let rotation = crate::colmap::model::quaternion_to_rotation([0.8, -0.2, 0.5, 0.1]);
-        let truth = Similarity { scale: 2.5, rotation, translation: [1.0, -3.0, 0.5] };
+        let truth = Similarity {
+            scale: 2.5,
+            rotation,
+            translation: [1.0, -3.0, 0.5],
+        };
         let src: Vec<Vec3> = (0..8)
             .map(|i| {
                 let a = i as f64;

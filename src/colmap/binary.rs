@@ -112,16 +112,24 @@ impl<'a> Reader<'a> {
         Ok(self.take(1, what)?[0])
     }
     fn u32(&mut self, what: &str) -> Result<u32> {
-        Ok(u32::from_le_bytes(self.take(4, what)?.try_into().expect("4 bytes")))
+        Ok(u32::from_le_bytes(
+            self.take(4, what)?.try_into().expect("4 bytes"),
+        ))
     }
     fn i32(&mut self, what: &str) -> Result<i32> {
-        Ok(i32::from_le_bytes(self.take(4, what)?.try_into().expect("4 bytes")))
+        Ok(i32::from_le_bytes(
+            self.take(4, what)?.try_into().expect("4 bytes"),
+        ))
     }
     fn u64(&mut self, what: &str) -> Result<u64> {
-        Ok(u64::from_le_bytes(self.take(8, what)?.try_into().expect("8 bytes")))
+        Ok(u64::from_le_bytes(
+            self.take(8, what)?.try_into().expect("8 bytes"),
+        ))
     }
     fn f64(&mut self, what: &str) -> Result<f64> {
-        Ok(f64::from_le_bytes(self.take(8, what)?.try_into().expect("8 bytes")))
+        Ok(f64::from_le_bytes(
+            self.take(8, what)?.try_into().expect("8 bytes"),
+        ))
     }
     fn finite(&mut self, what: &str) -> Result<f64> {
         let at = self.pos;
@@ -152,7 +160,10 @@ impl<'a> Reader<'a> {
         if self.pos != self.data.len() {
             return Err(self.error_at(
                 self.pos,
-                format!("{} trailing bytes after the last record", self.data.len() - self.pos),
+                format!(
+                    "{} trailing bytes after the last record",
+                    self.data.len() - self.pos
+                ),
             ));
         }
         Ok(())
@@ -162,7 +173,11 @@ impl<'a> Reader<'a> {
 /// Reads `cameras.bin`.
 pub fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, ColmapCamera>> {
     let data = read_bytes(path)?;
-    let mut r = Reader { path, data: &data, pos: 0 };
+    let mut r = Reader {
+        path,
+        data: &data,
+        pos: 0,
+    };
     let n = r.count("the number of cameras", 24)?;
     let mut cameras = BTreeMap::new();
     for k in 0..n {
@@ -170,14 +185,24 @@ pub fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, ColmapCamera>> {
         let id = r.u32(&format!("camera {k}: CAMERA_ID"))?;
         let model_at = r.pos;
         let model_id = r.i32(&format!("camera {id}: MODEL_ID"))?;
-        let model = CameraModel::from_id(model_id)
-            .ok_or_else(|| r.error_at(model_at, format!("camera {id}: unknown model id {model_id}")))?;
+        let model = CameraModel::from_id(model_id).ok_or_else(|| {
+            r.error_at(
+                model_at,
+                format!("camera {id}: unknown model id {model_id}"),
+            )
+        })?;
         let width = r.u64(&format!("camera {id}: WIDTH"))?;
         let height = r.u64(&format!("camera {id}: HEIGHT"))?;
         let params = (0..model.num_params())
             .map(|j| r.finite(&format!("camera {id}: parameter {j} of {}", model.name())))
             .collect::<Result<Vec<f64>>>()?;
-        let camera = ColmapCamera { id, model, width, height, params };
+        let camera = ColmapCamera {
+            id,
+            model,
+            width,
+            height,
+            params,
+        };
         if cameras.insert(id, camera).is_some() {
             return Err(r.error_at(start, format!("camera {id} listed twice")));
         }
@@ -189,7 +214,11 @@ pub fn read_cameras_binary(path: &Path) -> Result<BTreeMap<u32, ColmapCamera>> {
 /// Reads `images.bin`.
 pub fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, ColmapImage>> {
     let data = read_bytes(path)?;
-    let mut r = Reader { path, data: &data, pos: 0 };
+    let mut r = Reader {
+        path,
+        data: &data,
+        pos: 0,
+    };
     let n = r.count("the number of images", 4 + 56 + 4 + 1 + 8)?;
     let mut images = BTreeMap::new();
     for k in 0..n {
@@ -208,9 +237,15 @@ pub fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, ColmapImage>> {
         }
         let camera_id = r.u32(&format!("image {id}: CAMERA_ID"))?;
         let name_at = r.pos;
-        let len = r.data[r.pos..].iter().position(|b| *b == 0).ok_or_else(|| {
-            r.error_at(name_at, format!("truncated: image {id}: the name has no terminating NUL"))
-        })?;
+        let len = r.data[r.pos..]
+            .iter()
+            .position(|b| *b == 0)
+            .ok_or_else(|| {
+                r.error_at(
+                    name_at,
+                    format!("truncated: image {id}: the name has no terminating NUL"),
+                )
+            })?;
         let name = std::str::from_utf8(r.take(len, "name")?)
             .map_err(|_| r.error_at(name_at, format!("image {id}: the name is not UTF-8")))?
             .to_string();
@@ -221,9 +256,19 @@ pub fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, ColmapImage>> {
             let x = r.f64(&format!("image {id}: keypoint {j} x"))?;
             let y = r.f64(&format!("image {id}: keypoint {j} y"))?;
             let pid = r.u64(&format!("image {id}: keypoint {j} POINT3D_ID"))?;
-            points2d.push(Point2D { xy: [x, y], point3d_id: (pid != u64::MAX).then_some(pid) });
+            points2d.push(Point2D {
+                xy: [x, y],
+                point3d_id: (pid != u64::MAX).then_some(pid),
+            });
         }
-        let image = ColmapImage { id, qvec, tvec, camera_id, name, points2d };
+        let image = ColmapImage {
+            id,
+            qvec,
+            tvec,
+            camera_id,
+            name,
+            points2d,
+        };
         if images.insert(id, image).is_some() {
             return Err(r.error_at(start, format!("image {id} listed twice")));
         }
@@ -235,7 +280,11 @@ pub fn read_images_binary(path: &Path) -> Result<BTreeMap<u32, ColmapImage>> {
 /// Reads `points3D.bin`.
 pub fn read_points3d_binary(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
     let data = read_bytes(path)?;
-    let mut r = Reader { path, data: &data, pos: 0 };
+    let mut r = Reader {
+        path,
+        data: &data,
+        pos: 0,
+    };
     let n = r.count("the number of points", 8 + 24 + 3 + 8 + 8)?;
     let mut points = BTreeMap::new();
     for k in 0..n {
@@ -256,7 +305,19 @@ pub fn read_points3d_binary(path: &Path) -> Result<BTreeMap<u64, Point3D>> {
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
-        if points.insert(id, Point3D { id, xyz, rgb, error, track }).is_some() {
+        if points
+            .insert(
+                id,
+                Point3D {
+                    id,
+                    xyz,
+                    rgb,
+                    error,
+                    track,
+                },
+            )
+            .is_some()
+        {
             return Err(r.error_at(start, format!("point {id} listed twice")));
         }
     }
@@ -271,9 +332,21 @@ mod tests {
 
     fn sample() -> SparseModel {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("cameras.txt"), crate::colmap::text::tests::CAMERAS).unwrap();
-        std::fs::write(dir.path().join("images.txt"), crate::colmap::text::tests::IMAGES).unwrap();
-        std::fs::write(dir.path().join("points3D.txt"), crate::colmap::text::tests::POINTS).unwrap();
+        std::fs::write(
+            dir.path().join("cameras.txt"),
+            crate::colmap::text::tests::CAMERAS,
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("images.txt"),
+            crate::colmap::text::tests::IMAGES,
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("points3D.txt"),
+            crate::colmap::text::tests::POINTS,
+        )
+        .unwrap();
         crate::colmap::text::read_text(dir.path()).unwrap()
     }
 
@@ -286,7 +359,9 @@ mod tests {
         assert_eq!(format, ModelFormat::Binary);
         assert_eq!(back, m);
         // cameras.bin of the sample: 8 + (4+4+8+8+4*8) + (4+4+8+8+3*8) bytes.
-        let len = std::fs::metadata(dir.path().join("cameras.bin")).unwrap().len();
+        let len = std::fs::metadata(dir.path().join("cameras.bin"))
+            .unwrap()
+            .len();
         assert_eq!(len, 8 + 56 + 48);
     }
 
@@ -297,18 +372,32 @@ mod tests {
         m.write(dir.path(), ModelFormat::Binary).unwrap();
         let images = dir.path().join("images.bin");
         let bytes = std::fs::read(&images).unwrap();
-        // Cut inside the second image's tvec: 8 (count) + first image record, then 4 + 32 + 8 bytes.
-        let first = 4 + 56 + 4 + "a.jpg".len() + 1 + 8 + 2 * 24;
-        let cut = 8 + first + 4 + 32 + 8;
+        // Cut inside the third image's tvec: 8 (count) + the first two records, then 4 + 32 + 8.
+        let record =
+            |name: &str, keypoints: usize| 4 + 56 + 4 + name.len() + 1 + 8 + 24 * keypoints;
+        let cut = 8 + record("a.jpg", 2) + record("b.png", 0) + 4 + 32 + 8;
+        assert_eq!(bytes.len(), cut - 44 + record("c.jpg", 1));
         std::fs::write(&images, &bytes[..cut]).unwrap();
         let e = read_images_binary(&images).unwrap_err().to_string();
-        assert!(e.contains(&format!("at byte {cut}")) && e.contains("image 10: tvec[1]"), "{e}");
+        assert!(
+            e.contains(&format!("at byte {cut}")) && e.contains("image 11: tvec[1]"),
+            "{e}"
+        );
 
-        // A count that cannot fit is caught before allocating.
+        // A count that cannot fit in the file is caught before reading (or allocating) records.
+        std::fs::write(&images, &bytes[..100]).unwrap();
+        let e = read_images_binary(&images).unwrap_err().to_string();
+        assert!(
+            e.contains("at byte 0") && e.contains("number of images = 3"),
+            "{e}"
+        );
         let cameras = dir.path().join("cameras.bin");
         std::fs::write(&cameras, u64::MAX.to_le_bytes()).unwrap();
         let e = read_cameras_binary(&cameras).unwrap_err().to_string();
-        assert!(e.contains("at byte 0") && e.contains("number of cameras"), "{e}");
+        assert!(
+            e.contains("at byte 0") && e.contains("number of cameras"),
+            "{e}"
+        );
 
         // Trailing garbage is reported too.
         let points = dir.path().join("points3D.bin");
@@ -317,6 +406,9 @@ mod tests {
         bytes.extend_from_slice(&[1, 2, 3]);
         std::fs::write(&points, &bytes).unwrap();
         let e = read_points3d_binary(&points).unwrap_err().to_string();
-        assert!(e.contains(&format!("at byte {n}")) && e.contains("3 trailing bytes"), "{e}");
+        assert!(
+            e.contains(&format!("at byte {n}")) && e.contains("3 trailing bytes"),
+            "{e}"
+        );
     }
 }

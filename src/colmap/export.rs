@@ -220,11 +220,20 @@ pub fn export_workspace(
         })
         .collect::<Result<_>>()?;
 
-    for sub in ["images", "sparse", "stereo/depth_maps", "stereo/normal_maps"] {
+    for sub in [
+        "images",
+        "sparse",
+        "stereo/depth_maps",
+        "stereo/normal_maps",
+    ] {
         let d = out.join(sub);
         std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
     }
-    let names: Vec<String> = layout.views.iter().map(|v| format!("{:08}.jpg", v.id)).collect();
+    let names: Vec<String> = layout
+        .views
+        .iter()
+        .map(|v| format!("{:08}.jpg", v.id))
+        .collect();
 
     views
         .par_iter()
@@ -329,7 +338,11 @@ pub fn normal_map(camera: &Camera, depth: &Map) -> ColmapArray {
                 n = [-c[0], -c[1], -c[2]];
             }
             let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            let facing = if n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0.0 { -1.0 } else { 1.0 };
+            let facing = if n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0.0 {
+                -1.0
+            } else {
+                1.0
+            };
             for (k, nk) in n.iter().enumerate() {
                 data[k * w * h + y * w + x] = (facing * nk / norm) as f32;
             }
@@ -346,14 +359,23 @@ pub fn normal_map(camera: &Camera, depth: &Map) -> ColmapArray {
 /// The exported sparse model: one PINHOLE camera per view (principal point shifted by −0.5, see
 /// the module docs), the poses, and points seeded every `stride` pixels of each depth map with the
 /// track of every view whose depth agrees within [`TRACK_DEPTH_TOLERANCE`].
-fn workspace_model(views: &[(Camera, Map, image::RgbImage)], names: &[String], stride: usize) -> SparseModel {
+fn workspace_model(
+    views: &[(Camera, Map, image::RgbImage)],
+    names: &[String],
+    stride: usize,
+) -> SparseModel {
     let mut model = SparseModel::default();
     let shifted: Vec<Camera> = views.iter().map(|(c, ..)| c.cropped(0.5, 0.5)).collect();
     for (i, ((camera, depth, _), name)) in views.iter().zip(names).enumerate() {
         let id = i as u32 + 1;
         model.cameras.insert(
             id,
-            ColmapCamera::pinhole(id, depth.width as u64, depth.height as u64, &shifted[i].intrinsic),
+            ColmapCamera::pinhole(
+                id,
+                depth.width as u64,
+                depth.height as u64,
+                &shifted[i].intrinsic,
+            ),
         );
         model.images.insert(
             id,
@@ -411,7 +433,10 @@ fn workspace_model(views: &[(Camera, Map, image::RgbImage)], names: &[String], s
     for (p, rgb, track) in seeds.into_iter().flatten() {
         let mut colmap_track = Vec::with_capacity(track.len());
         for (view, [u, v]) in track {
-            let image = model.images.get_mut(&(view as u32 + 1)).expect("one image per view");
+            let image = model
+                .images
+                .get_mut(&(view as u32 + 1))
+                .expect("one image per view");
             colmap_track.push((image.id, image.points2d.len() as u32));
             // Keypoints in the exported (shifted) cameras' coordinates.
             image.points2d.push(Point2D {
@@ -442,7 +467,11 @@ mod tests {
     fn normals_of_a_tilted_plane() {
         // Plane z = 4 + 0.5 x (camera frame), seen by a 40x30 pinhole: normal ∝ (0.5, 0, -1).
         let k = [[50.0, 0.0, 20.0], [0.0, 50.0, 15.0], [0.0, 0.0, 1.0]];
-        let camera = Camera::from_rt([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0; 3], k);
+        let camera = Camera::from_rt(
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            [0.0; 3],
+            k,
+        );
         let mut depth = Map::filled(40, 30, 0.0);
         for y in 0..30 {
             for x in 0..40 {
@@ -475,7 +504,11 @@ mod tests {
         std::fs::create_dir_all(dir.path().join("cams")).unwrap();
         std::fs::create_dir_all(dir.path().join("blended_images")).unwrap();
         for id in [3, 12] {
-            std::fs::write(dir.path().join(format!("rendered_depth_maps/{id:08}.pfm")), "").unwrap();
+            std::fs::write(
+                dir.path().join(format!("rendered_depth_maps/{id:08}.pfm")),
+                "",
+            )
+            .unwrap();
             std::fs::write(dir.path().join(format!("cams/{id:08}_cam.txt")), "").unwrap();
         }
         std::fs::write(dir.path().join("rendered_depth_maps/notes.pfm"), "").unwrap();
@@ -484,7 +517,10 @@ mod tests {
         assert!(e.contains("00000012.jpg") && e.contains("view 12"), "{e}");
         std::fs::write(dir.path().join("blended_images/00000012.jpg"), "").unwrap();
         let layout = MvsLayout::detect(dir.path()).unwrap();
-        assert_eq!(layout.views.iter().map(|v| v.id).collect::<Vec<_>>(), [3, 12]);
+        assert_eq!(
+            layout.views.iter().map(|v| v.id).collect::<Vec<_>>(),
+            [3, 12]
+        );
         assert!(layout.name.starts_with("BlendedMVS"));
     }
 }

@@ -137,14 +137,23 @@ pub fn depth_range(
 /// The view-selection score of a pair of views over their shared points (reference §8):
 /// `Σ exp(−(θ − θ0)² / (2σ²))`, θ the angle in degrees at the point between the rays to the two
 /// camera centres, σ = σ1 if θ ≤ θ0 else σ2.
-pub fn view_score(shared_points: &[Vec3], center_a: Vec3, center_b: Vec3, opts: &ImportOptions) -> f64 {
+pub fn view_score(
+    shared_points: &[Vec3],
+    center_a: Vec3,
+    center_b: Vec3,
+    opts: &ImportOptions,
+) -> f64 {
     shared_points
         .iter()
         .map(|p| {
             let ra = [center_a[0] - p[0], center_a[1] - p[1], center_a[2] - p[2]];
             let rb = [center_b[0] - p[0], center_b[1] - p[1], center_b[2] - p[2]];
             let theta = crate::camera::angle_deg(ra, rb);
-            let sigma = if theta <= opts.theta0 { opts.sigma1 } else { opts.sigma2 };
+            let sigma = if theta <= opts.theta0 {
+                opts.sigma1
+            } else {
+                opts.sigma2
+            };
             (-(theta - opts.theta0).powi(2) / (2.0 * sigma * sigma)).exp()
         })
         .filter(|s| s.is_finite())
@@ -223,7 +232,9 @@ pub fn import_sparse(
         ModelFormat::Binary => "cameras.bin",
     });
     for camera in model.cameras.values() {
-        camera.intrinsic().map_err(|msg| Error::invalid(&cameras_file, msg))?;
+        camera
+            .intrinsic()
+            .map_err(|msg| Error::invalid(&cameras_file, msg))?;
     }
     if !images.is_dir() {
         return Err(Error::invalid(images, "the image folder does not exist"));
@@ -289,12 +300,12 @@ pub fn import_sparse(
         let d = out.join(sub);
         std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
     }
-    kept.par_iter()
-        .enumerate()
-        .try_for_each(|(index, (_, cam, range, file, _))| -> Result<()> {
+    kept.par_iter().enumerate().try_for_each(
+        |(index, (_, cam, range, file, _))| -> Result<()> {
             write_cam(&out.join(format!("cams/{index:08}_cam.txt")), cam, range)?;
             copy_as_jpeg(file, &out.join(format!("images/{index:08}.jpg")))
-        })?;
+        },
+    )?;
     let pairs = PairList {
         entries: sources
             .iter()
@@ -364,12 +375,16 @@ mod tests {
         let (d_min, d_max) = (2.0, 7.5);
         let p1 = cam.unproject(k[0][2], k[1][2], d_min);
         let p2 = cam.unproject(k[0][2] + 1.0, k[1][2], d_min);
-        let dist = ((p2[0] - p1[0]).powi(2) + (p2[1] - p1[1]).powi(2) + (p2[2] - p1[2]).powi(2)).sqrt();
+        let dist =
+            ((p2[0] - p1[0]).powi(2) + (p2[1] - p1[1]).powi(2) + (p2[2] - p1[2]).powi(2)).sqrt();
         let official = (1.0 / d_min - 1.0 / d_max) / (1.0 / d_min - 1.0 / (d_min + dist));
         let ours = inverse_depth_num(d_min, d_max, k[0][0]);
-        assert!((ours - official).abs() < 1e-9 * official, "{ours} vs {official}");
-        // 1/d from 0.5 to 0.1333 in steps of about 0.5/401: ~294.8 hypotheses.
-        assert!((ours - 294.7833).abs() < 1e-3, "{ours}");
+        assert!(
+            (ours - official).abs() < 1e-9 * official,
+            "{ours} vs {official}"
+        );
+        // 1/d from 1/2 to 1/7.5 in steps of 1/2 − 1/(2 · 401/400) = 1/802: (11/30) · 802.
+        assert!((ours - 11.0 / 30.0 * 802.0).abs() < 1e-9, "{ours}");
     }
 
     #[test]
@@ -381,13 +396,21 @@ mod tests {
         assert!((r.start - 1.2).abs() < 1e-12 && (r.max.unwrap() - 20.8).abs() < 1e-12);
         assert_eq!(r.num, Some(256.0));
         assert!((r.interval - 19.6 / 255.0).abs() < 1e-12);
-        let scaled = ImportOptions { interval_scale: 2.0, max_d: 0, ..opts.clone() };
+        let scaled = ImportOptions {
+            interval_scale: 2.0,
+            max_d: 0,
+            ..opts.clone()
+        };
         let r = depth_range(&mut zs, 500.0, &scaled).unwrap();
         let num = inverse_depth_num(1.2, 20.8, 500.0);
         assert_eq!(r.num, Some(num));
         assert!((r.interval - 19.6 / (num - 1.0) / 2.0).abs() < 1e-12);
-        assert!(depth_range(&mut [], 500.0, &opts).unwrap_err().contains("no 3D point"));
-        assert!(depth_range(&mut [-1.0, 2.0], 500.0, &opts).unwrap_err().contains("behind"));
+        assert!(depth_range(&mut [], 500.0, &opts)
+            .unwrap_err()
+            .contains("no 3D point"));
+        assert!(depth_range(&mut [-1.0, 2.0], 500.0, &opts)
+            .unwrap_err()
+            .contains("behind"));
     }
 
     #[test]
@@ -401,20 +424,31 @@ mod tests {
         };
         assert!((at(5.0) - 1.0).abs() < 1e-9);
         assert!((at(4.0) - (-0.5f64).exp()).abs() < 1e-9, "σ1 = 1 below θ0");
-        assert!((at(15.0) - (-0.5f64).exp()).abs() < 1e-9, "σ2 = 10 above θ0");
+        assert!(
+            (at(15.0) - (-0.5f64).exp()).abs() < 1e-9,
+            "σ2 = 10 above θ0"
+        );
         assert!((at(25.0) - (-2.0f64).exp()).abs() < 1e-9);
 
         // Four views on a line looking at the same points: view 0's best source has the angle closest
         // to 5 degrees; the view without shared points is not listed.
         let pts: BTreeMap<u64, Vec3> = [(1, p), (2, [0.5, 0.0, 10.0])].into();
         let h = |t: f64| 10.0 * t.to_radians().tan();
-        let centers = vec![[0.0; 3], [h(5.0), 0.0, 0.0], [h(20.0), 0.0, 0.0], [h(1.0), 0.0, 0.0]];
+        let centers = vec![
+            [0.0; 3],
+            [h(5.0), 0.0, 0.0],
+            [h(20.0), 0.0, 0.0],
+            [h(1.0), 0.0, 0.0],
+        ];
         let all: HashSet<u64> = [1, 2].into();
         let observed = vec![all.clone(), all.clone(), all, HashSet::new()];
         let sel = select_views(&observed, &centers, &pts, &opts);
         let order: Vec<usize> = sel[0].iter().map(|s| s.0).collect();
         assert_eq!(order, [1, 2]);
         assert!(sel[3].is_empty());
-        assert!(sel.iter().enumerate().all(|(i, s)| s.iter().all(|(j, _)| *j != i)));
+        assert!(sel
+            .iter()
+            .enumerate()
+            .all(|(i, s)| s.iter().all(|(j, _)| *j != i)));
     }
 }

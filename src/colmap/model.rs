@@ -44,7 +44,12 @@ const MODELS: [(CameraModel, i32, &str, usize); 11] = [
     (CameraModel::OpencvFisheye, 5, "OPENCV_FISHEYE", 8),
     (CameraModel::FullOpencv, 6, "FULL_OPENCV", 12),
     (CameraModel::Fov, 7, "FOV", 5),
-    (CameraModel::SimpleRadialFisheye, 8, "SIMPLE_RADIAL_FISHEYE", 4),
+    (
+        CameraModel::SimpleRadialFisheye,
+        8,
+        "SIMPLE_RADIAL_FISHEYE",
+        4,
+    ),
     (CameraModel::RadialFisheye, 9, "RADIAL_FISHEYE", 5),
     (CameraModel::ThinPrismFisheye, 10, "THIN_PRISM_FISHEYE", 12),
 ];
@@ -249,10 +254,18 @@ impl SparseModel {
                     ),
                 ));
             }
-            if let Some(p) = image.points2d.iter().filter_map(|p| p.point3d_id).find(|id| !self.points.contains_key(id)) {
+            if let Some(p) = image
+                .points2d
+                .iter()
+                .filter_map(|p| p.point3d_id)
+                .find(|id| !self.points.contains_key(id))
+            {
                 return Err(Error::invalid(
                     dir,
-                    format!("image {} ({}) observes point {}, which is not in the points3D file", image.id, image.name, p),
+                    format!(
+                        "image {} ({}) observes point {}, which is not in the points3D file",
+                        image.id, image.name, p
+                    ),
                 ));
             }
         }
@@ -285,9 +298,21 @@ pub fn quaternion_to_rotation(q: [f64; 4]) -> Mat3 {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     let [w, x, y, z] = q.map(|v| v / n);
     [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ]
 }
 
@@ -297,16 +322,36 @@ pub fn rotation_to_quaternion(r: &Mat3) -> [f64; 4] {
     let trace = r[0][0] + r[1][1] + r[2][2];
     let q = if trace > r[0][0].max(r[1][1]).max(r[2][2]) {
         let s = 2.0 * (1.0 + trace).sqrt();
-        [s / 4.0, (r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s]
+        [
+            s / 4.0,
+            (r[2][1] - r[1][2]) / s,
+            (r[0][2] - r[2][0]) / s,
+            (r[1][0] - r[0][1]) / s,
+        ]
     } else if r[0][0] >= r[1][1] && r[0][0] >= r[2][2] {
         let s = 2.0 * (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt();
-        [(r[2][1] - r[1][2]) / s, s / 4.0, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s]
+        [
+            (r[2][1] - r[1][2]) / s,
+            s / 4.0,
+            (r[0][1] + r[1][0]) / s,
+            (r[0][2] + r[2][0]) / s,
+        ]
     } else if r[1][1] >= r[2][2] {
         let s = 2.0 * (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt();
-        [(r[0][2] - r[2][0]) / s, (r[0][1] + r[1][0]) / s, s / 4.0, (r[1][2] + r[2][1]) / s]
+        [
+            (r[0][2] - r[2][0]) / s,
+            (r[0][1] + r[1][0]) / s,
+            s / 4.0,
+            (r[1][2] + r[2][1]) / s,
+        ]
     } else {
         let s = 2.0 * (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt();
-        [(r[1][0] - r[0][1]) / s, (r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, s / 4.0]
+        [
+            (r[1][0] - r[0][1]) / s,
+            (r[0][2] + r[2][0]) / s,
+            (r[1][2] + r[2][1]) / s,
+            s / 4.0,
+        ]
     };
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
     let sign = if q[0] < 0.0 { -1.0 } else { 1.0 };
@@ -348,8 +393,18 @@ mod tests {
             params: vec![500.0, 320.0, 240.0, 0.01],
         };
         let msg = cam.intrinsic().unwrap_err();
-        assert!(msg.contains("SIMPLE_RADIAL") && msg.contains("colmap image_undistorter"), "{msg}");
-        let pinhole = ColmapCamera { model: CameraModel::SimplePinhole, params: vec![500.0, 320.0, 240.0], ..cam };
-        assert_eq!(pinhole.intrinsic().unwrap(), [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]);
+        assert!(
+            msg.contains("SIMPLE_RADIAL") && msg.contains("colmap image_undistorter"),
+            "{msg}"
+        );
+        let pinhole = ColmapCamera {
+            model: CameraModel::SimplePinhole,
+            params: vec![500.0, 320.0, 240.0],
+            ..cam
+        };
+        assert_eq!(
+            pinhole.intrinsic().unwrap(),
+            [[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]]
+        );
     }
 }

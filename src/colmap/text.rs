@@ -50,7 +50,11 @@ impl<'a> Fields<'a> {
             .next()
             .ok_or_else(|| Error::parse(self.path, self.line, format!("missing {what}")))?;
         token.parse().map_err(|_| {
-            Error::parse(self.path, self.line, format!("{what}: cannot parse {token:?}"))
+            Error::parse(
+                self.path,
+                self.line,
+                format!("{what}: cannot parse {token:?}"),
+            )
         })
     }
     fn finite(&mut self, what: &str) -> Result<f64> {
@@ -112,7 +116,11 @@ pub fn read_cameras_text(path: &Path) -> Result<std::collections::BTreeMap<u32, 
             params,
         };
         if cameras.insert(id, camera).is_some() {
-            return Err(Error::parse(path, line, format!("camera {id} listed twice")));
+            return Err(Error::parse(
+                path,
+                line,
+                format!("camera {id} listed twice"),
+            ));
         }
     }
     Ok(cameras)
@@ -157,7 +165,8 @@ pub fn read_images_text(path: &Path) -> Result<std::collections::BTreeMap<u32, C
                 ));
             }
             for (k, t) in tokens.chunks(3).enumerate() {
-                let bad = || Error::parse(path, pline, format!("keypoint {k} of image {id}: {t:?}"));
+                let bad =
+                    || Error::parse(path, pline, format!("keypoint {k} of image {id}: {t:?}"));
                 let x: f64 = t[0].parse().map_err(|_| bad())?;
                 let y: f64 = t[1].parse().map_err(|_| bad())?;
                 let pid: i64 = t[2].parse().map_err(|_| bad())?;
@@ -239,7 +248,11 @@ fn write_cameras_text(model: &SparseModel, path: &Path) -> Result<()> {
 }
 
 fn write_images_text(model: &SparseModel, path: &Path) -> Result<()> {
-    if let Some(image) = model.images.values().find(|i| i.name.split_whitespace().count() != 1) {
+    if let Some(image) = model
+        .images
+        .values()
+        .find(|i| i.name.split_whitespace().count() != 1)
+    {
         return Err(Error::invalid(
             path,
             format!("image {}: the name {:?} cannot be written in the text format (empty or with white space)", image.id, image.name),
@@ -247,13 +260,20 @@ fn write_images_text(model: &SparseModel, path: &Path) -> Result<()> {
     }
     atomic_write(path, |w| {
         writeln!(w, "# Image list with two lines of data per image:")?;
-        writeln!(w, "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME")?;
+        writeln!(
+            w,
+            "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME"
+        )?;
         writeln!(w, "#   POINTS2D[] as (X, Y, POINT3D_ID)")?;
         writeln!(w, "# Number of images: {}", model.images.len())?;
         for i in model.images.values() {
             let [qw, qx, qy, qz] = i.qvec;
             let [tx, ty, tz] = i.tvec;
-            writeln!(w, "{} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {} {}", i.id, i.camera_id, i.name)?;
+            writeln!(
+                w,
+                "{} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {} {}",
+                i.id, i.camera_id, i.name
+            )?;
             let mut first = true;
             for p in &i.points2d {
                 if !first {
@@ -274,7 +294,10 @@ fn write_images_text(model: &SparseModel, path: &Path) -> Result<()> {
 fn write_points3d_text(model: &SparseModel, path: &Path) -> Result<()> {
     atomic_write(path, |w| {
         writeln!(w, "# 3D point list with one line of data per point:")?;
-        writeln!(w, "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)")?;
+        writeln!(
+            w,
+            "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"
+        )?;
         writeln!(w, "# Number of points: {}", model.points.len())?;
         for p in model.points.values() {
             let [x, y, z] = p.xyz;
@@ -290,7 +313,7 @@ fn write_points3d_text(model: &SparseModel, path: &Path) -> Result<()> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A hand-written model in the exact shape `colmap model_converter --output_type TXT` writes,
@@ -357,17 +380,30 @@ mod tests {
     fn errors_name_file_and_line() {
         let dir = tempfile::tempdir().unwrap();
         write_model(dir.path());
-        std::fs::write(dir.path().join("cameras.txt"), "# c\n1 PINHOLE 640 480 500 510 320\n")
-            .unwrap();
+        std::fs::write(
+            dir.path().join("cameras.txt"),
+            "# c\n1 PINHOLE 640 480 500 510 320\n",
+        )
+        .unwrap();
         let e = read_text(dir.path()).unwrap_err().to_string();
-        assert!(e.contains("cameras.txt:2:") && e.contains("4 parameters"), "{e}");
+        assert!(
+            e.contains("cameras.txt:2:") && e.contains("4 parameters"),
+            "{e}"
+        );
         std::fs::write(dir.path().join("cameras.txt"), "1 FISH 640 480 1\n").unwrap();
         let e = read_text(dir.path()).unwrap_err().to_string();
         assert!(e.contains("cameras.txt:1:") && e.contains("FISH"), "{e}");
         write_model(dir.path());
-        std::fs::write(dir.path().join("images.txt"), "3 1 0 0 0 0 0 0 1 a.jpg\n1 2\n").unwrap();
+        std::fs::write(
+            dir.path().join("images.txt"),
+            "3 1 0 0 0 0 0 0 1 a.jpg\n1 2\n",
+        )
+        .unwrap();
         let e = read_text(dir.path()).unwrap_err().to_string();
-        assert!(e.contains("images.txt:2:") && e.contains("multiple of 3"), "{e}");
+        assert!(
+            e.contains("images.txt:2:") && e.contains("multiple of 3"),
+            "{e}"
+        );
         std::fs::write(dir.path().join("images.txt"), "3 1 0 0 0 0 x 0 1 a.jpg\n\n").unwrap();
         let e = read_text(dir.path()).unwrap_err().to_string();
         assert!(e.contains("images.txt:1:") && e.contains("TY"), "{e}");
@@ -377,8 +413,11 @@ mod tests {
     fn a_camera_id_without_a_camera_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
         write_model(dir.path());
-        std::fs::write(dir.path().join("cameras.txt"), "1 PINHOLE 640 480 500 510 320 240\n")
-            .unwrap();
+        std::fs::write(
+            dir.path().join("cameras.txt"),
+            "1 PINHOLE 640 480 500 510 320 240\n",
+        )
+        .unwrap();
         let m = read_text(dir.path()).unwrap();
         let e = m.validate(dir.path()).unwrap_err().to_string();
         assert!(e.contains("image 10 (b.png) refers to camera 7"), "{e}");
