@@ -1,1 +1,604 @@
-//! (in progress)
+//! Evaluation: depth maps against ground truth (reference §9), the pair uncertainty as an occlusion
+//! detector (AUROC), and point clouds against a ground-truth cloud (DTU-style accuracy and
+//! completeness, Tanks-and-Temples-style precision, recall and F-score).
+use std::path::{Path, PathBuf};
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::io::ply::PointCloud;
+use crate::io::Map;
+use crate::{Error, Result};
+
+// ---------------------------------------------------------------------------------------------
+// Depth maps
+
+/// Depth errors of one map, in units of the base depth interval Δ (reference §9).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DepthMetrics {
+    /// Mean `|pred - gt| / Δ` over the valid pixels (NaN when there are none).
+    pub l1: f64,
+    /// Share of valid pixels with an error under 1 Δ.
+    pub less1: f64,
+    /// Share of valid pixels with an error under 3 Δ.
+    pub less3: f64,
+    /// Pixels whose ground truth lies in `[d_min, d_min + (max_d - 2) Δ]`.
+    pub valid_pixels: usize,
+}
+
+/// The official validation metrics (reference §9) of `pred` against `gt`, both `[H, W]` and of the
+/// same size (resize the ground truth first with [`resize_bilinear`], as the official code does).
+/// Valid pixels: `d_min <= gt <= d_min + (max_d - 2) * interval`. `interval` is the base Δ
+/// (including any interval scale); `max_d` the number of hypotheses.
+pub fn depth_metrics(
+    pred: &Map,
+    gt: &Map,
+    d_min: f64,
+    interval: f64,
+    max_d: f64,
+) -> Result<DepthMetrics> {
+    if (pred.width, pred.height) != (gt.width, gt.height) {
+        return Err(Error::Msg(format!(
+            "depth_metrics: prediction is {}x{} but ground truth {}x{}",
+            pred.width, pred.height, gt.width, gt.height
+        )));
+    }
+    if !(interval > 0.0 && interval.is_finite()) {
+        return Err(Error::Msg(format!(
+            "depth_metrics: the depth interval {interval} is not positive"
+        )));
+    }
+    let d_max = d_min + (max_d - 2.0) * interval;
+    let (mut n, mut sum, mut n1, mut n3) = (0usize, 0f64, 0usize, 0usize);
+    for (&p, &g) in pred.data.iter().zip(&gt.data) {
+        let g = g as f64;
+        if !(g >= d_min && g <= d_max) {
+            continue;
+        }
+        let err = (p as f64 - g).abs() / interval;
+        n += 1;
+        // A non-finite prediction counts as a miss with an infinite error.
+        let err = if err.is_finite() { err } else { f64::INFINITY };
+        sum += err;
+        n1 += (err < 1.0) as usize;
+        n3 += (err < 3.0) as usize;
+    }
+    let share = |k: usize| if n == 0 { f64::NAN } else { k as f64 / n as f64 };
+    Ok(DepthMetrics {
+        l1: if n == 0 { f64::NAN } else { sum / n as f64 },
+        less1: share(n1),
+        less3: share(n3),
+        valid_pixels: n,
+    })
+}
+
+/// Bilinear resize with half-pixel centres (PyTorch `interpolate(mode="bilinear",
+/// align_corners=False)`; equal to OpenCV `INTER_LINEAR` for integer factors, so a 2x reduction
+/// averages each 2x2 block). As in the official code, invalid zeros are blended in: at the edge
+/// of a surface the result is a fraction of the true depth, and such pixels can still fall inside
+/// the valid range (the official quirk, kept so that numbers compare).
+pub fn resize_bilinear(map: &Map, width: usize, height: usize) -> Map {
+    let sx = map.width as f64 / width as f64;
+    let sy = map.height as f64 / height as f64;
+    let src = |s: f64, n: usize| -> (usize, usize, f64) {
+        let s = s.max(0.0);
+        let i0 = (s.floor() as usize).min(n - 1);
+        let i1 = (i0 + 1).min(n - 1);
+        (i0, i1, s - i0 as f64)
+    };
+    let mut out = Map::filled(width, height, 0.0);
+    if map.width == 0 || map.height == 0 {
+        return out;
+    }
+    for y in 0..height {
+        let (y0, y1, fy) = src((y as f64 + 0.5) * sy - 0.5, map.height);
+        for x in 0..width {
+            let (x0, x1, fx) = src((x as f64 + 0.5) * sx - 0.5, map.width);
+            let top = map.at(x0, y0) as f64 * (1.0 - fx) + map.at(x1, y0) as f64 * fx;
+            let bottom = map.at(x0, y1) as f64 * (1.0 - fx) + map.at(x1, y1) as f64 * fx;
+            out.data[y * width + x] = (top * (1.0 - fy) + bottom * fy) as f32;
+        }
+    }
+    out
+}
+
+/// Nearest resize of a `[h, w]` grid to `[height, width]`: source index `floor(dst * scale)`
+/// (PyTorch `nearest` and OpenCV `INTER_NEAREST`).
+pub fn resize_nearest<T: Copy>(data: &[T], w: usize, h: usize, width: usize, height: usize) -> Vec<T> {
+    let mut out = Vec::with_capacity(width * height);
+    for y in 0..height {
+        let sy = ((y * h) / height).min(h - 1);
+        for x in 0..width {
+            let sx = ((x * w) / width).min(w - 1);
+            out.push(data[sy * w + sx]);
+        }
+    }
+    out
+}
+
+/// Area under the ROC curve of `scores` as a detector of `positives` (higher score = more likely
+/// positive), by the rank-sum (Mann-Whitney) formula with ties at their average rank. Pairs with
+/// a non-finite score are left out. `None` when there is no positive or no negative left, or the
+/// lengths differ.
+pub fn auroc(scores: &[f32], positives: &[bool]) -> Option<f64> {
+    if scores.len() != positives.len() {
+        return None;
+    }
+    let mut items: Vec<(f32, bool)> = scores
+        .iter()
+        .zip(positives)
+        .filter(|(s, _)| s.is_finite())
+        .map(|(&s, &p)| (s, p))
+        .collect();
+    items.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let n_pos = items.iter().filter(|i| i.1).count() as f64;
+    let n_neg = items.len() as f64 - n_pos;
+    if n_pos == 0.0 || n_neg == 0.0 {
+        return None;
+    }
+    let mut rank_sum = 0f64;
+    let mut i = 0;
+    while i < items.len() {
+        let mut j = i;
+        while j < items.len() && items[j].0 == items[i].0 {
+            j += 1;
+        }
+        // Ranks i+1 ..= j share their mean.
+        let avg_rank = (i + 1 + j) as f64 / 2.0;
+        let pos = items[i..j].iter().filter(|t| t.1).count() as f64;
+        rank_sum += avg_rank * pos;
+        i = j;
+    }
+    Some((rank_sum - n_pos * (n_pos + 1.0) / 2.0) / (n_pos * n_neg))
+}
+
+/// Settings of [`evaluate_depth`].
+#[derive(Debug, Clone)]
+pub struct DepthEvalConfig {
+    /// Hypotheses when the scene's cam file gives none (BlendedMVS training uses 128).
+    pub max_d: f64,
+    /// Multiplies the cam file's interval (the official `--interval_scale`).
+    pub interval_scale: f64,
+    /// Pair uncertainty file names in the prediction folder; `{ref}` and `{src}` (or `{ref:08}`,
+    /// `{src:08}`) become the zero-padded view ids.
+    pub uncert_pattern: String,
+}
+
+impl Default for DepthEvalConfig {
+    fn default() -> Self {
+        DepthEvalConfig {
+            max_d: 128.0,
+            interval_scale: 1.0,
+            uncert_pattern: "{ref:08}_flow3_uncert_{src:08}.pfm".to_string(),
+        }
+    }
+}
+
+/// The depth metrics of one view.
+#[derive(Debug, Clone, Serialize)]
+pub struct ViewDepthReport {
+    /// View id.
+    pub view: usize,
+    /// `(stage, metrics)` for every stage whose depth map exists (3 = the final depth).
+    pub stages: Vec<(usize, DepthMetrics)>,
+    /// AUROC of the pair uncertainty for the GT occlusion, pooled over the view's pairs.
+    pub auroc: Option<f64>,
+    /// Source views whose uncertainty map and occlusion mask were both found.
+    pub auroc_pairs: usize,
+}
+
+/// The depth evaluation of a prediction folder.
+#[derive(Debug, Clone, Serialize)]
+pub struct DepthReport {
+    /// Per view, in id order.
+    pub views: Vec<ViewDepthReport>,
+    /// `(stage, mean l1, mean <1, mean <3, views)` over views with a finite l1 (as val.py).
+    pub mean: Vec<(usize, f64, f64, f64, usize)>,
+    /// Mean of the per-view AUROCs, if any.
+    pub mean_auroc: Option<f64>,
+    /// Notes (no uncertainty maps, missing GT, ...).
+    pub notes: Vec<String>,
+}
+
+/// Evaluates every `%08d_flow3.pfm` in `pred` (and `%08d_flow{1,2}.pfm` where present) against
+/// the BlendedMVS-layout scene `gt` (`rendered_depth_maps/%08d.pfm`, `cams/%08d_cam.txt`, and for
+/// the AUROC `cams/pair.txt` and `occlusion/%08d_%08d.png`). The GT is bilinearly resized to each
+/// prediction's size ([`resize_bilinear`]); d_min and Δ come from the scene's cam file.
+pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<DepthReport> {
+    let ids = view_ids(pred, "_flow3.pfm")?;
+    if ids.is_empty() {
+        return Err(Error::invalid(pred, "no %08d_flow3.pfm depth map in this folder"));
+    }
+    let pairs = crate::io::pair::read_pair(&gt.join("cams/pair.txt")).ok();
+    let mut notes = Vec::new();
+    let views: Vec<Result<ViewDepthReport>> = ids
+        .par_iter()
+        .map(|&id| evaluate_view(pred, gt, id, pairs.as_ref(), cfg))
+        .collect();
+    let mut reports = Vec::new();
+    for v in views {
+        match v {
+            Ok(r) => reports.push(r),
+            Err(e) => notes.push(format!("skipped: {e}")),
+        }
+    }
+    let mut mean = Vec::new();
+    for stage in 1..=3 {
+        let ms: Vec<DepthMetrics> = reports
+            .iter()
+            .flat_map(|r| r.stages.iter().filter(|s| s.0 == stage).map(|s| s.1))
+            .filter(|m| m.l1.is_finite())
+            .collect();
+        if !ms.is_empty() {
+            let k = ms.len() as f64;
+            mean.push((
+                stage,
+                ms.iter().map(|m| m.l1).sum::<f64>() / k,
+                ms.iter().map(|m| m.less1).sum::<f64>() / k,
+                ms.iter().map(|m| m.less3).sum::<f64>() / k,
+                ms.len(),
+            ));
+        }
+    }
+    let aurocs: Vec<f64> = reports.iter().filter_map(|r| r.auroc).collect();
+    let mean_auroc = (!aurocs.is_empty()).then(|| aurocs.iter().sum::<f64>() / aurocs.len() as f64);
+    if reports.iter().all(|r| r.auroc_pairs == 0) {
+        notes.push(format!(
+            "AUROC skipped: no pair uncertainty map matching {:?} with an occlusion mask in {}",
+            cfg.uncert_pattern,
+            gt.join("occlusion").display()
+        ));
+    }
+    Ok(DepthReport {
+        views: reports,
+        mean,
+        mean_auroc,
+        notes,
+    })
+}
+
+fn evaluate_view(
+    pred: &Path,
+    gt: &Path,
+    id: usize,
+    pairs: Option<&crate::io::pair::PairList>,
+    cfg: &DepthEvalConfig,
+) -> Result<ViewDepthReport> {
+    let gt_depth = crate::io::pfm::read_pfm_map(&gt.join(format!("rendered_depth_maps/{id:08}.pfm")))?;
+    let (_, range) = crate::io::cam::read_cam(&gt.join(format!("cams/{id:08}_cam.txt")))?;
+    let interval = range.interval * cfg.interval_scale;
+    let max_d = range.num.unwrap_or(cfg.max_d);
+    let mut stages = Vec::new();
+    for stage in 1..=3 {
+        let path = pred.join(format!("{id:08}_flow{stage}.pfm"));
+        if stage < 3 && !path.exists() {
+            continue;
+        }
+        let p = crate::io::pfm::read_pfm_map(&path)?;
+        let g = resize_bilinear(&gt_depth, p.width, p.height);
+        stages.push((stage, depth_metrics(&p, &g, range.start, interval, max_d)?));
+    }
+    let (mut scores, mut labels, mut n_pairs) = (Vec::new(), Vec::new(), 0);
+    for &(src, _) in pairs.and_then(|p| p.sources_of(id)).unwrap_or(&[]) {
+        let up = pred.join(uncert_name(&cfg.uncert_pattern, id, src));
+        let occ_path = gt.join(format!("occlusion/{id:08}_{src:08}.png"));
+        if !up.exists() || !occ_path.exists() {
+            continue;
+        }
+        let u = crate::io::pfm::read_pfm_map(&up)?;
+        let occ = image::open(&occ_path)
+            .map_err(|e| Error::invalid(&occ_path, format!("cannot read the occlusion mask: {e}")))?
+            .to_luma8();
+        let occ_small = resize_nearest(
+            occ.as_raw(),
+            occ.width() as usize,
+            occ.height() as usize,
+            u.width,
+            u.height,
+        );
+        let g = resize_bilinear(&gt_depth, u.width, u.height);
+        let d_max = range.start + (max_d - 2.0) * interval;
+        for i in 0..u.data.len() {
+            let gd = g.data[i] as f64;
+            if gd >= range.start && gd <= d_max {
+                scores.push(u.data[i]);
+                labels.push(occ_small[i] < 128);
+            }
+        }
+        n_pairs += 1;
+    }
+    Ok(ViewDepthReport {
+        view: id,
+        stages,
+        auroc: auroc(&scores, &labels),
+        auroc_pairs: n_pairs,
+    })
+}
+
+/// `pattern` with `{ref}`/`{ref:08}` and `{src}`/`{src:08}` replaced by 8-digit ids.
+pub fn uncert_name(pattern: &str, ref_id: usize, src_id: usize) -> String {
+    pattern
+        .replace("{ref:08}", &format!("{ref_id:08}"))
+        .replace("{src:08}", &format!("{src_id:08}"))
+        .replace("{ref}", &format!("{ref_id:08}"))
+        .replace("{src}", &format!("{src_id:08}"))
+}
+
+/// Ids of the files `%08d<suffix>` in `dir`, sorted.
+fn view_ids(dir: &Path, suffix: &str) -> Result<Vec<usize>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut ids: Vec<usize> = rd
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let name = e.file_name().into_string().ok()?;
+            let stem = name.strip_suffix(suffix)?;
+            (stem.len() == 8 && stem.bytes().all(|b| b.is_ascii_digit()))
+                .then(|| stem.parse().ok())
+                .flatten()
+        })
+        .collect();
+    ids.sort_unstable();
+    Ok(ids)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Point clouds
+
+/// Settings of [`point_metrics`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointMetricsConfig {
+    /// Distance threshold of precision and recall; both clouds are voxel-down-sampled at `tau / 2`
+    /// for them.
+    pub tau: f64,
+    /// Minimum spacing of the thinned clouds used for accuracy and completeness (none if `None`).
+    pub thin: Option<f64>,
+    /// Distances above this are outliers, left out of accuracy and completeness (none if `None`).
+    pub max_dist: Option<f64>,
+}
+
+/// The scores of a predicted cloud against a ground-truth cloud (units of the clouds).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PointMetrics {
+    /// Mean distance of the thinned prediction to the thinned GT (outliers dropped).
+    pub accuracy: f64,
+    /// Mean distance of the thinned GT to the thinned prediction (outliers dropped).
+    pub completeness: f64,
+    /// Mean of accuracy and completeness.
+    pub overall: f64,
+    /// Share of the down-sampled prediction within `tau` of the down-sampled GT.
+    pub precision: f64,
+    /// Share of the down-sampled GT within `tau` of the down-sampled prediction.
+    pub recall: f64,
+    /// Harmonic mean of precision and recall (0 when both are 0).
+    pub f_score: f64,
+    /// The threshold used.
+    pub tau: f64,
+    /// Points of the inputs.
+    pub pred_points: usize,
+    /// Points of the inputs.
+    pub gt_points: usize,
+    /// Points after thinning (accuracy / completeness).
+    pub pred_thinned: usize,
+    /// Points after thinning (accuracy / completeness).
+    pub gt_thinned: usize,
+}
+
+/// Scores `pred` against `gt` and returns the thinned prediction with its distance to the GT
+/// (for [`error_colors`]). Parallel nearest-neighbour queries on kd-trees.
+pub fn point_metrics(
+    pred: &[[f32; 3]],
+    gt: &[[f32; 3]],
+    cfg: &PointMetricsConfig,
+) -> Result<(PointMetrics, Vec<[f32; 3]>, Vec<f32>)> {
+    if !(cfg.tau > 0.0 && cfg.tau.is_finite()) {
+        return Err(Error::Msg(format!("tau {} is not a positive number", cfg.tau)));
+    }
+    let pred_t = match cfg.thin {
+        Some(d) => thin(pred, d),
+        None => pred.to_vec(),
+    };
+    let gt_t = match cfg.thin {
+        Some(d) => thin(gt, d),
+        None => gt.to_vec(),
+    };
+    let d_pred = nearest_distances(&pred_t, &gt_t);
+    let d_gt = nearest_distances(&gt_t, &pred_t);
+    let cut = cfg.max_dist.unwrap_or(f64::INFINITY);
+    let mean_below = |d: &[f32]| {
+        let kept: Vec<f64> = d.iter().map(|&v| v as f64).filter(|&v| v <= cut).collect();
+        if kept.is_empty() {
+            f64::NAN
+        } else {
+            kept.iter().sum::<f64>() / kept.len() as f64
+        }
+    };
+    let accuracy = mean_below(&d_pred);
+    let completeness = mean_below(&d_gt);
+
+    let voxel = |p: &[[f32; 3]]| {
+        let c = PointCloud {
+            points: p.to_vec(),
+            normals: None,
+            colors: None,
+        };
+        crate::fusion::cloud::voxel_down_sample(&c, cfg.tau / 2.0).points
+    };
+    let pred_v = voxel(pred);
+    let gt_v = voxel(gt);
+    let share_within = |from: &[[f32; 3]], to: &[[f32; 3]]| {
+        if from.is_empty() {
+            return 0.0;
+        }
+        let d = nearest_distances(from, to);
+        d.iter().filter(|&&v| (v as f64) < cfg.tau).count() as f64 / from.len() as f64
+    };
+    let precision = share_within(&pred_v, &gt_v);
+    let recall = share_within(&gt_v, &pred_v);
+    let f_score = if precision + recall > 0.0 {
+        2.0 * precision * recall / (precision + recall)
+    } else {
+        0.0
+    };
+    let m = PointMetrics {
+        accuracy,
+        completeness,
+        overall: (accuracy + completeness) / 2.0,
+        precision,
+        recall,
+        f_score,
+        tau: cfg.tau,
+        pred_points: pred.len(),
+        gt_points: gt.len(),
+        pred_thinned: pred_t.len(),
+        gt_thinned: gt_t.len(),
+    };
+    Ok((m, pred_t, d_pred))
+}
+
+/// Distance from each point of `from` to its nearest neighbour in `to` (infinite when `to` is
+/// empty). Parallel.
+pub fn nearest_distances(from: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f32> {
+    if to.is_empty() {
+        return vec![f32::INFINITY; from.len()];
+    }
+    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(to);
+    from.par_iter()
+        .map(|q| tree.nearest_one::<SquaredEuclidean>(q).distance.sqrt())
+        .collect()
+}
+
+/// Greedy thinning as DTU's evaluation: points in input order, each kept unless a point kept
+/// before it lies within `spacing`. A hash grid of cell `spacing` finds the kept neighbours.
+pub fn thin(points: &[[f32; 3]], spacing: f64) -> Vec<[f32; 3]> {
+    if !(spacing > 0.0) {
+        return points.to_vec();
+    }
+    let mut grid: std::collections::HashMap<[i64; 3], Vec<u32>> = std::collections::HashMap::new();
+    let mut kept: Vec<[f32; 3]> = Vec::new();
+    let s2 = spacing * spacing;
+    for p in points {
+        if !p.iter().all(|v| v.is_finite()) {
+            continue;
+        }
+        let c = p.map(|v| (v as f64 / spacing).floor() as i64);
+        let mut near = false;
+        'search: for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
+                        for &k in list {
+                            let q = kept[k as usize];
+                            let d2: f64 = (0..3).map(|i| (p[i] as f64 - q[i] as f64).powi(2)).sum();
+                            if d2 < s2 {
+                                near = true;
+                                break 'search;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        if !near {
+            grid.entry(c).or_default().push(kept.len() as u32);
+            kept.push(*p);
+        }
+    }
+    kept
+}
+
+/// A blue-green-yellow-red ramp of `dist / max` (red at and above `max`), for a look in MeshLab.
+pub fn error_colors(dist: &[f32], max: f64) -> Vec<[u8; 3]> {
+    dist.iter()
+        .map(|&d| {
+            let t = (d as f64 / max).clamp(0.0, 1.0);
+            let t = if t.is_finite() { t } else { 1.0 };
+            // Piecewise linear through blue (0), cyan, green, yellow, red (1).
+            let stops = [[0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 0.0]];
+            let x = t * 4.0;
+            let i = (x.floor() as usize).min(3);
+            let f = x - i as f64;
+            let c: Vec<u8> = (0..3)
+                .map(|k| ((stops[i][k] * (1.0 - f) + stops[i + 1][k] * f) * 255.0).round() as u8)
+                .collect();
+            [c[0], c[1], c[2]]
+        })
+        .collect()
+}
+
+/// Reads both clouds, scores them, and returns the metrics with the thinned prediction coloured
+/// by its distance to the GT (blue 0 to red at `2 tau`).
+pub fn evaluate_points(
+    pred: &Path,
+    gt: &Path,
+    cfg: &PointMetricsConfig,
+) -> Result<(PointMetrics, PointCloud)> {
+    let p = crate::io::ply::read_ply(pred)?;
+    let g = crate::io::ply::read_ply(gt)?;
+    if g.points.is_empty() {
+        return Err(Error::invalid(gt, "the ground-truth cloud has no points"));
+    }
+    let (m, thinned, dist) = point_metrics(&p.points, &g.points, cfg)?;
+    let colors = error_colors(&dist, 2.0 * cfg.tau);
+    Ok((
+        m,
+        PointCloud {
+            points: thinned,
+            normals: None,
+            colors: Some(colors),
+        },
+    ))
+}
+
+/// Where the error-coloured prediction goes by default: `<pred stem>_error.ply` beside it.
+pub fn default_error_ply(pred: &Path) -> PathBuf {
+    let stem = pred.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    pred.with_file_name(format!("{stem}_error.ply"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auroc_known_answers() {
+        assert_eq!(auroc(&[0.1, 0.2, 0.8, 0.9], &[false, false, true, true]), Some(1.0));
+        assert_eq!(auroc(&[0.9, 0.8, 0.2, 0.1], &[false, false, true, true]), Some(0.0));
+        assert_eq!(auroc(&[0.5; 4], &[false, true, false, true]), Some(0.5));
+        // Positives at 0.3 and 0.7, negatives at 0.1, 0.5 and 0.7: of the 6 pairs, 0.3 wins 1,
+        // 0.7 wins 2 and ties 1 (half a win).
+        let a = auroc(&[0.3, 0.7, 0.1, 0.5, 0.7], &[true, true, false, false, false]).unwrap();
+        assert!((a - 3.5 / 6.0).abs() < 1e-12);
+        assert_eq!(auroc(&[0.1, 0.2], &[true, true]), None);
+        assert_eq!(auroc(&[0.1], &[true, false]), None);
+    }
+
+    #[test]
+    fn depth_metrics_known_answer() {
+        let gt = Map { width: 4, height: 1, data: vec![10.0, 12.0, 0.0, 100.0] };
+        let pred = Map { width: 4, height: 1, data: vec![10.5, 14.0, 5.0, 100.0] };
+        // d_min 10, Δ 1, max_d 12: valid range [10, 20]; pixels 0 and 1 are valid.
+        let m = depth_metrics(&pred, &gt, 10.0, 1.0, 12.0).unwrap();
+        assert_eq!(m.valid_pixels, 2);
+        assert!((m.l1 - 1.25).abs() < 1e-12);
+        assert_eq!((m.less1, m.less3), (0.5, 1.0));
+        assert!(depth_metrics(&pred, &Map::filled(2, 2, 1.0), 10.0, 1.0, 12.0).is_err());
+    }
+
+    #[test]
+    fn bilinear_halving_averages_blocks() {
+        let m = Map { width: 4, height: 2, data: vec![1.0, 3.0, 0.0, 8.0, 5.0, 7.0, 0.0, 0.0] };
+        let r = resize_bilinear(&m, 2, 1);
+        assert_eq!(r.data, vec![4.0, 2.0]);
+        assert_eq!(resize_nearest(&[1, 2, 3, 4], 2, 2, 1, 1), vec![1]);
+    }
+
+    #[test]
+    fn thinning_keeps_spacing() {
+        let pts: Vec<[f32; 3]> = (0..100).map(|i| [i as f32 * 0.1, 0.0, 0.0]).collect();
+        let t = thin(&pts, 0.25);
+        // Kept: 0, 0.3, 0.6, ... (0.2 is within 0.25 of 0).
+        assert_eq!(t.len(), 34);
+        assert!((t[1][0] - 0.3).abs() < 1e-6);
+    }
+}

@@ -1,1 +1,428 @@
-//! (in progress)
+//! Depth-map fusion into one point cloud (reference §7; where and why we differ: docs/fusion.md).
+//!
+//! Per reference view: a photometric filter on the three stage probability maps, then three
+//! geometric passes against its top source views (median, average, check only), each applied to
+//! all views at once (Jacobi style, as the official script); the surviving pixels are
+//! back-projected, coloured from the reference image and given normals from the local surface of
+//! the depth map, oriented towards the camera. Views run in parallel (rayon); depth maps between
+//! passes live in a scratch folder behind an LRU cache ([`store`]), so memory does not grow with
+//! the number of views.
+//!
+//! Input layout (the inference output, reference §6), per view `i`: `%08d_flow3.pfm` (depth),
+//! `%08d_flow{1,2,3}_prob.pfm`, `cam_%08d_flow3.txt` (camera at depth resolution), `%08d.jpg`.
+pub mod cloud;
+pub mod consistency;
+pub mod store;
+
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::camera::Camera;
+use crate::io::pair::PairList;
+use crate::io::ply::PointCloud;
+use crate::io::Map;
+use crate::{Error, Result};
+pub use consistency::{geometric_pass, ConsistencyThresholds, PassKind, SourceView};
+
+/// Fusion settings. `Default` holds the official values (reference §7).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusionConfig {
+    /// Strict lower bounds for the stage 1, 2, 3 probability maps.
+    pub prob_thresholds: [f32; 3],
+    /// Consistent source views a pixel needs (official `vthresh - 1` = 3).
+    pub min_consistent: usize,
+    /// How many of the best sources of the pair list are checked (official 10).
+    pub sources: usize,
+    /// Re-projection threshold in pixels of the depth map (official 1).
+    pub pixel_threshold: f64,
+    /// Relative depth threshold (official 0.01).
+    pub depth_threshold: f64,
+    /// Voxel size of the optional down-sampling of the merged cloud.
+    pub voxel: Option<f64>,
+    /// Where to write per-view mask PNGs (`%08d_{photo,geo,final}.png`), if anywhere.
+    pub masks_dir: Option<PathBuf>,
+    /// Depth maps kept in memory between passes (the LRU cache).
+    pub cache_views: usize,
+    /// Scratch folder for the depth maps between passes; a fresh temporary folder if `None`.
+    pub scratch_dir: Option<PathBuf>,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        FusionConfig {
+            prob_thresholds: [0.8, 0.7, 0.8],
+            min_consistent: 3,
+            sources: 10,
+            pixel_threshold: 1.0,
+            depth_threshold: 0.01,
+            voxel: None,
+            masks_dir: None,
+            cache_views: 64,
+            scratch_dir: None,
+        }
+    }
+}
+
+/// The files of view `id` in an inference output folder.
+#[derive(Debug, Clone)]
+pub struct ViewFiles {
+    /// `%08d_flow3.pfm`.
+    pub depth: PathBuf,
+    /// `%08d_flow{1,2,3}_prob.pfm`.
+    pub probs: [PathBuf; 3],
+    /// `cam_%08d_flow3.txt`.
+    pub camera: PathBuf,
+    /// `%08d.jpg`.
+    pub image: PathBuf,
+}
+
+impl ViewFiles {
+    /// The official names in `dir`.
+    pub fn new(dir: &Path, id: usize) -> Self {
+        ViewFiles {
+            depth: dir.join(format!("{id:08}_flow3.pfm")),
+            probs: [1, 2, 3].map(|s| dir.join(format!("{id:08}_flow{s}_prob.pfm"))),
+            camera: dir.join(format!("cam_{id:08}_flow3.txt")),
+            image: dir.join(format!("{id:08}.jpg")),
+        }
+    }
+}
+
+/// What happened to one view.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ViewSummary {
+    /// View id.
+    pub view: usize,
+    /// Pixels with a positive depth in the input.
+    pub pixels: usize,
+    /// Pixels passing the photometric filter.
+    pub photometric: usize,
+    /// Pixels passing the first geometric check as well.
+    pub geometric: usize,
+    /// Points written (pixels surviving all passes).
+    pub points: usize,
+    /// Source views actually checked.
+    pub sources_used: usize,
+}
+
+impl ViewSummary {
+    /// Share of the depth map's pixels that became points.
+    pub fn kept_fraction(&self) -> f64 {
+        if self.pixels == 0 {
+            0.0
+        } else {
+            self.points as f64 / self.pixels as f64
+        }
+    }
+}
+
+/// The summary of a fusion run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct FusionSummary {
+    /// Fused views in pair-list order.
+    pub views: Vec<ViewSummary>,
+    /// Views left out, with the reason.
+    pub skipped: Vec<(usize, String)>,
+    /// Things the user should know (missing images, too few sources, ...).
+    pub warnings: Vec<String>,
+    /// Points before voxel down-sampling.
+    pub points_before_voxel: usize,
+    /// Points in the result.
+    pub points: usize,
+}
+
+/// A fused cloud (points, normals, colours) and its summary.
+pub struct Fusion {
+    /// The cloud; empty (but with normal and colour arrays) when nothing survived.
+    pub cloud: PointCloud,
+    /// What happened.
+    pub summary: FusionSummary,
+}
+
+/// A view that loaded: its camera and size.
+struct LoadedView {
+    id: usize,
+    camera: Camera,
+    width: usize,
+    height: usize,
+    pixels: usize,
+    photometric: usize,
+}
+
+/// Fuses the inference output in `data` with the views and sources of `pairs`.
+///
+/// A view whose files are missing or inconsistent (a probability map of another size than the
+/// depth map, a broken PFM) is skipped with its reason in [`FusionSummary::skipped`]; it then
+/// serves as a source for no one. Fails only when no view at all can be loaded or the scratch
+/// folder cannot be written.
+pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion> {
+    if !data.is_dir() {
+        return Err(Error::invalid(data, "not a folder (expected the inference output)"));
+    }
+    let scratch_tmp;
+    let scratch = match &cfg.scratch_dir {
+        Some(d) => {
+            std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+            d.clone()
+        }
+        None => {
+            scratch_tmp = tempfile::Builder::new()
+                .prefix("vismvs-fuse-")
+                .tempdir()
+                .map_err(|e| Error::io(std::env::temp_dir(), e))?;
+            scratch_tmp.path().to_path_buf()
+        }
+    };
+    if let Some(m) = &cfg.masks_dir {
+        std::fs::create_dir_all(m).map_err(|e| Error::io(m, e))?;
+    }
+    let store = store::DepthStore::new(&scratch, cfg.cache_views);
+    let mut summary = FusionSummary::default();
+
+    // Pass 0: load, check and photometrically filter every view.
+    let loaded: Vec<(usize, Result<LoadedView>)> = pairs
+        .entries
+        .par_iter()
+        .map(|e| (e.ref_id, load_view(data, e.ref_id, cfg, &store)))
+        .collect();
+    let mut views: Vec<LoadedView> = Vec::new();
+    for (id, r) in loaded {
+        match r {
+            Ok(v) => views.push(v),
+            Err(e) => summary.skipped.push((id, format!("{e}"))),
+        }
+    }
+    if views.is_empty() {
+        let why = summary
+            .skipped
+            .first()
+            .map(|(id, e)| format!(" (view {id}: {e})"))
+            .unwrap_or_default();
+        return Err(Error::invalid(
+            data,
+            format!("no view could be loaded for fusion{why}"),
+        ));
+    }
+    let index: std::collections::HashMap<usize, usize> =
+        views.iter().enumerate().map(|(k, v)| (v.id, k)).collect();
+
+    // The sources each view is checked against: the best `cfg.sources` of the pair list that
+    // loaded, without the view itself.
+    let source_lists: Vec<Vec<usize>> = views
+        .iter()
+        .map(|v| {
+            pairs
+                .sources_of(v.id)
+                .unwrap_or(&[])
+                .iter()
+                .map(|&(s, _)| s)
+                .filter(|&s| s != v.id && index.contains_key(&s))
+                .take(cfg.sources)
+                .map(|s| index[&s])
+                .collect()
+        })
+        .collect();
+    for (v, s) in views.iter().zip(&source_lists) {
+        if s.len() < cfg.min_consistent {
+            summary.warnings.push(format!(
+                "view {}: only {} usable source views, fewer than --min-consistent {}: it yields no points",
+                v.id,
+                s.len(),
+                cfg.min_consistent
+            ));
+        }
+    }
+    let thresholds = ConsistencyThresholds {
+        pixel_threshold: cfg.pixel_threshold,
+        depth_threshold: cfg.depth_threshold,
+        min_consistent: cfg.min_consistent,
+    };
+
+    // Passes 1 and 2 (median, average) write the next depth of every view; pass 3 checks.
+    let mut geometric = vec![0usize; views.len()];
+    for (pass, kind) in [(1, PassKind::Median), (2, PassKind::Average)] {
+        let counts: Vec<Result<usize>> = (0..views.len())
+            .into_par_iter()
+            .map(|k| {
+                let out = run_pass(&views, k, &source_lists[k], pass - 1, &store, &thresholds, kind)?;
+                let kept = out.depth.iter().filter(|&&d| d > 0.0).count();
+                if pass == 1 {
+                    if let Some(dir) = &cfg.masks_dir {
+                        write_mask(dir, views[k].id, "geo", &views[k], &out.depth)?;
+                    }
+                }
+                store.put(pass, views[k].id, &out.depth)?;
+                Ok(kept)
+            })
+            .collect();
+        for (k, c) in counts.into_iter().enumerate() {
+            let c = c?;
+            if pass == 1 {
+                geometric[k] = c;
+            }
+        }
+        store.drop_pass(pass - 1, views.iter().map(|v| v.id));
+    }
+
+    let per_view: Vec<Result<(PointCloud, Vec<String>)>> = (0..views.len())
+        .into_par_iter()
+        .map(|k| {
+            let out = run_pass(&views, k, &source_lists[k], 2, &store, &thresholds, PassKind::Check)?;
+            let v = &views[k];
+            if let Some(dir) = &cfg.masks_dir {
+                write_mask(dir, v.id, "final", v, &out.depth)?;
+            }
+            let files = ViewFiles::new(data, v.id);
+            let mut warnings = Vec::new();
+            let image = match crate::io::image::read_rgb(&files.image) {
+                Ok(img) => Some(img),
+                Err(e) => {
+                    warnings.push(format!("view {}: no colours ({e}); points are grey", v.id));
+                    None
+                }
+            };
+            let depth = Map {
+                width: v.width,
+                height: v.height,
+                data: out.depth,
+            };
+            Ok((cloud::back_project(&v.camera, &depth, image.as_ref()), warnings))
+        })
+        .collect();
+    store.drop_pass(2, views.iter().map(|v| v.id));
+
+    let mut merged = PointCloud {
+        points: Vec::new(),
+        normals: Some(Vec::new()),
+        colors: Some(Vec::new()),
+    };
+    for (k, r) in per_view.into_iter().enumerate() {
+        let (c, w) = r?;
+        let v = &views[k];
+        summary.warnings.extend(w);
+        summary.views.push(ViewSummary {
+            view: v.id,
+            pixels: v.pixels,
+            photometric: v.photometric,
+            geometric: geometric[k],
+            points: c.points.len(),
+            sources_used: source_lists[k].len(),
+        });
+        cloud::append(&mut merged, c);
+    }
+    summary.points_before_voxel = merged.points.len();
+    if let Some(size) = cfg.voxel {
+        if !(size > 0.0 && size.is_finite()) {
+            return Err(Error::Msg(format!("voxel size {size} is not a positive number")));
+        }
+        merged = cloud::voxel_down_sample(&merged, size);
+    }
+    summary.points = merged.points.len();
+    if summary.points == 0 {
+        summary
+            .warnings
+            .push("no point survived the filters: the cloud is empty".to_string());
+    }
+    Ok(Fusion {
+        cloud: merged,
+        summary,
+    })
+}
+
+/// Loads view `id`, checks its files against each other, applies the photometric filter and
+/// stores the filtered depth as pass 0.
+fn load_view(data: &Path, id: usize, cfg: &FusionConfig, store: &store::DepthStore) -> Result<LoadedView> {
+    let files = ViewFiles::new(data, id);
+    let (camera, _) = crate::io::cam::read_cam(&files.camera)?;
+    if !camera.intrinsic_is_invertible() {
+        return Err(Error::invalid(&files.camera, "the intrinsic matrix is not invertible"));
+    }
+    let mut depth = crate::io::pfm::read_pfm_map(&files.depth)?;
+    let mut pixels = 0;
+    for d in depth.data.iter_mut() {
+        if d.is_finite() && *d > 0.0 {
+            pixels += 1;
+        } else {
+            *d = 0.0;
+        }
+    }
+    for (stage, path) in files.probs.iter().enumerate() {
+        let prob = crate::io::pfm::read_pfm_map(path)?;
+        if (prob.width, prob.height) != (depth.width, depth.height) {
+            return Err(Error::invalid(
+                path,
+                format!(
+                    "probability map is {}x{} but the depth map {} is {}x{}",
+                    prob.width,
+                    prob.height,
+                    files.depth.display(),
+                    depth.width,
+                    depth.height
+                ),
+            ));
+        }
+        let t = cfg.prob_thresholds[stage];
+        for (d, p) in depth.data.iter_mut().zip(&prob.data) {
+            // Strict `>` as the official filter; NaN fails it.
+            if !(*p > t) {
+                *d = 0.0;
+            }
+        }
+    }
+    let photometric = depth.data.iter().filter(|&&d| d > 0.0).count();
+    let view = LoadedView {
+        id,
+        camera,
+        width: depth.width,
+        height: depth.height,
+        pixels,
+        photometric,
+    };
+    if let Some(dir) = &cfg.masks_dir {
+        write_mask(dir, id, "photo", &view, &depth.data)?;
+    }
+    store.put(0, id, &depth.data)?;
+    Ok(view)
+}
+
+/// One geometric pass of view `k` against its sources, on the depths stored after `input_pass`.
+fn run_pass(
+    views: &[LoadedView],
+    k: usize,
+    sources: &[usize],
+    input_pass: usize,
+    store: &store::DepthStore,
+    thresholds: &ConsistencyThresholds,
+    kind: PassKind,
+) -> Result<consistency::PassOutput> {
+    let v = &views[k];
+    let depth = store.get(input_pass, v.id)?;
+    let src_depths: Vec<_> = sources
+        .iter()
+        .map(|&s| store.get(input_pass, views[s].id))
+        .collect::<Result<_>>()?;
+    let src_views: Vec<SourceView> = sources
+        .iter()
+        .zip(&src_depths)
+        .map(|(&s, d)| SourceView {
+            camera: &views[s].camera,
+            depth: d,
+            width: views[s].width,
+            height: views[s].height,
+        })
+        .collect();
+    Ok(geometric_pass(
+        &v.camera, &depth, v.width, v.height, &src_views, thresholds, kind,
+    ))
+}
+
+/// Writes `<dir>/%08d_<what>.png`: 255 where `depth` > 0.
+fn write_mask(dir: &Path, id: usize, what: &str, v: &LoadedView, depth: &[f32]) -> Result<()> {
+    let pixels: Vec<u8> = depth.iter().map(|&d| if d > 0.0 { 255 } else { 0 }).collect();
+    let path = dir.join(format!("{id:08}_{what}.png"));
+    let img = image::GrayImage::from_raw(v.width as u32, v.height as u32, pixels)
+        .ok_or_else(|| Error::invalid(&path, "mask size does not match the depth map"))?;
+    crate::io::image::write_gray(&path, &img)
+}

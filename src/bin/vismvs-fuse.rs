@@ -1,0 +1,98 @@
+//! Fuses the depth maps of an inference run into one point cloud (reference §7, docs/fusion.md).
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Parser;
+use vismvsnet::fusion::{fuse, FusionConfig};
+
+/// Filter the depth maps photometrically and geometrically and merge them into a binary PLY
+/// (xyz, normal, rgb).
+#[derive(Parser)]
+#[command(version)]
+struct Args {
+    /// The inference output folder (%08d_flow3.pfm, %08d_flow{1,2,3}_prob.pfm, cam_%08d_flow3.txt, %08d.jpg).
+    #[arg(long)]
+    data: PathBuf,
+    /// The pair list (which views are fused and their sources).
+    #[arg(long)]
+    pair: PathBuf,
+    /// The fused cloud.
+    #[arg(long)]
+    out: PathBuf,
+    /// Strict lower bounds of the stage 1, 2, 3 probability maps.
+    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.8, 0.7, 0.8])]
+    prob_thresholds: Vec<f32>,
+    /// Consistent source views a pixel needs.
+    #[arg(long, default_value_t = 3)]
+    min_consistent: usize,
+    /// Best sources of the pair list checked per view.
+    #[arg(long, default_value_t = 10)]
+    sources: usize,
+    /// Re-projection threshold in depth-map pixels.
+    #[arg(long, default_value_t = 1.0)]
+    pixel_threshold: f64,
+    /// Relative depth threshold.
+    #[arg(long, default_value_t = 0.01)]
+    depth_threshold: f64,
+    /// Voxel size of an optional down-sampling of the merged cloud.
+    #[arg(long)]
+    voxel: Option<f64>,
+    /// Write per-view masks %08d_{photo,geo,final}.png into this folder.
+    #[arg(long)]
+    masks: Option<PathBuf>,
+    /// Depth maps cached in memory between passes.
+    #[arg(long, default_value_t = 64)]
+    cache_views: usize,
+    /// Write the summary as JSON here.
+    #[arg(long)]
+    summary: Option<PathBuf>,
+}
+
+fn main() {
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let t0 = std::time::Instant::now();
+    let pairs = vismvsnet::io::pair::read_pair(&a.pair)?;
+    let cfg = FusionConfig {
+        prob_thresholds: [a.prob_thresholds[0], a.prob_thresholds[1], a.prob_thresholds[2]],
+        min_consistent: a.min_consistent,
+        sources: a.sources,
+        pixel_threshold: a.pixel_threshold,
+        depth_threshold: a.depth_threshold,
+        voxel: a.voxel,
+        masks_dir: a.masks,
+        cache_views: a.cache_views,
+        scratch_dir: None,
+    };
+    let fused = fuse(&a.data, &pairs, &cfg).context("fusion failed")?;
+    vismvsnet::io::ply::write_ply(&a.out, &fused.cloud)?;
+    let s = &fused.summary;
+    println!("{:>8} {:>9} {:>7} {:>7} {:>7} {:>9} {:>5}", "view", "pixels", "photo", "geo", "final", "points", "srcs");
+    for v in &s.views {
+        let share = |n: usize| 100.0 * n as f64 / v.pixels.max(1) as f64;
+        println!(
+            "{:>8} {:>9} {:>6.1}% {:>6.1}% {:>6.1}% {:>9} {:>5}",
+            v.view, v.pixels, share(v.photometric), share(v.geometric), 100.0 * v.kept_fraction(), v.points, v.sources_used
+        );
+    }
+    for (id, why) in &s.skipped {
+        eprintln!("warning: view {id} skipped: {why}");
+    }
+    for w in &s.warnings {
+        eprintln!("warning: {w}");
+    }
+    if let Some(p) = &a.summary {
+        let json = serde_json::to_string_pretty(s)?;
+        vismvsnet::io::atomic_write(p, |w| std::io::Write::write_all(w, json.as_bytes()))?;
+    }
+    println!(
+        "{} views fused, {} skipped: {} points ({} before voxels) -> {} in {:.1} s",
+        s.views.len(), s.skipped.len(), s.points, s.points_before_voxel, a.out.display(), t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}

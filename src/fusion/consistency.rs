@@ -1,0 +1,300 @@
+//! Geometric consistency of a reference depth map against its source depth maps (reference §7.4),
+//! and the three depth updates built on it (median, average, check only).
+//!
+//! For every reference pixel with a depth, the 3D point is projected into each source, the source
+//! depth is sampled there, and that source point is projected back into the reference. The source
+//! agrees when the round trip lands within `pixel_threshold` pixels of the start and its depth in
+//! the reference camera is within `depth_threshold` (relative) of the reference depth.
+use rayon::prelude::*;
+
+use crate::camera::{Camera, Mat3, Vec3};
+
+/// What a geometric pass writes into the depth map of the reference (reference §7.5-7.7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PassKind {
+    /// The median of the reference depth and the consistent re-projected source depths.
+    Median,
+    /// Their mean.
+    Average,
+    /// The depth is kept as it is; only the mask is applied.
+    Check,
+}
+
+/// Thresholds of the consistency test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConsistencyThresholds {
+    /// Maximum re-projection distance in pixels of the depth map.
+    pub pixel_threshold: f64,
+    /// Maximum relative depth difference, `|d_ref - d_reproj| < t * max(d_ref, d_reproj)`.
+    pub depth_threshold: f64,
+    /// Minimum number of consistent source views.
+    pub min_consistent: usize,
+}
+
+/// One source view as the consistency test sees it.
+pub struct SourceView<'a> {
+    /// The source camera at the resolution of `depth`.
+    pub camera: &'a Camera,
+    /// Depth map, `height * width`, row-major; values <= 0 (or non-finite) mean "no depth".
+    pub depth: &'a [f32],
+    /// Columns of `depth`.
+    pub width: usize,
+    /// Rows of `depth`.
+    pub height: usize,
+}
+
+/// The outcome of one pass for one reference view.
+pub struct PassOutput {
+    /// The updated depth, `height * width`; 0 where the pixel failed.
+    pub depth: Vec<f32>,
+    /// Consistent source views per pixel (0 where the reference had no depth).
+    pub consistent: Vec<u8>,
+}
+
+/// A ref-to-source mapping: `h = depth * a * [x, y, 1] + b` gives the homogeneous source pixel.
+#[derive(Clone, Copy)]
+struct Transfer {
+    a: Mat3,
+    b: Vec3,
+}
+
+impl Transfer {
+    /// `from` pixel and depth to `to` pixel and depth.
+    fn new(from: &Camera, to: &Camera) -> Transfer {
+        let k_from_inv = inverse_upper(&from.intrinsic);
+        let r_from = from.rotation();
+        let r_to = to.rotation();
+        // R_rel = R_to R_from^T, t_rel = t_to - R_rel t_from.
+        let r_rel = mul(&r_to, &transpose(&r_from));
+        let t_from = from.translation();
+        let t_to = to.translation();
+        let rt = apply(&r_rel, t_from);
+        let t_rel = [t_to[0] - rt[0], t_to[1] - rt[1], t_to[2] - rt[2]];
+        Transfer {
+            a: mul(&to.intrinsic, &mul(&r_rel, &k_from_inv)),
+            b: apply(&to.intrinsic, t_rel),
+        }
+    }
+
+    /// `(u, v, z)` in the target view of the continuous pixel `(x, y)` at depth `d`.
+    #[inline(always)]
+    fn map(&self, x: f64, y: f64, d: f64) -> (f64, f64, f64) {
+        let a = &self.a;
+        let h0 = d * (a[0][0] * x + a[0][1] * y + a[0][2]) + self.b[0];
+        let h1 = d * (a[1][0] * x + a[1][1] * y + a[1][2]) + self.b[1];
+        let h2 = d * (a[2][0] * x + a[2][1] * y + a[2][2]) + self.b[2];
+        (h0 / h2, h1 / h2, h2)
+    }
+}
+
+/// The source depth at continuous pixel `(u, v)`: bilinear when the four neighbours all have a
+/// depth, otherwise the nearest pixel's depth when it has one. `None` outside the image.
+#[inline(always)]
+fn sample_depth(src: &SourceView, u: f64, v: f64) -> Option<f64> {
+    let (w, h) = (src.width as f64, src.height as f64);
+    // NaN fails these comparisons too.
+    if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
+        return None;
+    }
+    let x = u - 0.5;
+    let y = v - 0.5;
+    let x0 = x.floor();
+    let y0 = y.floor();
+    let fx = x - x0;
+    let fy = y - y0;
+    let last_x = src.width as isize - 1;
+    let last_y = src.height as isize - 1;
+    let xa = (x0 as isize).clamp(0, last_x) as usize;
+    let xb = (x0 as isize + 1).clamp(0, last_x) as usize;
+    let ya = (y0 as isize).clamp(0, last_y) as usize;
+    let yb = (y0 as isize + 1).clamp(0, last_y) as usize;
+    let w_ = src.width;
+    let d00 = src.depth[ya * w_ + xa];
+    let d01 = src.depth[ya * w_ + xb];
+    let d10 = src.depth[yb * w_ + xa];
+    let d11 = src.depth[yb * w_ + xb];
+    if d00 > 0.0 && d01 > 0.0 && d10 > 0.0 && d11 > 0.0 {
+        let top = d00 as f64 * (1.0 - fx) + d01 as f64 * fx;
+        let bottom = d10 as f64 * (1.0 - fx) + d11 as f64 * fx;
+        return Some(top * (1.0 - fy) + bottom * fy);
+    }
+    let d = src.depth[(v as usize) * w_ + u as usize];
+    (d > 0.0 && d.is_finite()).then_some(d as f64)
+}
+
+/// Runs one geometric pass for a reference depth map `[height, width]` (row-major) against its
+/// sources. Pixels with depth <= 0 stay 0. Parallel over rows.
+pub fn geometric_pass(
+    camera: &Camera,
+    depth: &[f32],
+    width: usize,
+    height: usize,
+    sources: &[SourceView],
+    thresholds: &ConsistencyThresholds,
+    kind: PassKind,
+) -> PassOutput {
+    let forward: Vec<Transfer> = sources
+        .iter()
+        .map(|s| Transfer::new(camera, s.camera))
+        .collect();
+    let backward: Vec<Transfer> = sources
+        .iter()
+        .map(|s| Transfer::new(s.camera, camera))
+        .collect();
+    let px2 = thresholds.pixel_threshold * thresholds.pixel_threshold;
+    let rel = thresholds.depth_threshold;
+    let mut out_depth = vec![0f32; width * height];
+    let mut consistent = vec![0u8; width * height];
+    out_depth
+        .par_chunks_mut(width.max(1))
+        .zip(consistent.par_chunks_mut(width.max(1)))
+        .enumerate()
+        .for_each(|(row, (out_row, count_row))| {
+            let mut values: Vec<f64> = Vec::with_capacity(sources.len() + 1);
+            let y = row as f64 + 0.5;
+            for col in 0..width {
+                let d = depth[row * width + col];
+                if !(d > 0.0 && d.is_finite()) {
+                    continue;
+                }
+                let d = d as f64;
+                let x = col as f64 + 0.5;
+                values.clear();
+                for (s, src) in sources.iter().enumerate() {
+                    let (u, v, z) = forward[s].map(x, y, d);
+                    if z <= 0.0 {
+                        continue;
+                    }
+                    let Some(ds) = sample_depth(src, u, v) else {
+                        continue;
+                    };
+                    let (xr, yr, zr) = backward[s].map(u, v, ds);
+                    let dx = xr - x;
+                    let dy = yr - y;
+                    if zr > 0.0
+                        && dx * dx + dy * dy < px2
+                        && (d - zr).abs() < rel * d.max(zr)
+                    {
+                        values.push(zr);
+                    }
+                }
+                let n = values.len();
+                count_row[col] = n.min(u8::MAX as usize) as u8;
+                if n < thresholds.min_consistent {
+                    continue;
+                }
+                out_row[col] = match kind {
+                    PassKind::Check => d as f32,
+                    PassKind::Average => ((values.iter().sum::<f64>() + d) / (n + 1) as f64) as f32,
+                    PassKind::Median => {
+                        values.push(d);
+                        // The official pick: index floor(m/2) of the m values sorted descending,
+                        // i.e. the lower middle for an even count.
+                        let m = values.len();
+                        let k = m / 2;
+                        let (_, kth, _) =
+                            values.select_nth_unstable_by(k, |a, b| b.total_cmp(a));
+                        *kth as f32
+                    }
+                };
+            }
+        });
+    PassOutput {
+        depth: out_depth,
+        consistent,
+    }
+}
+
+fn inverse_upper(k: &Mat3) -> Mat3 {
+    // K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]].
+    let (fx, s, cx, fy, cy) = (k[0][0], k[0][1], k[0][2], k[1][1], k[1][2]);
+    [
+        [1.0 / fx, -s / (fx * fy), (s * cy - cx * fy) / (fx * fy)],
+        [0.0, 1.0 / fy, -cy / fy],
+        [0.0, 0.0, 1.0],
+    ]
+}
+
+fn transpose(m: &Mat3) -> Mat3 {
+    let mut t = [[0.0; 3]; 3];
+    for (i, row) in m.iter().enumerate() {
+        for (j, v) in row.iter().enumerate() {
+            t[j][i] = *v;
+        }
+    }
+    t
+}
+
+fn mul(a: &Mat3, b: &Mat3) -> Mat3 {
+    let mut c = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            c[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    c
+}
+
+fn apply(a: &Mat3, v: Vec3) -> Vec3 {
+    [
+        a[0][0] * v[0] + a[0][1] * v[1] + a[0][2] * v[2],
+        a[1][0] * v[0] + a[1][1] * v[1] + a[1][2] * v[2],
+        a[2][0] * v[0] + a[2][1] * v[1] + a[2][2] * v[2],
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam(tx: f64) -> Camera {
+        let k = [[100.0, 0.0, 32.0], [0.0, 100.0, 24.0], [0.0, 0.0, 1.0]];
+        let r = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        Camera::from_rt(r, [tx, 0.0, 0.0], k)
+    }
+
+    /// The transfer agrees with unproject + project of the camera type.
+    #[test]
+    fn transfer_matches_camera_projection() {
+        let a = cam(0.0);
+        let mut b = cam(0.3);
+        b.extrinsic[1][3] = -0.1;
+        let t = Transfer::new(&a, &b);
+        let (u, v, z) = t.map(10.5, 7.5, 4.0);
+        let (u2, v2, z2) = b.project(a.unproject(10.5, 7.5, 4.0));
+        assert!((u - u2).abs() < 1e-9 && (v - v2).abs() < 1e-9 && (z - z2).abs() < 1e-9);
+    }
+
+    /// Fronto-parallel plane seen by three translated cameras: every pixel whose projection stays
+    /// inside both sources is consistent with both; a depth off by 5 % with none.
+    #[test]
+    fn plane_is_consistent() {
+        let (w, h) = (64, 48);
+        let cams = [cam(0.0), cam(0.2), cam(-0.2)];
+        let plane = vec![5.0f32; w * h];
+        let sources: Vec<SourceView> = cams[1..]
+            .iter()
+            .map(|c| SourceView {
+                camera: c,
+                depth: &plane,
+                width: w,
+                height: h,
+            })
+            .collect();
+        let th = ConsistencyThresholds {
+            pixel_threshold: 1.0,
+            depth_threshold: 0.01,
+            min_consistent: 2,
+        };
+        let out = geometric_pass(&cams[0], &plane, w, h, &sources, &th, PassKind::Median);
+        // Disparity 100 * 0.2 / 5 = 4 px: columns 4..60 see both sources.
+        for x in 5..59 {
+            assert_eq!(out.consistent[10 * w + x], 2, "column {x}");
+            assert!((out.depth[10 * w + x] - 5.0).abs() < 1e-5);
+        }
+        let off = vec![5.25f32; w * h];
+        let out = geometric_pass(&cams[0], &off, w, h, &sources, &th, PassKind::Check);
+        assert!(out.consistent.iter().all(|&n| n == 0));
+        assert!(out.depth.iter().all(|&d| d == 0.0));
+    }
+}
