@@ -3,7 +3,7 @@
 //! which has its own gauge, with ground-truth cameras.
 use tch::{Kind, Tensor};
 
-use crate::camera::{Mat3, Vec3};
+use crate::camera::{Camera, Mat3, Vec3};
 use crate::{Error, Result};
 
 /// `x -> scale * rotation * x + translation`.
@@ -94,6 +94,51 @@ pub fn umeyama(src: &[Vec3], dst: &[Vec3]) -> Result<Similarity> {
     Ok(similarity)
 }
 
+/// Estimated cameras compared with true ones after the similarity that best maps the estimated
+/// camera centres onto the true ones.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraComparison {
+    /// Estimated world -> true world.
+    pub similarity: Similarity,
+    /// Per camera: distance between the aligned estimated centre and the true centre (true units).
+    pub center_errors: Vec<f64>,
+    /// Per camera: angle in degrees between the aligned estimated rotation and the true one.
+    pub rotation_errors_deg: Vec<f64>,
+}
+
+/// Aligns `estimated` to `truth` (pairs by index) with [`umeyama`] on the camera centres and
+/// measures the remaining centre and rotation errors. A world-to-camera rotation `R` becomes
+/// `R Sᵀ` in the true world when `S` is the similarity's rotation.
+pub fn compare_cameras(estimated: &[Camera], truth: &[Camera]) -> Result<CameraComparison> {
+    let src: Vec<Vec3> = estimated.iter().map(Camera::center).collect();
+    let dst: Vec<Vec3> = truth.iter().map(Camera::center).collect();
+    let similarity = umeyama(&src, &dst)?;
+    let s = &similarity.rotation;
+    let mut center_errors = Vec::new();
+    let mut rotation_errors_deg = Vec::new();
+    for ((e, t), c) in estimated.iter().zip(truth).zip(&src) {
+        let moved = similarity.apply(*c);
+        let d = t.center();
+        center_errors.push(
+            ((moved[0] - d[0]).powi(2) + (moved[1] - d[1]).powi(2) + (moved[2] - d[2]).powi(2))
+                .sqrt(),
+        );
+        let r = e.rotation();
+        let mut aligned = [[0.0; 3]; 3];
+        for (i, row) in aligned.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = (0..3).map(|k| r[i][k] * s[j][k]).sum();
+            }
+        }
+        rotation_errors_deg.push(rotation_angle_deg(&aligned, &t.rotation()));
+    }
+    Ok(CameraComparison {
+        similarity,
+        center_errors,
+        rotation_errors_deg,
+    })
+}
+
 /// The angle in degrees of the rotation `a bᵀ` (the angle between rotations `a` and `b`).
 pub fn rotation_angle_deg(a: &Mat3, b: &Mat3) -> f64 {
     let trace: f64 = (0..3)
@@ -134,6 +179,54 @@ mod tests {
             assert!((fit.translation[k] - truth.translation[k]).abs() < 1e-9);
         }
         assert!(umeyama(&src[..2], &dst[..2]).is_err());
+
+        // Cameras: the estimated world is the true one mapped by the inverse similarity.
+        let k = [[100.0, 0.0, 50.0], [0.0, 100.0, 40.0], [0.0, 0.0, 1.0]];
+        let truth_cams: Vec<Camera> = (0..5)
+            .map(|i| {
+                let r =
+                    crate::colmap::model::quaternion_to_rotation([1.0, 0.1 * i as f64, 0.2, -0.1]);
+                Camera::from_rt(r, [i as f64, 0.5 * (i * i) as f64, 3.0], k)
+            })
+            .collect();
+        // With x_true = s S x_est + t, a true camera (R, t_cam) is (R S, (R t + t_cam) / s) in the
+        // estimated world (camera coordinates divided by s, which projection ignores).
+        let est: Vec<Camera> = truth_cams
+            .iter()
+            .map(|c| {
+                let (r, tc) = (c.rotation(), c.translation());
+                let mut re = [[0.0; 3]; 3];
+                for i in 0..3 {
+                    for j in 0..3 {
+                        re[i][j] = (0..3).map(|m| r[i][m] * rotation[m][j]).sum();
+                    }
+                }
+                let rt: Vec<f64> = (0..3)
+                    .map(|i| (0..3).map(|m| r[i][m] * truth.translation[m]).sum::<f64>())
+                    .collect();
+                Camera::from_rt(
+                    re,
+                    [
+                        (rt[0] + tc[0]) / 2.5,
+                        (rt[1] + tc[1]) / 2.5,
+                        (rt[2] + tc[2]) / 2.5,
+                    ],
+                    k,
+                )
+            })
+            .collect();
+        let cmp = compare_cameras(&est, &truth_cams).unwrap();
+        assert!((cmp.similarity.scale - 2.5).abs() < 1e-9);
+        assert!(
+            cmp.center_errors.iter().all(|e| *e < 1e-9),
+            "{:?}",
+            cmp.center_errors
+        );
+        assert!(
+            cmp.rotation_errors_deg.iter().all(|e| *e < 1e-5),
+            "{:?}",
+            cmp.rotation_errors_deg
+        );
         let line: Vec<Vec3> = (0..5).map(|i| [i as f64, 0.0, 0.0]).collect();
         assert!(umeyama(&line, &line).is_err());
     }

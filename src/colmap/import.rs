@@ -255,8 +255,7 @@ pub fn import_sparse(
             skipped.push(skip(format!("{} is missing", file.display())));
             continue;
         }
-        let (w, h) = image::image_dimensions(&file)
-            .map_err(|e| Error::invalid(&file, format!("cannot read the image size: {e}")))?;
+        let (w, h) = image_size(&file)?;
         if (w as u64, h as u64) != (camera.width, camera.height) {
             return Err(Error::invalid(
                 &file,
@@ -346,17 +345,26 @@ pub fn import_sparse(
     })
 }
 
-/// Copies a JPEG as is (no re-encoding loss) and re-encodes anything else as JPEG.
-fn copy_as_jpeg(src: &Path, dst: &Path) -> Result<()> {
-    let is_jpeg = src
-        .extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("jpg") || e.eq_ignore_ascii_case("jpeg"));
-    if is_jpeg {
-        let bytes = crate::io::read_bytes(src)?;
+/// The size of an image file, from its header (the format is taken from the content).
+fn image_size(path: &Path) -> Result<(u32, u32)> {
+    let bad = |e: &dyn std::fmt::Display| {
+        Error::invalid(path, format!("cannot read the image size: {e}"))
+    };
+    image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .into_dimensions()
+        .map_err(|e| bad(&e))
+}
+
+/// Copies a JPEG file as is (no re-encoding loss) and re-encodes anything else as JPEG.
+pub(crate) fn copy_as_jpeg(src: &Path, dst: &Path) -> Result<()> {
+    let bytes = crate::io::read_bytes(src)?;
+    if bytes.starts_with(&[0xFF, 0xD8, 0xFF]) {
         atomic_write(dst, |w| w.write_all(&bytes))
     } else {
-        let img = crate::io::image::read_rgb(src)?;
+        let img = crate::io::image::decode_rgb_bytes(&bytes, src)?;
         crate::io::image::write_rgb(dst, &img)
     }
 }

@@ -36,10 +36,26 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
                 q.filter(|(_, dq)| (dq - d).abs() < NORMAL_CONTINUITY * d)
                     .map(|(q, _)| q)
             };
-            let left = if x > 0 { near(point_at(x - 1, y)) } else { None };
-            let right = if x + 1 < w { near(point_at(x + 1, y)) } else { None };
-            let up = if y > 0 { near(point_at(x, y - 1)) } else { None };
-            let down = if y + 1 < h { near(point_at(x, y + 1)) } else { None };
+            let left = if x > 0 {
+                near(point_at(x - 1, y))
+            } else {
+                None
+            };
+            let right = if x + 1 < w {
+                near(point_at(x + 1, y))
+            } else {
+                None
+            };
+            let up = if y > 0 {
+                near(point_at(x, y - 1))
+            } else {
+                None
+            };
+            let down = if y + 1 < h {
+                near(point_at(x, y + 1))
+            } else {
+                None
+            };
             let to_cam = sub(center, p);
             let tangent = |a: Option<Vec3>, b: Option<Vec3>| match (a, b) {
                 (Some(a), Some(b)) => Some(sub(b, a)),
@@ -64,7 +80,8 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
                 Some(img) => {
                     let ix = ((x as u64 * img.width() as u64) / w as u64) as u32;
                     let iy = ((y as u64 * img.height() as u64) / h as u64) as u32;
-                    img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1)).0
+                    img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1))
+                        .0
                 }
                 None => [128, 128, 128],
             });

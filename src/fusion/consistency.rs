@@ -171,10 +171,7 @@ pub fn geometric_pass(
                     let (xr, yr, zr) = backward[s].map(u, v, ds);
                     let dx = xr - x;
                     let dy = yr - y;
-                    if zr > 0.0
-                        && dx * dx + dy * dy < px2
-                        && (d - zr).abs() < rel * d.max(zr)
-                    {
+                    if zr > 0.0 && dx * dx + dy * dy < px2 && (d - zr).abs() < rel * d.max(zr) {
                         values.push(zr);
                     }
                 }
@@ -192,8 +189,7 @@ pub fn geometric_pass(
                         // i.e. the lower middle for an even count.
                         let m = values.len();
                         let k = m / 2;
-                        let (_, kth, _) =
-                            values.select_nth_unstable_by(k, |a, b| b.total_cmp(a));
+                        let (_, kth, _) = values.select_nth_unstable_by(k, |a, b| b.total_cmp(a));
                         *kth as f32
                     }
                 };
