@@ -6,6 +6,8 @@ Deterministic: every case seeds its own generator (weights, cameras, images, GT)
 depend on which other cases are written. `official_checkpoint` uses the same seed as `eval_visibility`, so its
 converted checkpoint equals eval_visibility's weights.safetensors and its expected outputs are the same.
 weights.safetensors holds the keys of the configured stages only (a single-stage case has no stage2/stage3).
+Train cases also get expected64.safetensors: loss.* and grad.* of the same step run in float64 (weights and
+inputs cast up), since float32 gradients are ill-conditioned at the 1e-3 level here.
 Beyond the protocol, each case also gets prob_margin.safetensors (`stage{k}.prob_margin`, see prob_margins()):
 pixels where the prob map's hard window is within a float error of flipping a bin.
 """
@@ -213,6 +215,31 @@ def tensors(d):
     return OrderedDict((k, v.detach().float().contiguous().clone()) for k, v in d.items())
 
 
+def train_step(model, images, cams, gt, max_d, stage_weights, fusion, grad_params):
+    """model.train() forward + loss -> (ModelOutput, {'loss.total', 'loss.stage{k}.*', 'grad.<name>'})."""
+    model.train()
+    out = model(images, cams)
+    total, terms = vis_mvsnet_loss(out, gt, cams, max_d, stage_weights, fusion)
+    params = dict(model.named_parameters())
+    grads = torch.autograd.grad(total, [params[n] for n in grad_params])
+    result = OrderedDict([("loss.total", total)])
+    result.update((f"loss.{key}", value) for key, value in terms.items())
+    result.update((f"grad.{n}", g) for n, g in zip(grad_params, grads))
+    return out, result
+
+
+def check_same_valid_pixels(out, gt, cams, max_d):
+    """The loss's valid masks must not depend on float32 vs float64 (no GT pixel within rounding of an end)."""
+    for st in out.stages:
+        masks = []
+        for dtype in (torch.float32, torch.float64):
+            g, c = gt.to(dtype), cams.to(dtype)
+            gt_k = F.interpolate(g, size=st.depth.shape[-2:], mode="bilinear", align_corners=False)
+            d0, interval = c[0, 0, 1, 3, 0], c[0, 0, 1, 3, 1]
+            masks.append((gt_k >= d0) & (gt_k <= d0 + (max_d - 2) * interval))
+        assert torch.equal(*masks), "valid pixels differ between float32 and float64"
+
+
 def make_case(name, out_dir):
     fusion_name, stages, train, seed = CASES[name]
     fusion = Fusion(fusion_name)
@@ -231,21 +258,23 @@ def make_case(name, out_dir):
     os.makedirs(case_dir, exist_ok=True)
     inputs = OrderedDict(images=images, cams=cams)
     grad_params = []
+    expected64 = None
     if train:
         gt = make_gt(gen, cams)
         inputs["gt"] = gt
-        model.train()
-        out = model(images, cams)
-        total, terms = vis_mvsnet_loss(out, gt, cams, max_d, stage_weights, fusion)
         grad_params = grad_param_names(fusion, stages)
-        params = dict(model.named_parameters())
-        grads = torch.autograd.grad(total, [params[n] for n in grad_params])
+        out, loss_and_grads = train_step(model, images, cams, gt, max_d, stage_weights, fusion, grad_params)
         expected = expected_outputs(out)
-        expected["loss.total"] = total
-        for key, value in terms.items():
-            expected[f"loss.{key}"] = value
-        for n, g in zip(grad_params, grads):
-            expected[f"grad.{n}"] = g
+        expected.update(loss_and_grads)
+        # The same step in float64 (weights and inputs cast up): the float32 stage-3 grads scatter by up to ~1% of
+        # max|g| between implementations (train-mode BN on tiny batches), float64 ones agree to ~1e-9.
+        model64 = VisMVSNet(stages, fusion)
+        missing, unexpected = model64.load_state_dict(weights, strict=False)
+        assert not unexpected and all(k.endswith("num_batches_tracked") for k in missing), (missing, unexpected)
+        model64.double()
+        _, expected64 = train_step(model64, images.double(), cams.double(), gt.double(), max_d, stage_weights,
+                                   fusion, grad_params)
+        check_same_valid_pixels(out, gt, cams, max_d)
     else:
         model.eval()
         with torch.no_grad():
@@ -260,6 +289,10 @@ def make_case(name, out_dir):
         json.dump(config, f, indent=1)
     save_file(tensors(inputs), os.path.join(case_dir, "inputs.safetensors"))
     save_file(tensors(expected), os.path.join(case_dir, "expected.safetensors"))
+    if expected64 is not None:
+        assert all(torch.isfinite(v).all() for v in expected64.values()), f"{name}: float64 run not finite"
+        save_file(OrderedDict((k, v.detach().contiguous().clone()) for k, v in expected64.items()),
+                  os.path.join(case_dir, "expected64.safetensors"))
     save_file(tensors(prob_margins(out, stages)), os.path.join(case_dir, "prob_margin.safetensors"))
     if name == "official_checkpoint":
         full = model.state_dict()  # after eval: running stats are those of `weights`

@@ -219,11 +219,11 @@ def scale_camera(cam, scale):
     return cam
 
 
-def pixel_grid(h, w, device=None):
+def pixel_grid(h, w, dtype=torch.float32, device=None):
     """[h, w, 3, 1] homogeneous pixel centres (col + 0.5, row + 0.5, 1)."""
     ys, xs = torch.meshgrid(
-        torch.arange(h, dtype=torch.float32, device=device) + 0.5,
-        torch.arange(w, dtype=torch.float32, device=device) + 0.5,
+        torch.arange(h, dtype=dtype, device=device) + 0.5,
+        torch.arange(w, dtype=dtype, device=device) + 0.5,
         indexing="ij",
     )
     return torch.stack([xs, ys, torch.ones_like(xs)], dim=-1).unsqueeze(-1)
@@ -235,7 +235,7 @@ def homographies(ref_cam, src_cam, depth):
     ref_cam, src_cam [B, 2, 4, 4] (K already at the feature resolution); depth [B, D, h', w'] with h', w' = 1
     (stage 1) or the feature size. Returns [B, D, h', w', 3, 3]:
     H(d) = (K_s R_s) (I - (c_s - c_r) n_r^T / (d + 1e-9)) (R_r^T K_r^-1), associated as written
-    (c = -R^T t, n_r = third row of R_r, K_r^-1 in float32).
+    (c = -R^T t, n_r = third row of R_r, K_r^-1 in the cameras' dtype: float32 in the model).
     """
     R_r, t_r, K_r = ref_cam[:, 0, :3, :3], ref_cam[:, 0, :3, 3:4], ref_cam[:, 1, :3, :3]
     R_s, t_s, K_s = src_cam[:, 0, :3, :3], src_cam[:, 0, :3, 3:4], src_cam[:, 1, :3, :3]
@@ -260,7 +260,7 @@ def warp_source(src_feat, ref_cam, src_cam, depth):
     d = depth.shape[1]
     with torch.no_grad():
         hom = homographies(ref_cam, src_cam, depth)  # [B, D, h', w', 3, 3]
-        p = hom @ pixel_grid(h, w, src_feat.device)  # [B, D, h, w, 3, 1]
+        p = hom @ pixel_grid(h, w, hom.dtype, src_feat.device)  # [B, D, h, w, 3, 1]
         p = p.squeeze(-1)
         xy = p[..., :2] / (p[..., 2:3] + 1e-9)  # no z > 0 check (official)
         # Normalised by the coordinate-grid (= ref feature) size, as the official code does.
