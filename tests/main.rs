@@ -1,6 +1,7 @@
 //! The integration tests: one crate, so libtorch links once.
 mod common;
 mod config;
+mod data;
 mod io;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).

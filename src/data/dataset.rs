@@ -130,8 +130,7 @@ impl MvsDataset {
         {
             if cfg.lights.is_empty() {
                 return Err(Error::Msg(
-                    "data config: the image template uses {light}: list `lights` (DTU: 0-6)"
-                        .into(),
+                    "data config: the image template uses {light}: list `lights` (DTU: 0-6)".into(),
                 ));
             }
             cfg.lights.iter().map(|&l| Some(l)).collect()
@@ -234,7 +233,11 @@ impl MvsDataset {
     /// The source ids of sample `index`: the first `num_src` of its pair record, or with `rng`
     /// `num_src` drawn from the first `random_sources_from` (kept in pair-list order). The bool
     /// says fewer were available (only with `allow_fewer` in test mode; otherwise an error).
-    pub fn sources(&self, index: usize, rng: Option<&mut ChaCha8Rng>) -> Result<(Vec<usize>, bool)> {
+    pub fn sources(
+        &self,
+        index: usize,
+        rng: Option<&mut ChaCha8Rng>,
+    ) -> Result<(Vec<usize>, bool)> {
         let it = *self.item(index)?;
         let scene = &self.scenes[it.scene];
         let all: Vec<usize> = scene.pairs.entries[it.record]
@@ -449,7 +452,12 @@ impl MvsDataset {
     }
 
     /// The occlusion masks of the sources: all or none must exist.
-    fn read_masks(&self, it: &Item, sources: &[usize], size: Size) -> Result<Option<Vec<GrayImage>>> {
+    fn read_masks(
+        &self,
+        it: &Item,
+        sources: &[usize],
+        size: Size,
+    ) -> Result<Option<Vec<GrayImage>>> {
         let Some(t) = &self.paths.occlusion else {
             return Ok(None);
         };
@@ -520,7 +528,11 @@ fn read_pairs(path: &Path) -> Result<PairList> {
     if path.extension().is_some_and(|e| e == "json") {
         let text = crate::io::read_text(path)?;
         let lists: Vec<Vec<usize>> = serde_json::from_str(&text).map_err(|e| {
-            Error::parse(path, e.line(), format!("expected a JSON list of id lists: {e}"))
+            Error::parse(
+                path,
+                e.line(),
+                format!("expected a JSON list of id lists: {e}"),
+            )
         })?;
         return Ok(PairList {
             entries: lists

@@ -317,7 +317,8 @@ impl Loader {
             pool.next = pos;
         }
         loop {
-            while pool.in_flight + pool.ready.len() < self.prefetch && pool.submitted < order.len() {
+            while pool.in_flight + pool.ready.len() < self.prefetch && pool.submitted < order.len()
+            {
                 let job = (epoch, pool.submitted, order[pool.submitted]);
                 if let Some(tx) = &pool.jobs {
                     if tx.send(job).is_err() {

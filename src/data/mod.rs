@@ -13,7 +13,9 @@ pub mod loader;
 pub mod transform;
 
 pub use config::{DatasetConfig, Mode, Resize, Size};
-pub use dataset::{read_scene_list, sample_rng, Item, MvsDataset, Sample, SampleMeta, Scene, ViewFiles};
+pub use dataset::{
+    read_scene_list, sample_rng, Item, MvsDataset, Sample, SampleMeta, Scene, ViewFiles,
+};
 pub use layout::{Layout, LayoutPaths};
 pub use loader::{Batch, Loader, Position, Skipped};
 pub use transform::{Augmentation, Geometry, Window};

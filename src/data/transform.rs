@@ -282,7 +282,11 @@ pub fn random_brightness(img: &mut RgbImage, dv: i32) {
         }
         let v2 = (v + dv).clamp(0, 255);
         // HSV2RGB_b: to float, HSV2RGB_f, round back.
-        let (hf, sf, vf) = (h as f32, s as f32 * (1.0 / 255.0), v2 as f32 * (1.0 / 255.0));
+        let (hf, sf, vf) = (
+            h as f32,
+            s as f32 * (1.0 / 255.0),
+            v2 as f32 * (1.0 / 255.0),
+        );
         let (rf, gf, bf) = if sf == 0.0 {
             (vf, vf, vf)
         } else {
@@ -306,8 +310,14 @@ pub fn random_brightness(img: &mut RgbImage, dv: i32) {
                 vf * (1.0 - sf * (1.0 - hh)),
             ];
             // OpenCV's sector table gives (b, g, r) indices into tab.
-            const SECTOR: [[usize; 3]; 6] =
-                [[1, 3, 0], [1, 0, 2], [3, 1, 0], [0, 1, 2], [0, 2, 1], [2, 1, 3]];
+            const SECTOR: [[usize; 3]; 6] = [
+                [1, 3, 0],
+                [1, 0, 2],
+                [3, 1, 0],
+                [0, 1, 2],
+                [0, 2, 1],
+                [2, 1, 3],
+            ];
             let [bi, gi, ri] = SECTOR[sector];
             (tab[ri], tab[gi], tab[bi])
         };
@@ -415,17 +425,41 @@ mod tests {
         };
         let g = plan(&fit(false), None, Size::new(100, 70)).unwrap();
         assert_eq!(g.resized, Size::new(64, 45));
-        assert_eq!(g.window, Window { x0: 0, y0: 6, width: 64, height: 32 });
+        assert_eq!(
+            g.window,
+            Window {
+                x0: 0,
+                y0: 6,
+                width: 64,
+                height: 32
+            }
+        );
         assert!(!g.padded);
         let g = plan(&fit(true), None, Size::new(100, 70)).unwrap();
-        assert_eq!(g.window, Window { x0: 0, y0: 0, width: 64, height: 48 });
+        assert_eq!(
+            g.window,
+            Window {
+                x0: 0,
+                y0: 0,
+                width: 64,
+                height: 48
+            }
+        );
         assert!(g.padded);
     }
 
     #[test]
     fn window_pads_with_zeros() {
         let t = Tensor::ones([1, 3, 4], (Kind::Float, tch::Device::Cpu));
-        let out = apply_window(&t, &Window { x0: -1, y0: 0, width: 6, height: 4 });
+        let out = apply_window(
+            &t,
+            &Window {
+                x0: -1,
+                y0: 0,
+                width: 6,
+                height: 4,
+            },
+        );
         assert_eq!(out.size(), [1, 4, 6]);
         assert_eq!(f64::try_from(out.sum(Kind::Float)).unwrap(), 12.0);
         assert_eq!(f64::try_from(out.get(0).get(0).get(0)).unwrap(), 0.0);
