@@ -19,9 +19,9 @@ const H: usize = 96;
 const VIEWS: usize = 6;
 const PLANE_Z: f64 = 5.0;
 /// The 3D point each image shows as a blob.
-const POINT: [f64; 3] = [0.1, -0.05, PLANE_Z];
+const POINT: [f64; 3] = [1.6, 1.0, PLANE_Z];
 const BG: [u8; 3] = [10, 100, 200];
-const SIGMA: f64 = 4.0;
+const SIGMA: f64 = 3.0;
 
 /// View `i`: R = I, centre at x = -0.25 + 0.1 i, K with f = 100, principal point at the image centre.
 fn camera(i: usize) -> Camera {
@@ -218,7 +218,7 @@ fn intrinsics_after_resize_and_crop_still_see_the_known_point() {
             let (u, vv, z) = cam.project(POINT);
             assert!((z - PLANE_Z).abs() < 1e-12);
             let (cu, cv) = blob_centroid(&s.images.get(v as i64), s.meta.geometry.resized.height);
-            // A half-pixel slip in the resize or the camera would be ~0.25 px here.
+            // The point is off-centre, where a half-pixel slip (align_corners = true, say) moves it by 0.1-0.15 px.
             assert!(
                 (cu - u).abs() < 0.05 && (cv - vv).abs() < 0.05,
                 "{:?} view {v}: camera says ({u:.3}, {vv:.3}), image has ({cu:.3}, {cv:.3})",
@@ -323,6 +323,9 @@ fn sources_are_the_first_of_the_pair_list_or_drawn_from_the_top() {
     assert_eq!(s.images.size()[0], 6);
 }
 
+/// Per batch of a run: its (scene, view) ids, its image values, the loader position before it.
+type Run = (Vec<Vec<(String, usize)>>, Vec<Vec<f32>>, Vec<Position>);
+
 fn batch_values(b: &Batch) -> Vec<f32> {
     values(&b.images)
 }
@@ -338,25 +341,24 @@ fn loader_order_and_content_are_reproducible_and_resumable() {
         })
         .unwrap(),
     );
-    let run =
-        |workers, seed, epochs| -> (Vec<Vec<(String, usize)>>, Vec<Vec<f32>>, Vec<Position>) {
-            let mut l = Loader::new(ds.clone(), 2, true, seed, workers, true).epochs(Some(epochs));
-            let (mut ids, mut vals, mut pos) = (vec![], vec![], vec![]);
-            loop {
-                pos.push(l.position());
-                let Some(b) = l.next() else { break };
-                let b = b.unwrap();
-                assert_eq!(b.images.size(), [2, 4, 3, 32, 48]);
-                assert_eq!(b.cams.size(), [2, 4, 2, 4, 4]);
-                assert_eq!(b.gt.as_ref().unwrap().size(), [2, 1, 32, 48]);
-                assert_eq!(b.occlusion.as_ref().unwrap().size(), [2, 3, 1, 32, 48]);
-                assert_eq!(b.ref_image().size(), [2, 3, 32, 48]);
-                assert_eq!(b.source_images().size(), [2, 3, 3, 32, 48]);
-                ids.push(b.ref_ids.clone());
-                vals.push(batch_values(&b));
-            }
-            (ids, vals, pos)
-        };
+    let run = |workers, seed, epochs| -> Run {
+        let mut l = Loader::new(ds.clone(), 2, true, seed, workers, true).epochs(Some(epochs));
+        let (mut ids, mut vals, mut pos) = (vec![], vec![], vec![]);
+        loop {
+            pos.push(l.position());
+            let Some(b) = l.next() else { break };
+            let b = b.unwrap();
+            assert_eq!(b.images.size(), [2, 4, 3, 32, 48]);
+            assert_eq!(b.cams.size(), [2, 4, 2, 4, 4]);
+            assert_eq!(b.gt.as_ref().unwrap().size(), [2, 1, 32, 48]);
+            assert_eq!(b.occlusion.as_ref().unwrap().size(), [2, 3, 1, 32, 48]);
+            assert_eq!(b.ref_image().size(), [2, 3, 32, 48]);
+            assert_eq!(b.source_images().size(), [2, 3, 3, 32, 48]);
+            ids.push(b.ref_ids.clone());
+            vals.push(batch_values(&b));
+        }
+        (ids, vals, pos)
+    };
     let (ids_a, vals_a, pos_a) = run(2, 7, 2);
     let (ids_b, vals_b, _) = run(0, 7, 2);
     assert_eq!(ids_a.len(), 6, "3 batches per epoch, 2 epochs");

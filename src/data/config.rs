@@ -211,13 +211,9 @@ impl DatasetConfig {
         self.paths.clone().unwrap_or_else(|| self.layout.paths())
     }
 
-    /// Reads a YAML file holding just this section.
+    /// Reads a YAML file holding just this section, and validates it.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = crate::io::read_text(path)?;
-        let cfg: DatasetConfig = serde_yaml_ng::from_str(&text).map_err(|e| Error::Config {
-            path: path.to_path_buf(),
-            msg: e.to_string(),
-        })?;
+        let cfg: DatasetConfig = crate::config::load(path)?;
         cfg.validate().map_err(|e| Error::Config {
             path: path.to_path_buf(),
             msg: e.to_string(),
