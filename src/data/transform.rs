@@ -309,14 +309,14 @@ pub fn random_brightness(img: &mut RgbImage, dv: i32) {
                 vf * (1.0 - sf * hh),
                 vf * (1.0 - sf * (1.0 - hh)),
             ];
-            // OpenCV's sector table gives (b, g, r) indices into tab.
+            // (b, g, r) indices into tab per 60-degree sector, as OpenCV's sector_data.
             const SECTOR: [[usize; 3]; 6] = [
                 [1, 3, 0],
                 [1, 0, 2],
-                [3, 1, 0],
-                [0, 1, 2],
+                [3, 0, 1],
                 [0, 2, 1],
-                [2, 1, 3],
+                [0, 1, 3],
+                [2, 1, 0],
             ];
             let [bi, gi, ri] = SECTOR[sector];
             (tab[ri], tab[gi], tab[bi])
@@ -482,6 +482,59 @@ mod tests {
         let mut img = RgbImage::from_raw(1, 1, vec![30, 40, 250]).unwrap();
         random_brightness(&mut img, 30);
         assert_eq!(img.as_raw()[2], 255);
+    }
+
+    /// Known answers from OpenCV 5.1 (`cvtColor` BGR2HSV, V + dv clipped, HSV2BGR), one pixel per
+    /// hue sector plus black and white, written here in RGB.
+    #[test]
+    fn brightness_matches_opencv_in_every_hue_sector() {
+        let input: [[u8; 3]; 9] = [
+            [200, 100, 50],
+            [150, 200, 40],
+            [40, 200, 150],
+            [40, 120, 200],
+            [120, 40, 200],
+            [200, 40, 120],
+            [0, 0, 0],
+            [255, 255, 255],
+            [16, 114, 181],
+        ];
+        let expect: [(i32, [[u8; 3]; 9]); 2] = [
+            (
+                -23,
+                [
+                    [177, 89, 44],
+                    [135, 177, 35],
+                    [35, 177, 135],
+                    [35, 106, 177],
+                    [106, 35, 177],
+                    [177, 35, 106],
+                    [0, 0, 0],
+                    [232, 232, 232],
+                    [14, 101, 158],
+                ],
+            ),
+            (
+                37,
+                [
+                    [237, 119, 59],
+                    [180, 237, 47],
+                    [47, 237, 180],
+                    [47, 142, 237],
+                    [142, 47, 237],
+                    [237, 47, 142],
+                    [37, 37, 37],
+                    [255, 255, 255],
+                    [20, 139, 218],
+                ],
+            ),
+        ];
+        for (dv, want) in expect {
+            let mut img = RgbImage::from_raw(9, 1, input.concat()).unwrap();
+            random_brightness(&mut img, dv);
+            let got: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
+            assert_eq!(got, want.to_vec(), "dv = {dv}");
+        }
     }
 
     #[test]
