@@ -248,27 +248,20 @@ pub fn random_contrast(img: &mut RgbImage, s: f64) {
 /// Follows OpenCV's fixed-point 8-bit conversions, so hue and saturation are quantised like cv2.
 pub fn random_brightness(img: &mut RgbImage, dv: i32) {
     const SHIFT: i32 = 12;
-    let sdiv = |v: i32| -> i32 {
-        if v == 0 {
-            0
-        } else {
-            ((255 << SHIFT) as f64 / v as f64).round() as i32
-        }
-    };
-    let hdiv = |d: i32| -> i32 {
-        if d == 0 {
-            0
-        } else {
-            ((180 << SHIFT) as f64 / (6.0 * d as f64)).round() as i32
-        }
-    };
+    // OpenCV's division tables: round((255 << 12) / v) and round((180 << 12) / (6 d)).
+    let mut sdiv = [0i32; 256];
+    let mut hdiv = [0i32; 256];
+    for i in 1..256 {
+        sdiv[i] = ((255 << SHIFT) as f64 / i as f64).round() as i32;
+        hdiv[i] = ((180 << SHIFT) as f64 / (6.0 * i as f64)).round() as i32;
+    }
     for px in img.pixels_mut() {
         let [r, g, b] = px.0.map(|c| c as i32);
         // RGB2HSV_b
         let v = r.max(g).max(b);
         let vmin = r.min(g).min(b);
         let diff = v - vmin;
-        let s = (diff * sdiv(v) + (1 << (SHIFT - 1))) >> SHIFT;
+        let s = (diff * sdiv[v as usize] + (1 << (SHIFT - 1))) >> SHIFT;
         let hraw = if v == r {
             g - b
         } else if v == g {
@@ -276,7 +269,7 @@ pub fn random_brightness(img: &mut RgbImage, dv: i32) {
         } else {
             r - g + 4 * diff
         };
-        let mut h = (hraw * hdiv(diff) + (1 << (SHIFT - 1))) >> SHIFT;
+        let mut h = (hraw * hdiv[diff as usize] + (1 << (SHIFT - 1))) >> SHIFT;
         if h < 0 {
             h += 180;
         }
@@ -357,9 +350,10 @@ pub fn motion_blur(img: &mut RgbImage, direction: usize, size: usize) {
         return;
     }
     let k = motion_blur_kernel(direction, size);
-    let (w, h) = (img.width() as i64, img.height() as i64);
+    let (w, h) = (img.width() as usize, img.height() as usize);
     let r = (size / 2) as i64;
-    let reflect = |i: i64, n: i64| -> i64 {
+    let reflect = |i: i64, n: usize| -> usize {
+        let n = n as i64;
         if n == 1 {
             return 0;
         }
@@ -367,31 +361,36 @@ pub fn motion_blur(img: &mut RgbImage, direction: usize, size: usize) {
         while i < 0 || i >= n {
             i = if i < 0 { -i } else { 2 * n - 2 - i };
         }
-        i
+        i as usize
     };
-    let src = img.clone();
+    // The non-zero taps in row-major kernel order, with their reflected columns precomputed.
+    let taps: Vec<(i64, Vec<usize>, f64)> = (0..size * size)
+        .filter(|&t| k[t] != 0.0)
+        .map(|t| {
+            let (ki, kj) = ((t / size) as i64, (t % size) as i64);
+            let cols = (0..w as i64).map(|x| reflect(x + kj - r, w)).collect();
+            (ki - r, cols, k[t])
+        })
+        .collect();
+    let src = img.as_raw().clone();
+    let dst: &mut [u8] = img;
     for y in 0..h {
+        let rows: Vec<usize> = taps
+            .iter()
+            .map(|(di, _, _)| reflect(y as i64 + di, h) * w)
+            .collect();
         for x in 0..w {
             let mut acc = [0f64; 3];
-            for ki in 0..size as i64 {
-                for kj in 0..size as i64 {
-                    let wgt = k[(ki * size as i64 + kj) as usize];
-                    if wgt == 0.0 {
-                        continue;
-                    }
-                    let sy = reflect(y + ki - r, h);
-                    let sx = reflect(x + kj - r, w);
-                    let p = src.get_pixel(sx as u32, sy as u32).0;
-                    for c in 0..3 {
-                        acc[c] += wgt * p[c] as f64;
-                    }
+            for ((_, cols, wgt), row) in taps.iter().zip(&rows) {
+                let p = 3 * (row + cols[x]);
+                for c in 0..3 {
+                    acc[c] += wgt * src[p + c] as f64;
                 }
             }
-            img.put_pixel(
-                x as u32,
-                y as u32,
-                image::Rgb(acc.map(|a| a.round_ties_even().clamp(0.0, 255.0) as u8)),
-            );
+            let o = 3 * (y * w + x);
+            for c in 0..3 {
+                dst[o + c] = acc[c].round_ties_even().clamp(0.0, 255.0) as u8;
+            }
         }
     }
 }
@@ -534,6 +533,43 @@ mod tests {
             random_brightness(&mut img, dv);
             let got: Vec<[u8; 3]> = img.pixels().map(|p| p.0).collect();
             assert_eq!(got, want.to_vec(), "dv = {dv}");
+        }
+    }
+
+    /// Known answers from OpenCV 5.1 (`filter2D` with the official kernel, BORDER_REFLECT_101) on
+    /// a 4x3 RGB image, per direction.
+    #[test]
+    fn motion_blur_matches_opencv() {
+        let input: Vec<u8> = vec![
+            184, 229, 168, 171, 238, 171, 245, 206, 20, 5, 204, 153, 213, 53, 37, 173, 192, 206,
+            63, 120, 6, 131, 236, 96, 87, 4, 118, 71, 124, 161, 237, 73, 42, 250, 194, 16,
+        ];
+        let expect: [Vec<u8>; 4] = [
+            vec![
+                178, 233, 169, 191, 229, 136, 174, 213, 84, 113, 205, 93, 195, 116, 113, 157, 144,
+                123, 103, 162, 71, 100, 184, 55, 80, 58, 137, 112, 85, 124, 202, 112, 63, 244, 139,
+                28,
+            ],
+            vec![
+                197, 150, 109, 172, 217, 187, 163, 167, 14, 62, 218, 127, 178, 82, 85, 150, 187,
+                188, 143, 129, 17, 129, 219, 91, 144, 26, 81, 117, 155, 181, 158, 94, 26, 196, 213,
+                52,
+            ],
+            vec![
+                181, 220, 178, 163, 200, 133, 222, 208, 53, 20, 183, 116, 190, 85, 70, 182, 182,
+                180, 100, 144, 28, 159, 212, 80, 109, 51, 140, 88, 115, 126, 216, 109, 70, 203,
+                175, 13,
+            ],
+            vec![
+                181, 220, 178, 163, 200, 133, 222, 208, 53, 20, 183, 116, 190, 85, 70, 171, 170,
+                171, 57, 131, 44, 159, 212, 80, 109, 51, 140, 88, 115, 126, 216, 109, 70, 203, 175,
+                13,
+            ],
+        ];
+        for (dir, want) in expect.iter().enumerate() {
+            let mut img = RgbImage::from_raw(4, 3, input.clone()).unwrap();
+            motion_blur(&mut img, dir, 3);
+            assert_eq!(img.as_raw(), want, "direction {dir}");
         }
     }
 
