@@ -21,13 +21,13 @@ pub fn pixel_grid(h: i64, w: i64, kind: Kind, device: Device) -> Tensor {
 /// The intrinsics of `cams` (`[.., 2, 4, 4]`) for features at 1/`scale` of the input:
 /// fx, fy, cx, cy divided by `scale`, as the official `scale_camera` (the skew stays). `[.., 3, 3]`.
 pub fn scaled_intrinsics(cams: &Tensor, scale: f64) -> Tensor {
+    // Tensor ops only (no host constants), so that a trace keeps the cameras as inputs.
     let k = cams.select(-3, 1).narrow(-2, 0, 3).narrow(-1, 0, 3);
     let s = 1.0 / scale;
-    let factors = Tensor::from_slice(&[s, 1.0, s, 1.0, s, s, 1.0, 1.0, 1.0])
-        .view([3, 3])
-        .to_kind(k.kind())
-        .to_device(k.device());
-    k * factors
+    let entry = |r: i64, c: i64| k.select(-2, r).narrow(-1, c, 1);
+    let row0 = Tensor::cat(&[entry(0, 0) * s, entry(0, 1), entry(0, 2) * s], -1);
+    let row1 = Tensor::cat(&[entry(1, 0), entry(1, 1) * s, entry(1, 2) * s], -1);
+    Tensor::stack(&[row0, row1, k.select(-2, 2)], -2)
 }
 
 /// The depth range row of the reference camera: `(d_min, Δ)`, each `[B, 1, 1, 1]`.

@@ -1,5 +1,6 @@
 //! The integration tests: one crate, so libtorch links once.
 mod common;
+mod export;
 mod model;
 mod parity;
 
