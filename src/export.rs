@@ -87,7 +87,9 @@ pub fn export_torchscript(
         })
     });
     // The trace's constants share storage and flags with the variables: save before unfreezing.
-    let saved = module.map_err(Error::from).and_then(|m| save_atomically(&m, out));
+    let saved = module
+        .map_err(Error::from)
+        .and_then(|m| save_atomically(&m, out));
     vs.unfreeze();
     saved
 }

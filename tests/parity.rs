@@ -14,6 +14,10 @@
 //! the O(1) maps (features, depths in metres, S, probabilities) and 1e-4 relative for the few
 //! quantities larger than 1 (random-weight losses reach ~500 and gradients ~1e3, where float32
 //! itself only resolves ~1e-7 relative and torch's own thread count moves them by ~1e-5).
+//! Gradients: train-mode BatchNorm over tiny random batches makes some float32 gradients
+//! ill-conditioned (PyTorch's own float32 vs float64 gradients differ by up to ~5e-3 of max |g|),
+//! so the 1e-4 gradient check runs the Rust network in float64 against the reference in float64
+//! (`expected64.safetensors`); the float32 gradients only get a 2e-2·max|g| sanity bound.
 //! Prob maps are compared where the ±2-bin window is not within 1e-4 bins of flipping
 //! (`prob_margin.safetensors`): there a hard comparison makes any float difference a jump.
 use std::collections::HashMap;
@@ -23,13 +27,17 @@ use std::sync::OnceLock;
 
 use tch::{nn, Device, Kind, Tensor};
 use vismvsnet::checkpoint::load_weights;
-use vismvsnet::model::loss::{loss, LossConfig};
+use vismvsnet::model::loss::{loss, LossConfig, LossOutput};
 use vismvsnet::model::{Fusion, ModelConfig, StageSpec, VisMvsNet};
 
 use super::common;
 
 /// The stated tolerance (see the module doc).
 pub const TOLERANCE: f64 = 1e-4;
+/// float32 gradients against the float64 reference: bound relative to max |g|. Both float32
+/// implementations (Rust and PyTorch) scatter by up to ~5e-3 here on random weights; the strict
+/// 1e-4 gradient check is float64 against float64.
+const F32_GRAD_REL: f64 = 2e-2;
 /// Prob-map pixels whose window edge is closer than this (in bins) to a bin are not compared.
 const PROB_MARGIN: f64 = 1e-4;
 
@@ -107,11 +115,12 @@ impl Comparison {
 
     /// `got` vs `want` (same shape), optionally only where `mask` is true.
     fn check(&mut self, key: &str, got: &Tensor, want: &Tensor, mask: Option<&Tensor>) {
-        let got = got.detach().to_kind(Kind::Float);
+        let got = got.detach().to_kind(want.kind());
         assert_eq!(got.size(), want.size(), "{}: {key}: shape", self.case);
         let mut diff = (&got - want).abs();
         if let Some(m) = mask {
-            diff = diff * m.to_kind(Kind::Float);
+            let kind = diff.kind();
+            diff = diff * m.to_kind(kind);
         }
         let d = f64::try_from(diff.max()).unwrap();
         let scale = f64::try_from(want.abs().max()).unwrap().max(1.0);
@@ -148,6 +157,31 @@ impl Comparison {
                 self.case,
                 TOLERANCE * s
             );
+        }
+    }
+}
+
+fn check_loss(
+    cmp: &mut Comparison,
+    l: &LossOutput,
+    expected: &HashMap<String, Tensor>,
+    name: &str,
+) {
+    cmp.check("loss.total", &l.total, &expected["loss.total"], None);
+    for (k, s) in l.stages.iter().enumerate() {
+        let k = k + 1;
+        cmp.check(
+            &format!("loss.stage{k}.l1"),
+            &s.l1,
+            &expected[&format!("loss.stage{k}.l1")],
+            None,
+        );
+        for (term, key) in [(&s.pair_l1, "pair_l1"), (&s.pair_uncert, "pair_uncert")] {
+            let key = format!("loss.stage{k}.{key}");
+            assert_eq!(term.is_some(), expected.contains_key(&key), "{name}: {key}");
+            if let Some(t) = term {
+                cmp.check(&key, t, &expected[&key], None);
+            }
         }
     }
 }
@@ -253,41 +287,48 @@ fn run_case(name: &str, weights: Option<&Path>) {
             max_d: cfg.max_d,
         };
         let l = loss(&out, &inputs["gt"], cams, &lcfg, model_cfg.fusion);
-        cmp.check("loss.total", &l.total, &expected["loss.total"], None);
-        for (k, s) in l.stages.iter().enumerate() {
-            let k = k + 1;
-            cmp.check(
-                &format!("loss.stage{k}.l1"),
-                &s.l1,
-                &expected[&format!("loss.stage{k}.l1")],
-                None,
-            );
-            let pair_key = format!("loss.stage{k}.pair_l1");
-            assert_eq!(
-                s.pair_l1.is_some(),
-                expected.contains_key(&pair_key),
-                "{name}: {pair_key}"
-            );
-            if let Some(t) = &s.pair_l1 {
-                cmp.check(&pair_key, t, &expected[&pair_key], None);
-            }
-            let unc_key = format!("loss.stage{k}.pair_uncert");
-            assert_eq!(
-                s.pair_uncert.is_some(),
-                expected.contains_key(&unc_key),
-                "{name}: {unc_key}"
-            );
-            if let Some(t) = &s.pair_uncert {
-                cmp.check(&unc_key, t, &expected[&unc_key], None);
-            }
-        }
+        check_loss(&mut cmp, &l, &expected, name);
+        // float32 gradients: only a sanity bound against the float64 reference (see the module doc).
         l.total.backward();
+        let expected64 = read(&dir.join("expected64.safetensors"));
         let vars = vs.variables();
         assert!(!cfg.grad_params.is_empty());
         for p in &cfg.grad_params {
             let key = format!("grad.{p}");
-            cmp.check(&key, &vars[p].grad(), &expected[&key], None);
+            let want = expected64[&key].to_kind(Kind::Float);
+            let got = vars[p].grad();
+            let d = f64::try_from((&got - &want).abs().max()).unwrap();
+            let scale = f64::try_from(want.abs().max()).unwrap().max(1e-12);
+            assert!(
+                d <= F32_GRAD_REL * scale,
+                "{name}: f32 {key}: {d:.3e} > {F32_GRAD_REL} * {scale:.3e}"
+            );
         }
+        drop(out);
+        // float64: the same network, weights and inputs cast up, against the float64 reference.
+        let mut vs64 = nn::VarStore::new(Device::Cpu);
+        let net64 = VisMvsNet::new(&vs64.root(), &model_cfg);
+        load_weights(&mut vs64, weights.unwrap_or(&default_weights)).unwrap();
+        vs64.double();
+        let f64_ = |t: &Tensor| t.to_kind(Kind::Double);
+        let (images64, cams64) = (f64_(images), f64_(cams));
+        let out64 = net64.forward_t(&images64, &cams64, &model_cfg.stages, true);
+        let l64 = loss(
+            &out64,
+            &f64_(&inputs["gt"]),
+            &cams64,
+            &lcfg,
+            model_cfg.fusion,
+        );
+        let mut cmp64 = Comparison::new(&format!("{name} (float64)"));
+        check_loss(&mut cmp64, &l64, &expected64, name);
+        l64.total.backward();
+        let vars64 = vs64.variables();
+        for p in &cfg.grad_params {
+            let key = format!("grad.{p}");
+            cmp64.check(&key, &vars64[p].grad(), &expected64[&key], None);
+        }
+        cmp64.finish();
     }
     cmp.finish();
 }
