@@ -107,17 +107,76 @@ impl Conv {
 
     /// Applies the convolution to `[N, C, (D,) H, W]`.
     pub fn forward(&self, x: &Tensor) -> Tensor {
+        if self.should_split(x) {
+            return self.forward_split(x);
+        }
+        self.convolve(x, &self.padding)
+    }
+
+    fn convolve(&self, x: &Tensor, padding: &[i64]) -> Tensor {
         let dilation = vec![1i64; self.stride.len()];
         x.convolution(
             &self.weight,
             None::<&Tensor>,
             self.stride.as_slice(),
-            self.padding.as_slice(),
+            padding,
             dilation.as_slice(),
             self.transposed,
             self.output_padding.as_slice(),
             self.groups,
         )
+    }
+
+    /// libtorch runs a batch-1 3D (transposed) convolution on oneDNN only when N·C·D·H > 20480,
+    /// otherwise on a native path 6-10x slower (perf-anchors.md). The 16-channel half-resolution
+    /// layers of the 3D UNets sit just under that line, so such inputs are cut into two halves
+    /// along H (with the rows each half's outputs need) and run as a batch of 2: the same
+    /// arithmetic, on the fast path.
+    fn should_split(&self, x: &Tensor) -> bool {
+        let s = x.size();
+        if s.len() != 5 || s[0] != 1 || s[1] * s[2] * s[3] > 20480 {
+            return false;
+        }
+        let k = self.weight.size()[2];
+        if self.transposed {
+            // Only the UNet's exact doubling deconvolution.
+            k == 3
+                && self.stride[1] == 2
+                && self.padding[1] == 1
+                && self.output_padding[1] == 1
+                && s[3] % 2 == 0
+                && s[3] >= 2
+        } else {
+            let out_h = (s[3] + 2 * self.padding[1] - k) / self.stride[1] + 1;
+            out_h % 2 == 0 && out_h >= 2
+        }
+    }
+
+    fn forward_split(&self, x: &Tensor) -> Tensor {
+        let h = x.size()[3];
+        let mut padding = self.padding.clone();
+        if self.transposed {
+            // out[2m] and out[2m+1] need in[m] and in[m+1]: the top half of the output needs
+            // input rows [0, h/2], the bottom half [h/2, h) plus the zero row past the end.
+            let half = h / 2;
+            let top = x.narrow(3, 0, half + 1);
+            let bottom = x.narrow(3, half, half).constant_pad_nd([0, 0, 0, 1]);
+            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), &padding); // [2, C, D', h + 2, W']
+            let out = out.narrow(3, 0, h);
+            Tensor::cat(&[out.narrow(0, 0, 1), out.narrow(0, 1, 1)], 3)
+        } else {
+            let (k, stride, pad) = (self.weight.size()[2], self.stride[1], self.padding[1]);
+            let out_h = (h + 2 * pad - k) / stride + 1;
+            let half = out_h / 2;
+            // Pad H explicitly; each half needs (half - 1)·stride + k padded rows.
+            let xp = x.constant_pad_nd([0, 0, pad, pad]);
+            let rows = (half - 1) * stride + k;
+            let top = xp.narrow(3, 0, rows);
+            let bottom = xp.narrow(3, half * stride, rows);
+            padding[1] = 0;
+            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), &padding); // [2, C, D', half, W']
+            Tensor::cat(&[out.narrow(0, 0, 1), out.narrow(0, 1, 1)], 3)
+        }
     }
 }
 
@@ -336,5 +395,34 @@ impl UNet {
         self.forward_t(x, train)
             .pop()
             .expect("a UNet has an output")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    /// The H-split of small batch-1 3D convolutions gives the unsplit result.
+    #[test]
+    fn split_convolutions_equal_the_plain_ones() {
+        tch::manual_seed(3);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cases = [
+            (16, 16, ConvSpec::new(3, 1, 1), [1, 16, 8, 16, 20]),
+            (8, 16, ConvSpec::new(3, 2, 1), [1, 8, 8, 16, 20]),
+            (8, 16, ConvSpec::new(1, 2, 0), [1, 8, 8, 16, 20]),
+            (16, 8, ConvSpec::deconv3x3(), [1, 16, 4, 8, 10]),
+        ];
+        for (i, (cin, cout, spec, shape)) in cases.into_iter().enumerate() {
+            let conv = Conv::new(&(vs.root() / i), Dim::Three, cin, cout, spec);
+            let x = Tensor::randn(shape, (Kind::Float, Device::Cpu));
+            assert!(conv.should_split(&x), "case {i}");
+            let split = conv.forward(&x);
+            let plain = conv.convolve(&x, &conv.padding);
+            assert_eq!(split.size(), plain.size(), "case {i}");
+            let d = f64::try_from((split - plain).abs().max()).unwrap();
+            assert!(d < 1e-5, "case {i}: {d}");
+        }
     }
 }

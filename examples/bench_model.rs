@@ -1,0 +1,101 @@
+//! Times the network (eval forward under no_grad, or a training step: forward + loss + backward)
+//! on inputs and weights written by scripts/bench_model.sh, and prints one JSON line like
+//! tests/parity/bench_ref.py: median_s, runs_s, peak_rss_gib and the settings.
+//!
+//!     cargo run --release --example bench_model -- --inputs I.safetensors --weights W.safetensors \
+//!         --depth-nums 64,32,16 [--train] [--threads 2] [--repeats 3]
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use tch::{nn, Device, Tensor};
+use vismvsnet::checkpoint::load_weights;
+use vismvsnet::model::loss::{loss, LossConfig};
+use vismvsnet::model::{ModelConfig, StageSpec, VisMvsNet};
+
+#[derive(Parser)]
+struct Args {
+    /// safetensors with `images` [1, V+1, 3, H, W], `cams` [1, V+1, 2, 4, 4], `gt` [1, 1, H, W].
+    #[arg(long)]
+    inputs: PathBuf,
+    /// Weights (official keys without `module.`).
+    #[arg(long)]
+    weights: PathBuf,
+    /// Depth numbers of the three stages.
+    #[arg(long, value_delimiter = ',', default_value = "64,32,16")]
+    depth_nums: Vec<i64>,
+    /// Time forward + loss + backward in training mode.
+    #[arg(long)]
+    train: bool,
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+}
+
+fn main() -> Result<()> {
+    vismvsnet::runtime::keep_freed_memory();
+    let args = Args::parse();
+    vismvsnet::runtime::set_threads(args.threads);
+    let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&args.inputs)
+        .with_context(|| args.inputs.display().to_string())?
+        .into_iter()
+        .collect();
+    let (images, cams, gt) = (&tensors["images"], &tensors["cams"], &tensors["gt"]);
+    let stages: Vec<StageSpec> = [(8, 4.0), (4, 2.0), (2, 1.0)]
+        .iter()
+        .zip(&args.depth_nums)
+        .map(|(&(s, i), &d)| StageSpec::new(s, d, i))
+        .collect();
+    let cfg = ModelConfig {
+        stages: stages.clone(),
+        ..ModelConfig::default()
+    };
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let net = VisMvsNet::new(&vs.root(), &cfg);
+    load_weights(&mut vs, &args.weights)?;
+    let max_d = stages[0].depth_num * stages[0].interval_scale as i64;
+    let lcfg = LossConfig {
+        max_d,
+        ..LossConfig::default()
+    };
+    let step = || {
+        if args.train {
+            for mut v in vs.trainable_variables() {
+                v.zero_grad();
+            }
+            let out = net.forward_t(images, cams, &stages, true);
+            let l = loss(&out, gt, cams, &lcfg, cfg.fusion);
+            l.total.backward();
+        } else {
+            tch::no_grad(|| {
+                let out = net.forward_t(images, cams, &stages, false);
+                out.depth.sum(tch::Kind::Float); // forces nothing lazy; keeps `out` used
+            });
+        }
+    };
+    step(); // warm-up
+    let mut runs = Vec::new();
+    for _ in 0..args.repeats {
+        let t = Instant::now();
+        step();
+        runs.push(t.elapsed().as_secs_f64());
+    }
+    let mut sorted = runs.clone();
+    sorted.sort_by(f64::total_cmp);
+    let s = images.size();
+    println!(
+        "{}",
+        serde_json::json!({
+            "median_s": (sorted[sorted.len() / 2] * 1000.0).round() / 1000.0,
+            "runs_s": runs.iter().map(|r| (r * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+            "peak_rss_gib": (vismvsnet::runtime::peak_rss_bytes() as f64 / (1u64 << 30) as f64 * 1000.0).round() / 1000.0,
+            "mode": if args.train { "train" } else { "eval" },
+            "height": s[3], "width": s[4], "num_src": s[1] - 1,
+            "stages": stages.iter().map(|s| (s.feature_scale, s.depth_num, s.interval_scale)).collect::<Vec<_>>(),
+            "threads": args.threads,
+        })
+    );
+    Ok(())
+}

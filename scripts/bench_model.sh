@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# Benchmark of the network, Rust against the PyTorch reference (tests/parity/vismvsnet_ref.py, which computes
+# the official way) on the same inputs and weights, 2 threads, 640x512:
+#   eval (model.eval + no_grad) with 2, 4, 7, 10 source views and 64/32/16 hypotheses: time and peak RSS;
+#   a training step (forward + loss + backward) with 3 sources and 32/16/8.
+# Each measurement is a fresh process (peak RSS includes one warm-up run), median of $REPEATS runs.
+# Both sides keep freed memory in the heap (GLIBC_TUNABLES below; the Rust binary also calls mallopt),
+# which perf-anchors.md measured to be worth ~2x to either. Takes several minutes.
+#   usage: scripts/bench_model.sh [OUT.md]        env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10")
+set -euo pipefail
+cd "$(dirname "$0")/.."
+REPEATS=${REPEATS:-3}
+THREADS=${THREADS:-2}
+SOURCES=${SOURCES:-"2 4 7 10"}
+out=${1:-/dev/stdout}
+py=.venv/bin/python
+cargo build --release --example bench_model
+bench=target/release/examples/bench_model
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+export GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736
+
+# The exact inputs and weights bench_ref.py builds (seed 0), written for the Rust side.
+write_inputs() { # num_src depth_nums dir
+    "$py" - "$1" "$2" "$3" <<'PY'
+import os, sys
+sys.path.insert(0, "tests/parity")
+import torch
+from safetensors.torch import save_file
+from make_fixtures import make_cams, make_gt, randomise_weights, smooth_noise, weights_dict
+from vismvsnet_ref import Fusion, VisMVSNet
+num_src, depth_nums, out = int(sys.argv[1]), [int(x) for x in sys.argv[2].split(",")], sys.argv[3]
+stages = [[fs, d, s] for fs, d, s in zip((8, 4, 2), depth_nums, (4, 2, 1))]
+gen = torch.Generator().manual_seed(0)
+model = VisMVSNet(stages, Fusion.VISIBILITY)
+randomise_weights(model, gen)
+h, w = 512, 640
+cams = make_cams(gen, stages, h, w, num_src)
+images = smooth_noise(gen, (1, num_src + 1, 3, h, w), (4, 8, 16))
+gt = make_gt(gen, cams, h, w)
+save_file({"images": images.contiguous(), "cams": cams.contiguous(), "gt": gt.contiguous()}, os.path.join(out, "inputs.safetensors"))
+save_file(weights_dict(model), os.path.join(out, "weights.safetensors"))
+PY
+}
+
+results="$tmp/results.jsonl"
+run_case() { # mode num_src depth_nums
+    local mode=$1 n=$2 d=$3 dir="$tmp/$1-$2"
+    mkdir -p "$dir"
+    write_inputs "$n" "$d" "$dir"
+    local flag=()
+    [ "$mode" = train ] && flag=(--train)
+    echo "bench: $mode, $n sources, $d ..." >&2
+    local rust ref
+    rust=$("$bench" --inputs "$dir/inputs.safetensors" --weights "$dir/weights.safetensors" --depth-nums "$d" \
+        --threads "$THREADS" --repeats "$REPEATS" "${flag[@]}")
+    ref=$("$py" tests/parity/bench_ref.py --height 512 --width 640 --num-src "$n" --depth-nums "$d" \
+        --threads "$THREADS" --repeats "$REPEATS" "${flag[@]}")
+    echo "{\"rust\": $rust, \"ref\": $ref}" >> "$results"
+}
+
+for n in $SOURCES; do run_case eval "$n" 64,32,16; done
+run_case train 3 32,16,8
+
+"$py" - "$results" "$THREADS" "$REPEATS" > "$out" <<'PY'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1])]
+print(f"640x512, {sys.argv[2]} threads, median of {sys.argv[3]} runs, GLIBC_TUNABLES keeps freed memory on both sides\n")
+print("| mode | sources | D | Rust s | ref s | time ratio | Rust peak RSS GiB | ref peak RSS GiB | RSS ratio |")
+print("|---|---|---|---|---|---|---|---|---|")
+for r in rows:
+    a, b = r["rust"], r["ref"]
+    d = "/".join(str(s[1]) for s in a["stages"])
+    print(f"| {a['mode']} | {a['num_src']} | {d} | {a['median_s']:.2f} | {b['median_s']:.2f} | {a['median_s'] / b['median_s']:.2f} "
+          f"| {a['peak_rss_gib']:.2f} | {b['peak_rss_gib']:.2f} | {a['peak_rss_gib'] / b['peak_rss_gib']:.2f} |")
+ev = [r["rust"] for r in rows if r["rust"]["mode"] == "eval"]
+if len(ev) >= 2:
+    print(f"\nRust peak RSS, most vs fewest sources: {ev[-1]['peak_rss_gib'] / ev[0]['peak_rss_gib']:.2f}x "
+          f"({ev[-1]['num_src']} vs {ev[0]['num_src']} sources)")
+PY
