@@ -3,6 +3,7 @@ mod common;
 mod config;
 mod data;
 mod io;
+mod export;
 mod model;
 mod parity;
 
