@@ -523,4 +523,83 @@ mod tests {
         );
         assert!(layout.name.starts_with("BlendedMVS"));
     }
+
+    #[test]
+    fn exports_a_workspace_with_tracks_between_views() {
+        // Two cameras 0.5 apart looking at the plane z = 5, images 40x30.
+        let dir = tempfile::tempdir().unwrap();
+        let scene = dir.path().join("scene");
+        for sub in ["cams", "rendered_depth_maps", "blended_images"] {
+            std::fs::create_dir_all(scene.join(sub)).unwrap();
+        }
+        let k = [[40.0, 0.0, 20.0], [0.0, 40.0, 15.0], [0.0, 0.0, 1.0]];
+        let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        for (id, x) in [(4usize, 0.0), (6, 0.5)] {
+            let cam = Camera::from_rt(eye, [-x, 0.0, 0.0], k);
+            let range = crate::camera::DepthRange::new(4.0, 0.1, 20.0, 6.0);
+            crate::io::cam::write_cam(&scene.join(format!("cams/{id:08}_cam.txt")), &cam, &range)
+                .unwrap();
+            let mut depth = Map::filled(40, 30, 5.0);
+            depth.data[0] = f32::NAN;
+            crate::io::pfm::write_pfm_map(
+                &scene.join(format!("rendered_depth_maps/{id:08}.pfm")),
+                &depth,
+            )
+            .unwrap();
+            // Images at twice the depth resolution: resized on export.
+            let img = image::RgbImage::from_pixel(80, 60, image::Rgb([9, 99, 199]));
+            crate::io::image::write_rgb(&scene.join(format!("blended_images/{id:08}.jpg")), &img)
+                .unwrap();
+        }
+        let ws = dir.path().join("ws");
+        let layout = MvsLayout::detect(&scene).unwrap();
+        let r = export_workspace(
+            &layout,
+            &ws,
+            &ExportOptions {
+                point_stride: 4,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!((r.views, r.valid_pixels), (2, 2 * (1200 - 1)));
+        assert!(r.points > 20, "{r:?}");
+        let depth = crate::io::colmap::read_colmap_array(
+            &ws.join("stereo/depth_maps/00000004.jpg.geometric.bin"),
+        )
+        .unwrap();
+        assert_eq!((depth.width, depth.height, depth.channels), (40, 30, 1));
+        assert_eq!(depth.data[0], 0.0, "NaN -> no depth");
+        assert!(depth.data[1..].iter().all(|d| *d == 5.0));
+        let normals = crate::io::colmap::read_colmap_array(
+            &ws.join("stereo/normal_maps/00000006.jpg.geometric.bin"),
+        )
+        .unwrap();
+        assert_eq!(normals.channels, 3);
+        assert!(
+            (normals.data[2 * 1200 + 600] + 1.0).abs() < 1e-6,
+            "fronto-parallel plane: n = (0, 0, -1)"
+        );
+        let img = crate::io::image::read_rgb(&ws.join("images/00000006.jpg")).unwrap();
+        assert_eq!(img.dimensions(), (40, 30));
+        let (model, format) = SparseModel::read(&ws.join("sparse")).unwrap();
+        assert_eq!(format, ModelFormat::Text);
+        model.validate(&ws.join("sparse")).unwrap();
+        assert_eq!(model.cameras[&1].params, [40.0, 40.0, 19.5, 14.5]);
+        assert_eq!(model.images[&2].name, "00000006.jpg");
+        assert!((model.images[&2].tvec[0] + 0.5).abs() < 1e-12);
+        // Every point is on the plane and seen by both views, where its keypoints say.
+        for p in model.points.values() {
+            assert!((p.xyz[2] - 5.0).abs() < 1e-9 && p.track.len() == 2);
+            for &(image_id, idx) in &p.track {
+                let kp = model.images[&image_id].points2d[idx as usize];
+                let cam =
+                    model.images[&image_id].camera(model.cameras[&image_id].intrinsic().unwrap());
+                let (u, v, _) = cam.project(p.xyz);
+                assert!((u - kp.xy[0]).abs() < 1e-9 && (v - kp.xy[1]).abs() < 1e-9);
+            }
+        }
+        let cfg = std::fs::read_to_string(ws.join("stereo/fusion.cfg")).unwrap();
+        assert_eq!(cfg, "00000004.jpg\n00000006.jpg\n");
+    }
 }

@@ -459,4 +459,172 @@ mod tests {
             .enumerate()
             .all(|(i, s)| s.iter().all(|(j, _)| *j != i)));
     }
+
+    /// A model with ids 5, 9, 20, 21 (image 20 sees no point, image 21 is not on disk), two
+    /// cameras, and points on a plane at depth 4..6 in front of the cameras.
+    fn scene(dir: &Path) -> (std::path::PathBuf, std::path::PathBuf) {
+        use crate::colmap::model::{CameraModel, ColmapCamera, Point2D, Point3D};
+        let mut m = SparseModel::default();
+        m.cameras.insert(
+            3,
+            ColmapCamera {
+                id: 3,
+                model: CameraModel::Pinhole,
+                width: 64,
+                height: 48,
+                params: vec![60.0, 60.0, 32.0, 24.0],
+            },
+        );
+        m.cameras.insert(
+            8,
+            ColmapCamera {
+                id: 8,
+                model: CameraModel::SimplePinhole,
+                width: 64,
+                height: 48,
+                params: vec![60.0, 32.0, 24.0],
+            },
+        );
+        let names = [
+            (5u32, 3u32, "a.png", 0.0),
+            (9, 8, "b.jpg", 0.4),
+            (20, 3, "c.png", 0.8),
+            (21, 3, "gone.jpg", 1.2),
+        ];
+        for (id, camera_id, name, x) in names {
+            m.images.insert(
+                id,
+                ColmapImage {
+                    id,
+                    qvec: [1.0, 0.0, 0.0, 0.0],
+                    tvec: [-x, 0.0, 0.0],
+                    camera_id,
+                    name: name.into(),
+                    points2d: vec![],
+                },
+            );
+        }
+        for k in 0..50u64 {
+            let xyz = [
+                (k % 10) as f64 * 0.1,
+                (k / 10) as f64 * 0.1,
+                4.0 + 0.04 * k as f64,
+            ];
+            let mut track = Vec::new();
+            for id in [5u32, 9, 21] {
+                let image = m.images.get_mut(&id).unwrap();
+                track.push((id, image.points2d.len() as u32));
+                image.points2d.push(Point2D {
+                    xy: [0.0, 0.0],
+                    point3d_id: Some(k),
+                });
+            }
+            m.points.insert(
+                k,
+                Point3D {
+                    id: k,
+                    xyz,
+                    rgb: [0; 3],
+                    error: 0.0,
+                    track,
+                },
+            );
+        }
+        let sparse = dir.join("sparse");
+        m.write(&sparse, ModelFormat::Binary).unwrap();
+        let images = dir.join("images");
+        std::fs::create_dir_all(&images).unwrap();
+        let img =
+            image::RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8 * 4, y as u8 * 5, 7]));
+        for name in ["a.png", "b.jpg", "c.png"] {
+            crate::io::image::write_rgb(&images.join(name), &img).unwrap();
+        }
+        (sparse, images)
+    }
+
+    #[test]
+    fn imports_non_contiguous_ids_and_reports_what_it_left_out() {
+        let dir = tempfile::tempdir().unwrap();
+        let (sparse, images) = scene(dir.path());
+        let out = dir.path().join("out");
+        let r = import_sparse(&sparse, &images, &out, &ImportOptions::default()).unwrap();
+        assert_eq!(r.format, ModelFormat::Binary);
+        let ids: Vec<(usize, u32)> = r.views.iter().map(|v| (v.index, v.image_id)).collect();
+        assert_eq!(ids, [(0, 5), (1, 9)]);
+        let skipped: Vec<(u32, bool)> = r
+            .skipped
+            .iter()
+            .map(|s| (s.image_id, s.reason.contains("no 3D point")))
+            .collect();
+        assert_eq!(skipped, [(20, true), (21, false)]);
+        assert!(
+            r.skipped[1].reason.contains("gone.jpg") && r.skipped[1].reason.contains("missing")
+        );
+        // Depths 4.0 .. 5.96: indices int(0.5) = 0 and int(49.5) = 49.
+        let d = r.views[0].depth;
+        assert!(
+            (d.start - 4.0).abs() < 1e-12 && (d.max.unwrap() - 5.96).abs() < 1e-12,
+            "{d:?}"
+        );
+        let ids_txt = std::fs::read_to_string(out.join("image_ids.txt")).unwrap();
+        assert!(ids_txt.contains("0 5 a.png\n1 9 b.jpg\n"), "{ids_txt}");
+        let pairs = crate::io::pair::read_pair(&out.join("pair.txt")).unwrap();
+        assert_eq!(pairs.entries.len(), 2);
+        assert_eq!(
+            pairs.entries[0]
+                .sources
+                .iter()
+                .map(|s| s.0)
+                .collect::<Vec<_>>(),
+            [1]
+        );
+        let (cam, range) = crate::io::cam::read_cam(&out.join("cams/00000001_cam.txt")).unwrap();
+        assert_eq!(cam.intrinsic[0], [60.0, 0.0, 32.0]);
+        assert!((cam.center()[0] - 0.4).abs() < 1e-12);
+        assert_eq!(range.num, Some(256.0));
+        // The PNG became a JPEG; the JPEG was copied byte for byte.
+        let a = std::fs::read(out.join("images/00000000.jpg")).unwrap();
+        assert_eq!(&a[..3], &[0xFF, 0xD8, 0xFF]);
+        assert_eq!(
+            std::fs::read(out.join("images/00000001.jpg")).unwrap(),
+            std::fs::read(images.join("b.jpg")).unwrap()
+        );
+    }
+
+    #[test]
+    fn bad_models_are_errors_that_say_what_to_do() {
+        let dir = tempfile::tempdir().unwrap();
+        let (sparse, images) = scene(dir.path());
+        let (mut m, _) = SparseModel::read(&sparse).unwrap();
+        let out = dir.path().join("out");
+        // A distorted camera: refused, with the undistorter hint.
+        m.cameras.get_mut(&8).unwrap().model = crate::colmap::CameraModel::SimpleRadial;
+        m.cameras.get_mut(&8).unwrap().params.push(0.01);
+        m.write(&sparse, ModelFormat::Binary).unwrap();
+        let e = import_sparse(&sparse, &images, &out, &ImportOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("cameras.bin") && e.contains("image_undistorter"),
+            "{e}"
+        );
+        // An image whose camera is not in the model.
+        m.cameras.remove(&8);
+        m.write(&sparse, ModelFormat::Binary).unwrap();
+        let e = import_sparse(&sparse, &images, &out, &ImportOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("image 9 (b.jpg) refers to camera 8"), "{e}");
+        // A wrong image folder.
+        let (sparse, _) = scene(&dir.path().join("again"));
+        let e = import_sparse(
+            &sparse,
+            &dir.path().join("nowhere"),
+            &out,
+            &ImportOptions::default(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("nowhere"), "{e}");
+    }
 }
