@@ -1,0 +1,386 @@
+//! Exact ray casting against the scene, Lambertian shading, and the rendering of one view:
+//! antialiased colour from a jittered `n x n` grid of rays per pixel; depth, normal and point
+//! colour from the single ray through the pixel centre.
+use rayon::prelude::*;
+
+use super::math::{add, dot, hash_combine, hash_unit, mat_t_vec, mat_vec, normalize, scale, sub};
+use super::scene::{Primitive, Scene, Shape};
+use crate::camera::{Camera, Vec3};
+
+/// Rays start at camera centres, outside every solid; hits closer than this are ignored.
+const T_MIN: f64 = 1e-9;
+
+/// The first surface a ray meets.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hit {
+    /// Distance along the unit ray direction.
+    pub t: f64,
+    /// Unit world normal, pointing out of the solid (into the room for the room's faces).
+    pub normal: Vec3,
+    /// Which surface: primitive index, or `primitives.len() + face` for the room.
+    pub surface: usize,
+    /// The hit point in the surface's texture frame (local for primitives, world for the room).
+    pub texture_point: Vec3,
+}
+
+/// Entry distance and local normal of a ray (local frame, unit `d`) into a shape, if it enters
+/// within `(T_MIN, t_max)`. The origin is outside the solid.
+fn enter_shape(shape: &Shape, o: Vec3, d: Vec3, t_max: f64) -> Option<(f64, Vec3)> {
+    match *shape {
+        Shape::Sphere { radius } => {
+            let b = dot(o, d);
+            let c = dot(o, o) - radius * radius;
+            let disc = b * b - c;
+            if disc < 0.0 {
+                return None;
+            }
+            let t = -b - disc.sqrt();
+            (t > T_MIN && t < t_max).then(|| (t, scale(add(o, scale(d, t)), 1.0 / radius)))
+        }
+        Shape::Box { half } => {
+            let (mut t_near, mut t_far) = (f64::NEG_INFINITY, f64::INFINITY);
+            let mut axis = 0;
+            for i in 0..3 {
+                if d[i] == 0.0 {
+                    if o[i].abs() > half[i] {
+                        return None;
+                    }
+                    continue;
+                }
+                let inv = 1.0 / d[i];
+                let (mut t1, mut t2) = ((-half[i] - o[i]) * inv, (half[i] - o[i]) * inv);
+                if t1 > t2 {
+                    std::mem::swap(&mut t1, &mut t2);
+                }
+                if t1 > t_near {
+                    t_near = t1;
+                    axis = i;
+                }
+                t_far = t_far.min(t2);
+            }
+            if t_near > t_far || t_near <= T_MIN || t_near >= t_max {
+                return None;
+            }
+            let mut n = [0.0; 3];
+            n[axis] = if d[axis] > 0.0 { -1.0 } else { 1.0 };
+            Some((t_near, n))
+        }
+        Shape::Cylinder {
+            radius,
+            half_height,
+        } => {
+            let mut best: Option<(f64, Vec3)> = None;
+            let a = d[0] * d[0] + d[1] * d[1];
+            if a > 0.0 {
+                let b = o[0] * d[0] + o[1] * d[1];
+                let c = o[0] * o[0] + o[1] * o[1] - radius * radius;
+                let disc = b * b - a * c;
+                if disc >= 0.0 {
+                    let t = (-b - disc.sqrt()) / a;
+                    let z = o[2] + t * d[2];
+                    if t > T_MIN && t < t_max && z.abs() <= half_height {
+                        let x = o[0] + t * d[0];
+                        let y = o[1] + t * d[1];
+                        best = Some((t, [x / radius, y / radius, 0.0]));
+                    }
+                }
+            }
+            if d[2] != 0.0 && o[2].abs() > half_height {
+                let cap = half_height.copysign(o[2]);
+                let t = (cap - o[2]) / d[2];
+                let x = o[0] + t * d[0];
+                let y = o[1] + t * d[1];
+                if t > T_MIN && t < t_max && x * x + y * y <= radius * radius && best.is_none_or(|(tb, _)| t < tb) {
+                    best = Some((t, [0.0, 0.0, 1f64.copysign(o[2])]));
+                }
+            }
+            best
+        }
+    }
+}
+
+impl Primitive {
+    /// Entry distance and world normal of a world ray (unit `d`) into this primitive, before `t_max`.
+    #[inline]
+    fn enter(&self, o: Vec3, d: Vec3, t_max: f64) -> Option<(f64, Vec3)> {
+        // Bounding-sphere cull: skip if the ray's line misses the sphere or enters it after t_max.
+        let oc = sub(self.center, o);
+        let b = dot(oc, d);
+        let r2 = self.bound_radius * self.bound_radius;
+        let perp2 = dot(oc, oc) - b * b;
+        if perp2 > r2 {
+            return None;
+        }
+        let half_chord = (r2 - perp2).sqrt();
+        if b + half_chord < 0.0 || b - half_chord > t_max {
+            return None;
+        }
+        let ol = self.to_local(o);
+        let dl = mat_vec(&self.rotation, d);
+        enter_shape(&self.shape, ol, dl, t_max).map(|(t, n)| (t, mat_t_vec(&self.rotation, n)))
+    }
+}
+
+impl Scene {
+    /// Number of surfaces: the primitives, then the six faces of the room.
+    pub fn surface_count(&self) -> usize {
+        self.primitives.len() + 6
+    }
+
+    /// The first surface hit by the ray from `o` (inside the room) along unit `d`.
+    pub fn intersect(&self, o: Vec3, d: Vec3) -> Option<Hit> {
+        // The room is closed and `o` is inside, so the exit through its faces bounds every ray.
+        let room = &self.room;
+        let (mut t_room, mut face) = (f64::INFINITY, usize::MAX);
+        for i in 0..3 {
+            if d[i] != 0.0 {
+                let wall = if d[i] > 0.0 { room.max[i] } else { room.min[i] };
+                let t = (wall - o[i]) / d[i];
+                if t < t_room {
+                    t_room = t;
+                    face = 2 * i + usize::from(d[i] > 0.0);
+                }
+            }
+        }
+        let mut best: Option<(f64, Vec3, usize)> = None;
+        let mut t_max = t_room;
+        for (k, p) in self.primitives.iter().enumerate() {
+            if let Some((t, n)) = p.enter(o, d, t_max) {
+                t_max = t;
+                best = Some((t, n, k));
+            }
+        }
+        if let Some((t, normal, k)) = best {
+            let point = [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]];
+            return Some(Hit {
+                t,
+                normal,
+                surface: k,
+                texture_point: self.primitives[k].to_local(point),
+            });
+        }
+        if face == usize::MAX || !t_room.is_finite() || t_room <= 0.0 {
+            return None;
+        }
+        let axis = face / 2;
+        let mut normal = [0.0; 3];
+        normal[axis] = if face % 2 == 1 { -1.0 } else { 1.0 };
+        let point = [o[0] + t_room * d[0], o[1] + t_room * d[1], o[2] + t_room * d[2]];
+        Some(Hit {
+            t: t_room,
+            normal,
+            surface: self.primitives.len() + face,
+            texture_point: point,
+        })
+    }
+
+    /// Whether a primitive blocks the segment from `o` along unit `d` before `t_max`. The room is
+    /// left out: it is convex, so it never blocks a segment between two points inside it.
+    pub fn blocked(&self, o: Vec3, d: Vec3, t_max: f64) -> bool {
+        self.primitives.iter().any(|p| p.enter(o, d, t_max).is_some())
+    }
+
+    /// Whether the surface point `x` is seen unobstructed from `eye`. The tolerance (1e-7 of the
+    /// distance) absorbs the rounding of the hit on `x`'s own surface.
+    pub fn visible(&self, eye: Vec3, x: Vec3) -> bool {
+        let v = sub(x, eye);
+        let dist = dot(v, v).sqrt();
+        if dist <= 0.0 {
+            return false;
+        }
+        !self.blocked(eye, scale(v, 1.0 / dist), dist * (1.0 - 1e-7))
+    }
+
+    /// The albedo of a hit.
+    pub fn albedo(&self, hit: &Hit) -> Vec3 {
+        let n = self.primitives.len();
+        let tex = if hit.surface < n {
+            &self.primitives[hit.surface].texture
+        } else {
+            &self.room.textures[hit.surface - n]
+        };
+        tex.albedo(hit.texture_point)
+    }
+
+    /// The shaded colour in `[0, 1]^3` of a hit seen along `d` (Lambertian, view independent).
+    pub fn radiance(&self, hit: &Hit, d: Vec3) -> Vec3 {
+        let n = if dot(hit.normal, d) > 0.0 {
+            scale(hit.normal, -1.0)
+        } else {
+            hit.normal
+        };
+        scale(self.albedo(hit), self.lighting.shade(n))
+    }
+}
+
+/// The unit world direction of the ray through continuous pixel `(u, v)` and its z per unit
+/// length (so z-depth = `t * z_per_t`).
+#[inline]
+pub fn pixel_ray(cam: &Camera, u: f64, v: f64) -> (Vec3, f64) {
+    let k = &cam.intrinsic;
+    let y = (v - k[1][2]) / k[1][1];
+    let x = (u - k[0][2] - k[0][1] * y) / k[0][0];
+    let len = (x * x + y * y + 1.0).sqrt();
+    let r = cam.rotation();
+    (normalize(mat_t_vec(&r, [x, y, 1.0])), 1.0 / len)
+}
+
+/// One rendered view, row-major `[height * width]`, top row first.
+#[derive(Debug, Clone)]
+pub struct ViewRender {
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// z-depth of the pixel-centre ray's hit; 0 where it hits nothing.
+    pub depth: Vec<f64>,
+    /// World normal of the pixel-centre hit (out of the solid), zero where nothing is hit.
+    pub normal: Vec<[f32; 3]>,
+    /// Shaded colour of the pixel-centre hit, 8 bit (the ground-truth point colour).
+    pub center_color: Vec<[u8; 3]>,
+    /// Antialiased shaded colour in `[0, 1]`, before exposure and sensor noise.
+    pub color: Vec<[f32; 3]>,
+}
+
+fn to_u8(c: f64) -> u8 {
+    (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8
+}
+
+/// Renders a view: per pixel, one ray through the centre for depth, normal and point colour, and
+/// `ss x ss` rays on a jittered grid (jitter hashed from `jitter_seed` and the pixel, so it does not
+/// depend on the thread schedule) whose mean is the colour. Rows run in parallel.
+pub fn render_view(scene: &Scene, cam: &Camera, width: usize, height: usize, ss: usize, jitter_seed: u64) -> ViewRender {
+    let eye = cam.center();
+    let ss = ss.max(1);
+    let rows: Vec<_> = (0..height)
+        .into_par_iter()
+        .map(|y| {
+            let mut depth = Vec::with_capacity(width);
+            let mut normal = Vec::with_capacity(width);
+            let mut center_color = Vec::with_capacity(width);
+            let mut color = Vec::with_capacity(width);
+            for x in 0..width {
+                let (d, z_per_t) = pixel_ray(cam, x as f64 + 0.5, y as f64 + 0.5);
+                match scene.intersect(eye, d) {
+                    Some(h) => {
+                        depth.push(h.t * z_per_t);
+                        normal.push([h.normal[0] as f32, h.normal[1] as f32, h.normal[2] as f32]);
+                        let c = scene.radiance(&h, d);
+                        center_color.push([to_u8(c[0]), to_u8(c[1]), to_u8(c[2])]);
+                    }
+                    None => {
+                        depth.push(0.0);
+                        normal.push([0.0; 3]);
+                        center_color.push([0; 3]);
+                    }
+                }
+                let mut sum = [0.0; 3];
+                for s in 0..ss * ss {
+                    let h = hash_combine(&[jitter_seed, x as u64, y as u64, s as u64]);
+                    let jx = hash_unit(h);
+                    let jy = hash_unit(h.rotate_left(32) ^ 0xA5A5_A5A5);
+                    let u = x as f64 + ((s % ss) as f64 + jx) / ss as f64;
+                    let v = y as f64 + ((s / ss) as f64 + jy) / ss as f64;
+                    let (d, _) = pixel_ray(cam, u, v);
+                    if let Some(hit) = scene.intersect(eye, d) {
+                        let c = scene.radiance(&hit, d);
+                        sum = [sum[0] + c[0], sum[1] + c[1], sum[2] + c[2]];
+                    }
+                }
+                let w = 1.0 / (ss * ss) as f64;
+                color.push([(sum[0] * w) as f32, (sum[1] * w) as f32, (sum[2] * w) as f32]);
+            }
+            (depth, normal, center_color, color)
+        })
+        .collect();
+    let mut out = ViewRender {
+        width,
+        height,
+        depth: Vec::with_capacity(width * height),
+        normal: Vec::with_capacity(width * height),
+        center_color: Vec::with_capacity(width * height),
+        color: Vec::with_capacity(width * height),
+    };
+    for (d, n, c, col) in rows {
+        out.depth.extend(d);
+        out.normal.extend(n);
+        out.center_color.extend(c);
+        out.color.extend(col);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit_scene(shape: Shape) -> Scene {
+        use super::super::scene::{Lighting, Room};
+        use super::super::textures::{Pattern, Texture};
+        let tex = Texture {
+            pattern: Pattern::Weak,
+            freq: 1.0,
+            octaves: 1,
+            detail: 0.0,
+            palette: vec![[0.5; 3]],
+            seed: 0,
+        };
+        let rot = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        Scene {
+            room: Room {
+                min: [-10.0, -10.0, 0.0],
+                max: [10.0, 10.0, 10.0],
+                textures: std::array::from_fn(|_| tex.clone()),
+            },
+            primitives: vec![Primitive::new(shape, [0.0, 0.0, 5.0], rot, tex, false)],
+            lighting: Lighting {
+                key: [0.0, 0.0, 1.0],
+                fill: [1.0, 0.0, 0.0],
+                ambient: 0.3,
+            },
+        }
+    }
+
+    #[test]
+    fn shapes_hit_at_known_distances() {
+        let o = [-5.0, 0.0, 5.0];
+        let d = [1.0, 0.0, 0.0];
+        for (shape, t) in [
+            (Shape::Sphere { radius: 1.0 }, 4.0),
+            (Shape::Box { half: [0.5, 2.0, 2.0] }, 4.5),
+            (
+                Shape::Cylinder {
+                    radius: 0.25,
+                    half_height: 1.0,
+                },
+                4.75,
+            ),
+        ] {
+            let s = unit_scene(shape);
+            let h = s.intersect(o, d).unwrap();
+            assert!((h.t - t).abs() < 1e-12, "{shape:?}: {}", h.t);
+            assert_eq!(h.surface, 0);
+            assert!((h.normal[0] + 1.0).abs() < 1e-12, "{:?}", h.normal);
+            assert!(s.blocked(o, d, 10.0));
+            assert!(!s.blocked(o, d, t - 1e-6));
+        }
+        // A cylinder cap from above, and a miss that ends on the room's floor.
+        let s = unit_scene(Shape::Cylinder {
+            radius: 0.25,
+            half_height: 1.0,
+        });
+        let h = s.intersect([0.1, 0.0, 9.0], [0.0, 0.0, -1.0]).unwrap();
+        assert!((h.t - 3.0).abs() < 1e-12 && h.normal == [0.0, 0.0, 1.0]);
+        let h = s.intersect([3.0, 0.0, 9.0], [0.0, 0.0, -1.0]).unwrap();
+        assert!((h.t - 9.0).abs() < 1e-12 && h.surface == 1 + 4 && h.normal == [0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn visibility_of_back_and_front() {
+        let s = unit_scene(Shape::Sphere { radius: 1.0 });
+        let eye = [-5.0, 0.0, 5.0];
+        assert!(s.visible(eye, [-1.0, 0.0, 5.0]));
+        assert!(!s.visible(eye, [1.0, 0.0, 5.0]));
+        assert!(!s.visible(eye, [3.0, 0.0, 5.0]));
+    }
+}

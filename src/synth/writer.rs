@@ -1,0 +1,340 @@
+//! Writes a rendered scene: images, cams, depth maps, pair.txt, occlusion masks, GT points.
+use std::collections::HashSet;
+use std::hash::{BuildHasherDefault, Hasher};
+use std::path::Path;
+
+use image::{GrayImage, RgbImage};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use super::cameras::{depth_range, in_frame, pair_scores, select_sources, Rig};
+use super::math::{hash64, hash_combine, normal, uniform};
+use super::raycast::{render_view, ViewRender};
+use super::scene::{Scene, Shape};
+use super::textures::Pattern;
+use super::{OcclusionStats, PrimitiveInfo, SceneConfig, SceneSummary};
+use crate::camera::{Camera, Vec3};
+use crate::io::cam::write_cam;
+use crate::io::image::{write_gray, write_rgb};
+use crate::io::pair::{write_pair, PairEntry, PairList};
+use crate::io::pfm::write_pfm_map;
+use crate::io::ply::{write_ply, PointCloud};
+use crate::io::{atomic_write, Map};
+use crate::{Error, Result};
+
+/// Mask value of a reference pixel whose surface point the source sees.
+pub const VISIBLE: u8 = 255;
+/// Mask value of a reference pixel occluded in the source, outside it, or without depth.
+pub const NOT_VISIBLE: u8 = 0;
+
+/// Writes `value` as pretty JSON, atomically.
+pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::Msg(format!("{}: {e}", path.display())))?;
+    atomic_write(path, |w| std::io::Write::write_all(w, text.as_bytes()))
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+}
+
+/// The 8-bit image of a render: colour times the view's exposure gain plus Gaussian noise, both
+/// drawn from the view's own stream (`1 + view`) of the scene seed.
+fn finish_image(r: &ViewRender, cfg: &SceneConfig, seed: u64, view: usize) -> Result<RgbImage> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(1 + view as u64);
+    let gain = 1.0 + uniform(&mut rng, -cfg.exposure_jitter, cfg.exposure_jitter);
+    let sigma = cfg.noise_sigma / 255.0;
+    let mut buf = Vec::with_capacity(r.color.len() * 3);
+    for c in &r.color {
+        for &ch in c {
+            let n = if sigma > 0.0 { sigma * normal(&mut rng) } else { 0.0 };
+            buf.push(((ch as f64 * gain + n) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
+        }
+    }
+    RgbImage::from_raw(r.width as u32, r.height as u32, buf)
+        .ok_or_else(|| Error::Msg(format!("view {view}: image buffer of the wrong size")))
+}
+
+/// Surface points for the view-selection score: pixel centres on a grid of about
+/// `per_view` pixels in every view, back-projected with their true depth.
+fn pair_samples(renders: &[ViewRender], cams: &[Camera], per_view: usize) -> Vec<Vec3> {
+    let mut out = Vec::new();
+    for (r, cam) in renders.iter().zip(cams) {
+        let stride = (((r.width * r.height) as f64 / per_view as f64).sqrt().floor() as usize).max(1);
+        for y in (stride / 2..r.height).step_by(stride) {
+            for x in (stride / 2..r.width).step_by(stride) {
+                let d = r.depth[y * r.width + x];
+                if d > 0.0 {
+                    out.push(cam.unproject(x as f64 + 0.5, y as f64 + 0.5, d));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Per-reference result of the visibility test against its sources.
+struct RefVisibility {
+    valid: u64,
+    occluded_any: u64,
+    invisible_any: u64,
+    /// Per source: (occluded, outside) counts.
+    per_source: Vec<(u64, u64)>,
+}
+
+/// Computes and writes the occlusion masks of reference `r` against `sources`
+/// (`occlusion/{r:08}_{s:08}.png`, [`VISIBLE`] / [`NOT_VISIBLE`]). A reference pixel's surface
+/// point `X` (pixel centre at its true depth) is visible in source `s` when it projects inside the
+/// source image, in front of it, and the segment from the source centre to `X` meets no primitive.
+fn occlusion_masks(
+    scene: &Scene,
+    cams: &[Camera],
+    render: &ViewRender,
+    r: usize,
+    sources: &[(usize, f64)],
+    dir: &Path,
+) -> Result<RefVisibility> {
+    let (w, h) = (render.width, render.height);
+    let mut masks = vec![vec![NOT_VISIBLE; w * h]; sources.len()];
+    let mut out = RefVisibility {
+        valid: 0,
+        occluded_any: 0,
+        invisible_any: 0,
+        per_source: vec![(0, 0); sources.len()],
+    };
+    let centers: Vec<Vec3> = sources.iter().map(|&(s, _)| cams[s].center()).collect();
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let d = render.depth[i];
+            if d <= 0.0 {
+                continue;
+            }
+            out.valid += 1;
+            let p = cams[r].unproject(x as f64 + 0.5, y as f64 + 0.5, d);
+            let (mut occluded, mut invisible) = (false, false);
+            for (k, &(s, _)) in sources.iter().enumerate() {
+                if in_frame(&cams[s], p, w, h).is_none() {
+                    out.per_source[k].1 += 1;
+                    invisible = true;
+                } else if scene.visible(centers[k], p) {
+                    masks[k][i] = VISIBLE;
+                } else {
+                    out.per_source[k].0 += 1;
+                    occluded = true;
+                    invisible = true;
+                }
+            }
+            out.occluded_any += u64::from(occluded);
+            out.invisible_any += u64::from(invisible);
+        }
+    }
+    for (mask, &(s, _)) in masks.into_iter().zip(sources) {
+        let img = GrayImage::from_raw(w as u32, h as u32, mask)
+            .ok_or_else(|| Error::Msg("occlusion mask of the wrong size".into()))?;
+        write_gray(&dir.join(format!("{r:08}_{s:08}.png")), &img)?;
+    }
+    Ok(out)
+}
+
+/// A fast, fixed hasher for voxel keys (the thinning keeps insertion order, so the hash only has to
+/// be quick, not random).
+#[derive(Default)]
+struct VoxelHasher(u64);
+
+impl Hasher for VoxelHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = hash64(self.0 ^ b as u64);
+        }
+    }
+    fn write_i64(&mut self, i: i64) {
+        self.0 = (self.0.rotate_left(23) ^ i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+    fn finish(&self) -> u64 {
+        hash64(self.0)
+    }
+}
+
+/// The median pixel footprint `depth / fx` over all pixels with depth.
+fn median_footprint(renders: &[ViewRender], cams: &[Camera]) -> f64 {
+    let mut f: Vec<f64> = renders
+        .iter()
+        .zip(cams)
+        .flat_map(|(r, c)| {
+            let fx = c.intrinsic[0][0];
+            r.depth.iter().filter(|&&d| d > 0.0).map(move |&d| d / fx)
+        })
+        .collect();
+    if f.is_empty() {
+        return 0.0;
+    }
+    let k = f.len() / 2;
+    let (_, m, _) = f.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    *m
+}
+
+/// Back-projects every pixel with depth of every view and keeps the first point (in view, row,
+/// column order) of each `spacing`-sized voxel, with its exact normal and centre-ray colour.
+fn gt_points(renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointCloud {
+    let mut seen: HashSet<(i64, i64, i64), BuildHasherDefault<VoxelHasher>> = HashSet::default();
+    let (mut points, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
+    for (r, cam) in renders.iter().zip(cams) {
+        // [height * width] world points of this view (None where there is no depth).
+        let xs: Vec<Option<Vec3>> = (0..r.height)
+            .into_par_iter()
+            .flat_map_iter(|y| {
+                (0..r.width).map(move |x| {
+                    let d = r.depth[y * r.width + x];
+                    (d > 0.0).then(|| cam.unproject(x as f64 + 0.5, y as f64 + 0.5, d))
+                })
+            })
+            .collect();
+        for (i, p) in xs.into_iter().enumerate() {
+            let Some(p) = p else { continue };
+            let key = (
+                (p[0] / spacing).floor() as i64,
+                (p[1] / spacing).floor() as i64,
+                (p[2] / spacing).floor() as i64,
+            );
+            if seen.insert(key) {
+                points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
+                normals.push(r.normal[i]);
+                colors.push(r.center_color[i]);
+            }
+        }
+    }
+    PointCloud {
+        points,
+        normals: Some(normals),
+        colors: Some(colors),
+    }
+}
+
+fn primitive_info(scene: &Scene) -> Vec<PrimitiveInfo> {
+    scene
+        .primitives
+        .iter()
+        .map(|p| PrimitiveInfo {
+            kind: match p.shape {
+                Shape::Box { .. } => "box",
+                Shape::Sphere { .. } => "sphere",
+                Shape::Cylinder { .. } => "cylinder",
+            }
+            .to_string(),
+            center: p.center,
+            bound_radius: p.bound_radius,
+            thin: p.thin,
+            weak_texture: p.texture.pattern == Pattern::Weak,
+        })
+        .collect()
+}
+
+/// Renders every view of `scene` and writes the whole scene directory (see the module doc).
+pub fn write_scene(
+    cfg: &SceneConfig,
+    seed: u64,
+    scene: &Scene,
+    rig: &Rig,
+    dir: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SceneSummary> {
+    let (w, h, n) = (cfg.width, cfg.height, cfg.views);
+    let cams = &rig.cameras;
+    let sub = |name: &str| dir.join(name);
+    for name in ["blended_images", "cams", "rendered_depth_maps", "occlusion", "gt"] {
+        create_dir(&sub(name))?;
+    }
+
+    let mut renders = Vec::with_capacity(n);
+    let mut depth_ranges = Vec::with_capacity(n);
+    let mut empty = 0usize;
+    for (i, cam) in cams.iter().enumerate() {
+        let r = render_view(scene, cam, w, h, cfg.supersampling, hash_combine(&[seed, i as u64, 0x5CA1AB1E]));
+        let img = finish_image(&r, cfg, seed, i)?;
+        write_rgb(&sub("blended_images").join(format!("{i:08}.{}", cfg.image_format.extension())), &img)?;
+        let map = Map {
+            width: w,
+            height: h,
+            data: r.depth.iter().map(|&d| d as f32).collect(),
+        };
+        write_pfm_map(&sub("rendered_depth_maps").join(format!("{i:08}.pfm")), &map)?;
+        let range = depth_range(&r.depth, cfg.depth_min_percentile, cfg.depth_num)
+            .ok_or_else(|| Error::Msg(format!("{}: view {i} sees nothing", dir.display())))?;
+        write_cam(&sub("cams").join(format!("{i:08}_cam.txt")), cam, &range)?;
+        depth_ranges.push([range.start, range.max.unwrap_or(range.start)]);
+        empty += r.depth.iter().filter(|&&d| d <= 0.0).count();
+        renders.push(r);
+        progress(i as u64 + 1);
+    }
+
+    let samples = pair_samples(&renders, cams, cfg.pair_samples_per_view);
+    let scores = pair_scores(scene, cams, w, h, &samples);
+    let sources = select_sources(&scores, cfg.max_sources.min(n - 1));
+    let pairs = PairList {
+        entries: sources
+            .iter()
+            .enumerate()
+            .map(|(ref_id, s)| PairEntry {
+                ref_id,
+                sources: s.clone(),
+            })
+            .collect(),
+    };
+    write_pair(&sub("cams").join("pair.txt"), &pairs)?;
+    progress(n as u64 + 1);
+
+    let occ_dir = sub("occlusion");
+    let vis: Vec<RefVisibility> = (0..n)
+        .into_par_iter()
+        .map(|r| occlusion_masks(scene, cams, &renders[r], r, &sources[r], &occ_dir))
+        .collect::<Result<_>>()?;
+    let valid: u64 = vis.iter().map(|v| v.valid).sum();
+    let frac = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    let pair_fracs: Vec<(f64, f64)> = vis
+        .iter()
+        .flat_map(|v| v.per_source.iter().map(|&(o, x)| (frac(o, v.valid), frac(x, v.valid))))
+        .collect();
+    let mean = |f: &dyn Fn(&(f64, f64)) -> f64| {
+        if pair_fracs.is_empty() {
+            0.0
+        } else {
+            pair_fracs.iter().map(f).sum::<f64>() / pair_fracs.len() as f64
+        }
+    };
+    let occlusion = OcclusionStats {
+        reference_pixels: valid,
+        occluded_in_any: frac(vis.iter().map(|v| v.occluded_any).sum(), valid),
+        invisible_in_any: frac(vis.iter().map(|v| v.invisible_any).sum(), valid),
+        occluded_per_pair: mean(&|p| p.0),
+        outside_per_pair: mean(&|p| p.1),
+    };
+    progress(n as u64 + 2);
+
+    let spacing = cfg.gt_spacing.unwrap_or_else(|| median_footprint(&renders, cams));
+    let cloud = gt_points(&renders, cams, spacing);
+    write_ply(&sub("gt").join("points.ply"), &cloud)?;
+
+    let summary = SceneSummary {
+        name: dir
+            .file_name()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        seed,
+        views: n,
+        width: w,
+        height: h,
+        layout: rig.layout,
+        primitives: primitive_info(scene),
+        depth_ranges,
+        empty_pixel_fraction: empty as f64 / (n * w * h) as f64,
+        gt_spacing: spacing,
+        gt_points: cloud.points.len(),
+        occlusion,
+    };
+    write_json(&sub("gt").join("scene.json"), &summary)?;
+    progress(n as u64 + 3);
+    Ok(summary)
+}
