@@ -2,6 +2,7 @@
 mod common;
 mod config;
 mod io;
+mod synth;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]

@@ -39,7 +39,11 @@ pub fn look_at(eye: Vec3, target: Vec3, roll: f64) -> Mat3 {
     let y0 = normalize(sub(scale(z, dot(up, z)), up)); // -(up - (up.z) z)
     let x0 = cross(y0, z);
     let (s, c) = (libm::sin(roll), libm::cos(roll));
-    let x = [c * x0[0] + s * y0[0], c * x0[1] + s * y0[1], c * x0[2] + s * y0[2]];
+    let x = [
+        c * x0[0] + s * y0[0],
+        c * x0[1] + s * y0[1],
+        c * x0[2] + s * y0[2],
+    ];
     let y = cross(z, x);
     [x, y, z]
 }
@@ -90,7 +94,8 @@ pub fn place_cameras(
                 let c = if r % 2 == 1 { cols - 1 - c } else { c };
                 let el = e0 + r as f64 * row_step + uniform(rng, -0.2, 0.2) * row_step.max(1.0);
                 let az_step = spacing / libm::cos(el.to_radians()).max(0.3);
-                let az = (c as f64 - 0.5 * (cols - 1) as f64) * az_step + uniform(rng, -0.2, 0.2) * spacing;
+                let az = (c as f64 - 0.5 * (cols - 1) as f64) * az_step
+                    + uniform(rng, -0.2, 0.2) * spacing;
                 angles.push((az0 + az.to_radians(), el.clamp(10.0, 75.0).to_radians()));
             }
         }
@@ -120,10 +125,7 @@ pub fn place_cameras(
             center[2] + uniform(rng, -0.1, 0.1),
         ];
         let rot = look_at(eye, target, uniform(rng, -3f64, 3.0).to_radians());
-        let t = scale(
-            [dot(rot[0], eye), dot(rot[1], eye), dot(rot[2], eye)],
-            -1.0,
-        );
+        let t = scale([dot(rot[0], eye), dot(rot[1], eye), dot(rot[2], eye)], -1.0);
         cameras.push(Camera::from_rt(rot, t, intrinsic));
         targets.push(target);
     }
@@ -149,7 +151,12 @@ pub fn depth_range(depth: &[f64], percentile: f64, num: usize) -> Option<DepthRa
     let (_, q, _) = valid.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
     let (d_min, d_max) = (0.9 * *q, 1.1 * max);
     let num = num.max(2) as f64;
-    Some(DepthRange::new(d_min, (d_max - d_min) / (num - 1.0), num, d_max))
+    Some(DepthRange::new(
+        d_min,
+        (d_max - d_min) / (num - 1.0),
+        num,
+        d_max,
+    ))
 }
 
 /// Whether world point `x` projects inside the image of `cam` (`[0, w) x [0, h)`, in front).
@@ -163,7 +170,13 @@ pub fn in_frame(cam: &Camera, x: Vec3, width: usize, height: usize) -> Option<(f
 /// surface `samples` seen by both views (in frame and unoccluded), the sum of
 /// `exp(-(θ - θ0)² / (2σ²))`, θ the angle in degrees at the point between the rays to the two
 /// centres, θ0 = 5, σ = 1 below θ0 and 10 above. The diagonal is 0.
-pub fn pair_scores(scene: &Scene, cameras: &[Camera], width: usize, height: usize, samples: &[Vec3]) -> Vec<Vec<f64>> {
+pub fn pair_scores(
+    scene: &Scene,
+    cameras: &[Camera],
+    width: usize,
+    height: usize,
+    samples: &[Vec3],
+) -> Vec<Vec<f64>> {
     let n = cameras.len();
     let centers: Vec<Vec3> = cameras.iter().map(|c| c.center()).collect();
     // [samples][views] visibility.
@@ -171,7 +184,10 @@ pub fn pair_scores(scene: &Scene, cameras: &[Camera], width: usize, height: usiz
         .par_iter()
         .map(|&x| {
             (0..n)
-                .map(|j| in_frame(&cameras[j], x, width, height).is_some() && scene.visible(centers[j], x))
+                .map(|j| {
+                    in_frame(&cameras[j], x, width, height).is_some()
+                        && scene.visible(centers[j], x)
+                })
                 .collect()
         })
         .collect();
@@ -207,7 +223,12 @@ pub fn select_sources(scores: &[Vec<f64>], max: usize) -> Vec<Vec<(usize, f64)>>
         .iter()
         .enumerate()
         .map(|(i, row)| {
-            let mut s: Vec<(usize, f64)> = row.iter().copied().enumerate().filter(|&(j, _)| j != i).collect();
+            let mut s: Vec<(usize, f64)> = row
+                .iter()
+                .copied()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .collect();
             s.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
             s.truncate(max);
             s
@@ -241,7 +262,9 @@ mod tests {
 
     #[test]
     fn depth_range_rule() {
-        let d: Vec<f64> = (0..101).map(|i| if i == 0 { 0.0 } else { i as f64 }).collect();
+        let d: Vec<f64> = (0..101)
+            .map(|i| if i == 0 { 0.0 } else { i as f64 })
+            .collect();
         let r = depth_range(&d, 0.0, 128).unwrap();
         assert!((r.start - 0.9).abs() < 1e-12);
         assert!((r.max.unwrap() - 110.0).abs() < 1e-12);

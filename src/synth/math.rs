@@ -129,7 +129,9 @@ pub fn hash64(mut x: u64) -> u64 {
 /// Hashes several integers into one.
 #[inline]
 pub fn hash_combine(parts: &[u64]) -> u64 {
-    parts.iter().fold(0x1234_5678_9ABC_DEF0, |h, &p| hash64(h ^ p))
+    parts
+        .iter()
+        .fold(0x1234_5678_9ABC_DEF0, |h, &p| hash64(h ^ p))
 }
 
 /// A hash mapped to `[0, 1)` (53 random bits).

@@ -41,7 +41,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-pub use cameras::{depth_range, look_at, pair_scores, place_cameras, select_sources, CameraLayout, Rig};
+pub use cameras::{
+    depth_range, look_at, pair_scores, place_cameras, select_sources, CameraLayout, Rig,
+};
 pub use raycast::{render_view, Hit, ViewRender};
 pub use scene::{Lighting, Primitive, Room, Scene, Shape};
 pub use textures::{Pattern, Texture};
@@ -135,21 +137,35 @@ impl Default for SceneConfig {
 impl SceneConfig {
     /// Checks the values; `origin` names where they came from in the error.
     pub fn validate(&self, origin: &Path) -> Result<()> {
-        let bad = |msg: String| Err(Error::Config { path: origin.to_path_buf(), msg });
+        let bad = |msg: String| {
+            Err(Error::Config {
+                path: origin.to_path_buf(),
+                msg,
+            })
+        };
         if self.views < 2 {
             return bad(format!("views = {}: need at least 2", self.views));
         }
         if self.width == 0 || self.height == 0 {
-            return bad(format!("image size {}x{} is empty", self.width, self.height));
+            return bad(format!(
+                "image size {}x{} is empty",
+                self.width, self.height
+            ));
         }
         if self.depth_num < 2 {
             return bad(format!("depth_num = {}: need at least 2", self.depth_num));
         }
         if !(0.0..=100.0).contains(&self.depth_min_percentile) {
-            return bad(format!("depth_min_percentile = {} is not in [0, 100]", self.depth_min_percentile));
+            return bad(format!(
+                "depth_min_percentile = {} is not in [0, 100]",
+                self.depth_min_percentile
+            ));
         }
         if !(1..=8).contains(&self.supersampling) {
-            return bad(format!("supersampling = {} is not in 1..=8", self.supersampling));
+            return bad(format!(
+                "supersampling = {} is not in 1..=8",
+                self.supersampling
+            ));
         }
         if self.min_primitives == 0 || self.min_primitives > self.max_primitives {
             return bad(format!(
@@ -157,7 +173,10 @@ impl SceneConfig {
                 self.min_primitives, self.max_primitives
             ));
         }
-        let fov_ok = self.fov_deg.iter().all(|f| f.is_finite() && *f > 1.0 && *f < 170.0);
+        let fov_ok = self
+            .fov_deg
+            .iter()
+            .all(|f| f.is_finite() && *f > 1.0 && *f < 170.0);
         if !fov_ok {
             return bad(format!("fov_deg = {:?} must lie in (1, 170)", self.fov_deg));
         }
@@ -255,14 +274,27 @@ pub struct SceneSummary {
 pub fn build_scene(cfg: &SceneConfig, seed: u64) -> (Scene, Rig) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let room = Room::random(&mut rng);
-    let rig = place_cameras(&mut rng, cfg.layout, cfg.views, cfg.width, cfg.height, cfg.fov_deg);
+    let rig = place_cameras(
+        &mut rng,
+        cfg.layout,
+        cfg.views,
+        cfg.width,
+        cfg.height,
+        cfg.fov_deg,
+    );
     let count = rng.random_range(cfg.min_primitives..=cfg.max_primitives);
     let centers: Vec<_> = rig.cameras.iter().map(|c| c.center()).collect();
     let place = scene::Placement {
         centers: &centers,
         targets: &rig.targets,
     };
-    let primitives = scene::random_primitives(&mut rng, &room, count, cfg.thin_occluder_probability, &place);
+    let primitives = scene::random_primitives(
+        &mut rng,
+        &room,
+        count,
+        cfg.thin_occluder_probability,
+        &place,
+    );
     let lighting = Lighting::random(&mut rng);
     (
         Scene {
@@ -345,11 +377,19 @@ pub fn render_dataset(
         let base = k as u64 * cfg.progress_units();
         let tick = |n: u64| progress(base + n);
         let dir = out.join(scene_name(k));
-        summaries.push(render_scene_with_progress(cfg, seed.wrapping_add(k as u64), &dir, &tick)?);
+        summaries.push(render_scene_with_progress(
+            cfg,
+            seed.wrapping_add(k as u64),
+            &dir,
+            &tick,
+        )?);
     }
     let (training, validation) = split_scenes(scenes);
     let list = |names: &[String]| names.iter().map(|n| format!("{n}\n")).collect::<String>();
-    for (file, names) in [("training_list.txt", &training), ("validation_list.txt", &validation)] {
+    for (file, names) in [
+        ("training_list.txt", &training),
+        ("validation_list.txt", &validation),
+    ] {
         let text = list(names);
         let path = out.join(file);
         crate::io::atomic_write(&path, |w| std::io::Write::write_all(w, text.as_bytes()))?;

@@ -90,7 +90,11 @@ fn enter_shape(shape: &Shape, o: Vec3, d: Vec3, t_max: f64) -> Option<(f64, Vec3
                 let t = (cap - o[2]) / d[2];
                 let x = o[0] + t * d[0];
                 let y = o[1] + t * d[1];
-                if t > T_MIN && t < t_max && x * x + y * y <= radius * radius && best.is_none_or(|(tb, _)| t < tb) {
+                if t > T_MIN
+                    && t < t_max
+                    && x * x + y * y <= radius * radius
+                    && best.is_none_or(|(tb, _)| t < tb)
+                {
                     best = Some((t, [0.0, 0.0, 1f64.copysign(o[2])]));
                 }
             }
@@ -165,7 +169,11 @@ impl Scene {
         let axis = face / 2;
         let mut normal = [0.0; 3];
         normal[axis] = if face % 2 == 1 { -1.0 } else { 1.0 };
-        let point = [o[0] + t_room * d[0], o[1] + t_room * d[1], o[2] + t_room * d[2]];
+        let point = [
+            o[0] + t_room * d[0],
+            o[1] + t_room * d[1],
+            o[2] + t_room * d[2],
+        ];
         Some(Hit {
             t: t_room,
             normal,
@@ -177,7 +185,9 @@ impl Scene {
     /// Whether a primitive blocks the segment from `o` along unit `d` before `t_max`. The room is
     /// left out: it is convex, so it never blocks a segment between two points inside it.
     pub fn blocked(&self, o: Vec3, d: Vec3, t_max: f64) -> bool {
-        self.primitives.iter().any(|p| p.enter(o, d, t_max).is_some())
+        self.primitives
+            .iter()
+            .any(|p| p.enter(o, d, t_max).is_some())
     }
 
     /// Whether the surface point `x` is seen unobstructed from `eye`. The tolerance (1e-7 of the
@@ -249,7 +259,14 @@ fn to_u8(c: f64) -> u8 {
 /// Renders a view: per pixel, one ray through the centre for depth, normal and point colour, and
 /// `ss x ss` rays on a jittered grid (jitter hashed from `jitter_seed` and the pixel, so it does not
 /// depend on the thread schedule) whose mean is the colour. Rows run in parallel.
-pub fn render_view(scene: &Scene, cam: &Camera, width: usize, height: usize, ss: usize, jitter_seed: u64) -> ViewRender {
+pub fn render_view(
+    scene: &Scene,
+    cam: &Camera,
+    width: usize,
+    height: usize,
+    ss: usize,
+    jitter_seed: u64,
+) -> ViewRender {
     let eye = cam.center();
     let ss = ss.max(1);
     let rows: Vec<_> = (0..height)
@@ -288,7 +305,11 @@ pub fn render_view(scene: &Scene, cam: &Camera, width: usize, height: usize, ss:
                     }
                 }
                 let w = 1.0 / (ss * ss) as f64;
-                color.push([(sum[0] * w) as f32, (sum[1] * w) as f32, (sum[2] * w) as f32]);
+                color.push([
+                    (sum[0] * w) as f32,
+                    (sum[1] * w) as f32,
+                    (sum[2] * w) as f32,
+                ]);
             }
             (depth, normal, center_color, color)
         })
@@ -347,7 +368,12 @@ mod tests {
         let d = [1.0, 0.0, 0.0];
         for (shape, t) in [
             (Shape::Sphere { radius: 1.0 }, 4.0),
-            (Shape::Box { half: [0.5, 2.0, 2.0] }, 4.5),
+            (
+                Shape::Box {
+                    half: [0.5, 2.0, 2.0],
+                },
+                4.5,
+            ),
             (
                 Shape::Cylinder {
                     radius: 0.25,

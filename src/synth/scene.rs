@@ -109,7 +109,11 @@ impl Primitive {
         match self.shape {
             Shape::Sphere { radius } => norm(q) - radius,
             Shape::Box { half } => {
-                let d = [q[0].abs() - half[0], q[1].abs() - half[1], q[2].abs() - half[2]];
+                let d = [
+                    q[0].abs() - half[0],
+                    q[1].abs() - half[1],
+                    q[2].abs() - half[2],
+                ];
                 let outside = norm([d[0].max(0.0), d[1].max(0.0), d[2].max(0.0)]);
                 outside + d[0].max(d[1]).max(d[2]).min(0.0)
             }
@@ -210,9 +214,8 @@ pub fn random_primitives(
     } else {
         0
     };
-    let clear = |p: &Primitive, min: f64| {
-        place.centers.iter().all(|&c| p.signed_distance(c) >= min)
-    };
+    let clear =
+        |p: &Primitive, min: f64| place.centers.iter().all(|&c| p.signed_distance(c) >= min);
     for _ in 0..thin {
         for _try in 0..40 {
             let (p, dist) = random_thin(rng, room, place);
@@ -272,7 +275,13 @@ fn random_cluster_member(rng: &mut impl Rng) -> Primitive {
             } else {
                 radius + uniform(rng, 0.1, 0.7)
             };
-            Primitive::new(Shape::Sphere { radius }, [x, y, z], random_rotation(rng), tex, false)
+            Primitive::new(
+                Shape::Sphere { radius },
+                [x, y, z],
+                random_rotation(rng),
+                tex,
+                false,
+            )
         }
         _ => {
             let radius = uniform(rng, 0.06, 0.3);
@@ -282,7 +291,13 @@ fn random_cluster_member(rng: &mut impl Rng) -> Primitive {
                 half_height,
             };
             match rng.random_range(0..3) {
-                0 | 1 => Primitive::new(shape, [x, y, half_height], rotation_z_then_x(yaw, 0.0), tex, false),
+                0 | 1 => Primitive::new(
+                    shape,
+                    [x, y, half_height],
+                    rotation_z_then_x(yaw, 0.0),
+                    tex,
+                    false,
+                ),
                 _ => {
                     // Lying on its side.
                     let rot = rotation_z_then_x(yaw, std::f64::consts::FRAC_PI_2);
@@ -313,7 +328,10 @@ fn random_thin(rng: &mut impl Rng, room: &Room, place: &Placement) -> (Primitive
         let top = uniform(rng, c[2] + 0.5, room.max[2]).min(room.max[2]);
         let half_height = 0.5 * top;
         let radius = uniform(rng, 0.012, 0.035);
-        let rot = rotation_z_then_x(uniform(rng, 0.0, std::f64::consts::TAU), uniform(rng, -0.15, 0.15));
+        let rot = rotation_z_then_x(
+            uniform(rng, 0.0, std::f64::consts::TAU),
+            uniform(rng, -0.15, 0.15),
+        );
         Primitive::new(
             Shape::Cylinder {
                 radius,
@@ -326,8 +344,15 @@ fn random_thin(rng: &mut impl Rng, room: &Room, place: &Placement) -> (Primitive
         )
     } else {
         // A plank: wide, tall and thin, turned and tilted.
-        let half = [uniform(rng, 0.15, 0.4), uniform(rng, 0.008, 0.025), uniform(rng, 0.3, 0.9)];
-        let rot = rotation_z_then_x(uniform(rng, 0.0, std::f64::consts::TAU), uniform(rng, -0.5, 0.5));
+        let half = [
+            uniform(rng, 0.15, 0.4),
+            uniform(rng, 0.008, 0.025),
+            uniform(rng, 0.3, 0.9),
+        ];
+        let rot = rotation_z_then_x(
+            uniform(rng, 0.0, std::f64::consts::TAU),
+            uniform(rng, -0.5, 0.5),
+        );
         Primitive::new(Shape::Box { half }, a, rot, tex, true)
     };
     (prim, norm(dir))

@@ -67,7 +67,11 @@ fn fbm(seed: u64, p: Vec3, freq: f64, octaves: u32) -> f64 {
     for k in 0..octaves.max(1) {
         // A fixed shift per octave keeps the lattices of the octaves from lining up.
         let s = 17.31 * k as f64;
-        sum += amp * value_noise(seed.wrapping_add(k as u64), [p[0] * f + s, p[1] * f - s, p[2] * f + 0.5 * s]);
+        sum += amp
+            * value_noise(
+                seed.wrapping_add(k as u64),
+                [p[0] * f + s, p[1] * f - s, p[2] * f + 0.5 * s],
+            );
         total += amp;
         amp *= 0.5;
         f *= 2.0;
@@ -78,7 +82,7 @@ fn fbm(seed: u64, p: Vec3, freq: f64, octaves: u32) -> f64 {
 impl Texture {
     /// The albedo at point `p`.
     pub fn albedo(&self, p: Vec3) -> Vec3 {
-        let fine = |s: u64| fbm(self.seed ^ s, p, self.freq * 4.0, 2) - 0.5;
+        let fine = |s: u64| fbm(self.seed ^ s, p, self.freq * 6.0, 3) - 0.5;
         let t = match &self.pattern {
             Pattern::Noise => 0.5 + 2.2 * (fbm(self.seed, p, self.freq, self.octaves) - 0.5),
             Pattern::Stripes { dir, warp } => {
@@ -94,15 +98,30 @@ impl Texture {
                     p[1] * self.freq + 0.61,
                     p[2] * self.freq + 0.23,
                 ];
-                let c = [q[0].floor() as i64, q[1].floor() as i64, q[2].floor() as i64];
+                let c = [
+                    q[0].floor() as i64,
+                    q[1].floor() as i64,
+                    q[2].floor() as i64,
+                ];
                 let parity = (c[0] + c[1] + c[2]).rem_euclid(2);
-                let cell = hash64(self.seed ^ hash64((c[0] as u64) ^ (c[1] as u64).rotate_left(21) ^ (c[2] as u64).rotate_left(42)));
+                let cell = hash64(
+                    self.seed
+                        ^ hash64(
+                            (c[0] as u64)
+                                ^ (c[1] as u64).rotate_left(21)
+                                ^ (c[2] as u64).rotate_left(42),
+                        ),
+                );
                 let jitter = 0.2 * (hash_unit(cell) - 0.5);
                 (if parity == 0 { 0.2 } else { 0.8 }) + jitter
             }
             Pattern::Weak => 0.5 + 0.08 * (fbm(self.seed, p, self.freq, 2) - 0.5),
         };
-        let t = if self.detail > 0.0 { t + self.detail * fine(0x5EED) } else { t };
+        let t = if self.detail > 0.0 {
+            t + self.detail * fine(0x5EED)
+        } else {
+            t
+        };
         self.palette_at(t)
     }
 
@@ -127,8 +146,9 @@ impl Texture {
     pub fn random_rich(rng: &mut impl Rng, unit: f64) -> Texture {
         let kind = rng.random_range(0..10);
         let seed = rng.random();
-        let palette = random_palette(rng, rng.random_range(2..=4), 0.4);
-        let detail = uniform(rng, 0.12, 0.25);
+        let stops = rng.random_range(2..=4);
+        let palette = random_palette(rng, stops, 0.4);
+        let detail = uniform(rng, 0.15, 0.3);
         let (pattern, freq) = match kind {
             0..=3 => (Pattern::Noise, uniform(rng, 2.0, 6.0)),
             4..=5 => (
@@ -191,10 +211,17 @@ fn random_palette(rng: &mut impl Rng, n: usize, min_spread: f64) -> Vec<Vec3> {
     let mut best_spread = -1.0;
     for _ in 0..16 {
         let p: Vec<Vec3> = (0..n)
-            .map(|_| [uniform(rng, 0.03, 0.97), uniform(rng, 0.03, 0.97), uniform(rng, 0.03, 0.97)])
+            .map(|_| {
+                [
+                    uniform(rng, 0.03, 0.97),
+                    uniform(rng, 0.03, 0.97),
+                    uniform(rng, 0.03, 0.97),
+                ]
+            })
             .collect();
         let l: Vec<f64> = p.iter().map(|&c| luminance(c)).collect();
-        let spread = l.iter().cloned().fold(f64::MIN, f64::max) - l.iter().cloned().fold(f64::MAX, f64::min);
+        let spread =
+            l.iter().cloned().fold(f64::MIN, f64::max) - l.iter().cloned().fold(f64::MAX, f64::min);
         if spread > best_spread {
             best_spread = spread;
             best = p;
@@ -208,7 +235,11 @@ fn random_palette(rng: &mut impl Rng, n: usize, min_spread: f64) -> Vec<Vec3> {
 
 fn random_direction(rng: &mut impl Rng) -> Vec3 {
     loop {
-        let v = [uniform(rng, -1.0, 1.0), uniform(rng, -1.0, 1.0), uniform(rng, -1.0, 1.0)];
+        let v = [
+            uniform(rng, -1.0, 1.0),
+            uniform(rng, -1.0, 1.0),
+            uniform(rng, -1.0, 1.0),
+        ];
         let n2 = dot(v, v);
         if n2 > 1e-4 && n2 <= 1.0 {
             return normalize(v);
@@ -233,8 +264,13 @@ mod tests {
                 assert!(c.iter().all(|v| (0.0..=1.0).contains(v)), "{c:?}");
                 lum.push(luminance(c));
             }
-            let spread = lum.iter().cloned().fold(f64::MIN, f64::max) - lum.iter().cloned().fold(f64::MAX, f64::min);
-            assert!(spread > 0.05, "rich texture too flat: {spread} {:?}", t.pattern);
+            let spread = lum.iter().cloned().fold(f64::MIN, f64::max)
+                - lum.iter().cloned().fold(f64::MAX, f64::min);
+            assert!(
+                spread > 0.05,
+                "rich texture too flat: {spread} {:?}",
+                t.pattern
+            );
         }
     }
 

@@ -31,7 +31,8 @@ pub const NOT_VISIBLE: u8 = 0;
 
 /// Writes `value` as pretty JSON, atomically.
 pub fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| Error::Msg(format!("{}: {e}", path.display())))?;
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| Error::Msg(format!("{}: {e}", path.display())))?;
     atomic_write(path, |w| std::io::Write::write_all(w, text.as_bytes()))
 }
 
@@ -49,7 +50,11 @@ fn finish_image(r: &ViewRender, cfg: &SceneConfig, seed: u64, view: usize) -> Re
     let mut buf = Vec::with_capacity(r.color.len() * 3);
     for c in &r.color {
         for &ch in c {
-            let n = if sigma > 0.0 { sigma * normal(&mut rng) } else { 0.0 };
+            let n = if sigma > 0.0 {
+                sigma * normal(&mut rng)
+            } else {
+                0.0
+            };
             buf.push(((ch as f64 * gain + n) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
         }
     }
@@ -62,7 +67,10 @@ fn finish_image(r: &ViewRender, cfg: &SceneConfig, seed: u64, view: usize) -> Re
 fn pair_samples(renders: &[ViewRender], cams: &[Camera], per_view: usize) -> Vec<Vec3> {
     let mut out = Vec::new();
     for (r, cam) in renders.iter().zip(cams) {
-        let stride = (((r.width * r.height) as f64 / per_view as f64).sqrt().floor() as usize).max(1);
+        let stride = (((r.width * r.height) as f64 / per_view as f64)
+            .sqrt()
+            .floor() as usize)
+            .max(1);
         for y in (stride / 2..r.height).step_by(stride) {
             for x in (stride / 2..r.width).step_by(stride) {
                 let d = r.depth[y * r.width + x];
@@ -244,7 +252,13 @@ pub fn write_scene(
     let (w, h, n) = (cfg.width, cfg.height, cfg.views);
     let cams = &rig.cameras;
     let sub = |name: &str| dir.join(name);
-    for name in ["blended_images", "cams", "rendered_depth_maps", "occlusion", "gt"] {
+    for name in [
+        "blended_images",
+        "cams",
+        "rendered_depth_maps",
+        "occlusion",
+        "gt",
+    ] {
         create_dir(&sub(name))?;
     }
 
@@ -252,15 +266,28 @@ pub fn write_scene(
     let mut depth_ranges = Vec::with_capacity(n);
     let mut empty = 0usize;
     for (i, cam) in cams.iter().enumerate() {
-        let r = render_view(scene, cam, w, h, cfg.supersampling, hash_combine(&[seed, i as u64, 0x5CA1AB1E]));
+        let r = render_view(
+            scene,
+            cam,
+            w,
+            h,
+            cfg.supersampling,
+            hash_combine(&[seed, i as u64, 0x5CA1AB1E]),
+        );
         let img = finish_image(&r, cfg, seed, i)?;
-        write_rgb(&sub("blended_images").join(format!("{i:08}.{}", cfg.image_format.extension())), &img)?;
+        write_rgb(
+            &sub("blended_images").join(format!("{i:08}.{}", cfg.image_format.extension())),
+            &img,
+        )?;
         let map = Map {
             width: w,
             height: h,
             data: r.depth.iter().map(|&d| d as f32).collect(),
         };
-        write_pfm_map(&sub("rendered_depth_maps").join(format!("{i:08}.pfm")), &map)?;
+        write_pfm_map(
+            &sub("rendered_depth_maps").join(format!("{i:08}.pfm")),
+            &map,
+        )?;
         let range = depth_range(&r.depth, cfg.depth_min_percentile, cfg.depth_num)
             .ok_or_else(|| Error::Msg(format!("{}: view {i} sees nothing", dir.display())))?;
         write_cam(&sub("cams").join(format!("{i:08}_cam.txt")), cam, &range)?;
@@ -295,7 +322,11 @@ pub fn write_scene(
     let frac = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     let pair_fracs: Vec<(f64, f64)> = vis
         .iter()
-        .flat_map(|v| v.per_source.iter().map(|&(o, x)| (frac(o, v.valid), frac(x, v.valid))))
+        .flat_map(|v| {
+            v.per_source
+                .iter()
+                .map(|&(o, x)| (frac(o, v.valid), frac(x, v.valid)))
+        })
         .collect();
     let mean = |f: &dyn Fn(&(f64, f64)) -> f64| {
         if pair_fracs.is_empty() {
@@ -313,7 +344,9 @@ pub fn write_scene(
     };
     progress(n as u64 + 2);
 
-    let spacing = cfg.gt_spacing.unwrap_or_else(|| median_footprint(&renders, cams));
+    let spacing = cfg
+        .gt_spacing
+        .unwrap_or_else(|| median_footprint(&renders, cams));
     let cloud = gt_points(&renders, cams, spacing);
     write_ply(&sub("gt").join("points.ply"), &cloud)?;
 

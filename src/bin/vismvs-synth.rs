@@ -1,0 +1,111 @@
+//! Renders synthetic occlusion-heavy scenes in the BlendedMVS layout (see `vismvsnet::synth`).
+use std::path::PathBuf;
+
+use clap::Parser;
+use indicatif::{ProgressBar, ProgressStyle};
+use vismvsnet::synth::{render_dataset, CameraLayout, ImageFormat, SceneConfig};
+
+#[derive(Parser)]
+#[command(about = "Render synthetic MVS scenes with exact depth, occlusion masks and GT points")]
+struct Args {
+    /// Output dataset directory (scene_%03d folders, training/validation lists, synth.json).
+    #[arg(long)]
+    out: PathBuf,
+    /// Number of scenes.
+    #[arg(long, default_value_t = 1)]
+    scenes: usize,
+    /// Views per scene.
+    #[arg(long, default_value_t = 20)]
+    views: usize,
+    /// Image width (the network wants multiples of 16).
+    #[arg(long, default_value_t = 640)]
+    width: usize,
+    /// Image height.
+    #[arg(long, default_value_t = 512)]
+    height: usize,
+    /// Base seed; scene k uses seed + k.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Image format of blended_images/.
+    #[arg(long, value_enum, default_value = "jpg")]
+    image_format: Format,
+    /// Depth hypotheses written in the cam files.
+    #[arg(long, default_value_t = 128)]
+    depth_num: usize,
+    /// Camera arrangement.
+    #[arg(long, value_enum, default_value = "mixed")]
+    layout: Layout,
+    /// Colour rays per pixel along each axis (n x n jittered grid).
+    #[arg(long, default_value_t = 2)]
+    supersampling: usize,
+    /// Sensor noise standard deviation in 8-bit levels.
+    #[arg(long, default_value_t = 2.0)]
+    noise: f64,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Format {
+    Jpg,
+    Png,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Layout {
+    Cap,
+    Orbit,
+    Mixed,
+}
+
+fn main() {
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = SceneConfig {
+        views: a.views,
+        width: a.width,
+        height: a.height,
+        depth_num: a.depth_num,
+        supersampling: a.supersampling,
+        noise_sigma: a.noise,
+        image_format: match a.image_format {
+            Format::Jpg => ImageFormat::Jpg,
+            Format::Png => ImageFormat::Png,
+        },
+        layout: match a.layout {
+            Layout::Cap => CameraLayout::Cap,
+            Layout::Orbit => CameraLayout::Orbit,
+            Layout::Mixed => CameraLayout::Mixed,
+        },
+        ..SceneConfig::default()
+    };
+    let bar = ProgressBar::new(a.scenes as u64 * cfg.progress_units());
+    bar.set_style(ProgressStyle::with_template(
+        "{elapsed_precise} [{bar:40}] {pos}/{len} {msg}",
+    )?);
+    let t0 = std::time::Instant::now();
+    let summary = render_dataset(&cfg, a.scenes, a.seed, &a.out, &|n| bar.set_position(n))?;
+    bar.finish_and_clear();
+    for s in &summary.scenes {
+        println!(
+            "{}: {} views, {} primitives ({} thin), {} GT points at {:.4}, occluded in a top source: {:.1}% of pixels",
+            s.name,
+            s.views,
+            s.primitives.len(),
+            s.primitives.iter().filter(|p| p.thin).count(),
+            s.gt_points,
+            s.gt_spacing,
+            100.0 * s.occlusion.occluded_in_any
+        );
+    }
+    println!(
+        "wrote {} scenes to {} in {:.1} s",
+        a.scenes,
+        a.out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
