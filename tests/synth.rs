@@ -47,9 +47,11 @@ fn read_mask(path: &Path) -> image::GrayImage {
 }
 
 /// The source depth at continuous pixel `(u, v)` by bilinear interpolation of inverse depth over
-/// the four surrounding pixel centres (exact on planes), if those four lie on one smooth surface
-/// (inverse depths within 2% of each other).
-fn smooth_depth_at(map: &Map, u: f64, v: f64) -> Option<f64> {
+/// the four surrounding pixel centres, if those four lie on one smooth surface (inverse depths
+/// within 2% of each other). Also says whether the 4x4 pixels around `(u, v)` are planar: inverse
+/// depth is affine in the pixel coordinates on a plane, so there its second differences vanish
+/// (up to f32 rounding) and the interpolation is exact.
+fn smooth_depth_at(map: &Map, u: f64, v: f64) -> Option<(f64, bool)> {
     let (fx, fy) = (u - 0.5, v - 0.5);
     let (x0, y0) = (fx.floor(), fy.floor());
     if x0 < 0.0 || y0 < 0.0 || x0 as usize + 1 >= map.width || y0 as usize + 1 >= map.height {
@@ -75,7 +77,38 @@ fn smooth_depth_at(map: &Map, u: f64, v: f64) -> Option<f64> {
     let (a, b) = (fx - x0 as f64, fy - y0 as f64);
     let i =
         (1.0 - a) * (1.0 - b) * q[0] + a * (1.0 - b) * q[1] + (1.0 - a) * b * q[2] + a * b * q[3];
-    Some(1.0 / i)
+    let planar = (|| {
+        if x0 == 0 || y0 == 0 || x0 + 2 >= map.width || y0 + 2 >= map.height {
+            return Some(false);
+        }
+        let tol = 1e-5 * lo;
+        for y in y0 - 1..=y0 + 2 {
+            for x in x0 - 1..=x0 + 2 {
+                let c = inv(x, y)?;
+                if x + 1 <= x0 + 2
+                    && x >= x0
+                    && (inv(x - 1, y)? - 2.0 * c + inv(x + 1, y)?).abs() > tol
+                {
+                    return Some(false);
+                }
+                if y + 1 <= y0 + 2
+                    && y >= y0
+                    && (inv(x, y - 1)? - 2.0 * c + inv(x, y + 1)?).abs() > tol
+                {
+                    return Some(false);
+                }
+                if x + 1 <= x0 + 2
+                    && y + 1 <= y0 + 2
+                    && (c - inv(x + 1, y)? - inv(x, y + 1)? + inv(x + 1, y + 1)?).abs() > tol
+                {
+                    return Some(false);
+                }
+            }
+        }
+        Some(true)
+    })()
+    .unwrap_or(false);
+    Some((1.0 / i, planar))
 }
 
 /// For non-occluded reference pixels, back-projecting with the written camera and GT depth and
@@ -92,6 +125,7 @@ fn tiny_scene_geometry_and_masks_agree() {
         let l = load(&dir, 6);
         let pairs = read_pair(&dir.join("cams/pair.txt")).unwrap();
         let (mut checked, mut agree_visible, mut visible_smooth) = (0usize, 0usize, 0usize);
+        let (mut visible_planar, mut agree_planar) = (0usize, 0usize);
         let (mut occluded_smooth, mut occluded_behind) = (0usize, 0usize);
         let mut outside_wrong = 0usize;
         let mut zero_depth = 0usize;
@@ -150,13 +184,17 @@ fn tiny_scene_geometry_and_masks_agree() {
                         if !inside {
                             continue;
                         }
-                        let Some(zs) = smooth_depth_at(&l.depths[s], u, v) else {
+                        let Some((zs, planar)) = smooth_depth_at(&l.depths[s], u, v) else {
                             continue;
                         };
                         let rel = (zs - z) / z;
                         if m == 255 {
                             visible_smooth += 1;
-                            agree_visible += usize::from(rel.abs() < 1e-3);
+                            agree_visible += usize::from(rel.abs() < 1e-2);
+                            if planar {
+                                visible_planar += 1;
+                                agree_planar += usize::from(rel.abs() < 1e-3);
+                            }
                         } else {
                             occluded_smooth += 1;
                             occluded_behind += usize::from(rel < -1e-3);
@@ -178,13 +216,25 @@ fn tiny_scene_geometry_and_masks_agree() {
             visible_smooth > 2000 && occluded_smooth > 50,
             "{visible_smooth} {occluded_smooth}"
         );
+        let fp = agree_planar as f64 / visible_planar as f64;
         let fv = agree_visible as f64 / visible_smooth as f64;
         let fo = occluded_behind as f64 / occluded_smooth as f64;
-        // Exact on planes; the rest is the curvature of spheres and cylinders between the four
-        // source pixel centres, and masks decided by sub-pixel occluders the depth maps miss.
+        eprintln!(
+            "{layout:?}: planar {agree_planar}/{visible_planar}, smooth {agree_visible}/{visible_smooth}, \
+             occluded behind {occluded_behind}/{occluded_smooth}"
+        );
+        // On planar source neighbourhoods the interpolation is exact: 0.1% must hold everywhere
+        // but where a sub-pixel occluder (a pole thinner than a pixel) hides between the centres.
+        assert!(visible_planar > 1000, "{visible_planar}");
+        assert!(
+            fp > 0.999,
+            "{layout:?}: planar visible pixels within 0.1%: {fp}"
+        );
+        // Elsewhere the curvature of spheres and cylinders between the four pixel centres adds
+        // error (at 64x48 a pixel spans a good part of a thin cylinder).
         assert!(
             fv > 0.99,
-            "{layout:?}: visible pixels agreeing with the source depth: {fv}"
+            "{layout:?}: smooth visible pixels within 1%: {fv}"
         );
         assert!(
             fo > 0.95,
