@@ -85,20 +85,16 @@ fn smooth_depth_at(map: &Map, u: f64, v: f64) -> Option<(f64, bool)> {
         for y in y0 - 1..=y0 + 2 {
             for x in x0 - 1..=x0 + 2 {
                 let c = inv(x, y)?;
-                if x + 1 <= x0 + 2
-                    && x >= x0
-                    && (inv(x - 1, y)? - 2.0 * c + inv(x + 1, y)?).abs() > tol
+                if x < x0 + 2 && x >= x0 && (inv(x - 1, y)? - 2.0 * c + inv(x + 1, y)?).abs() > tol
                 {
                     return Some(false);
                 }
-                if y + 1 <= y0 + 2
-                    && y >= y0
-                    && (inv(x, y - 1)? - 2.0 * c + inv(x, y + 1)?).abs() > tol
+                if y < y0 + 2 && y >= y0 && (inv(x, y - 1)? - 2.0 * c + inv(x, y + 1)?).abs() > tol
                 {
                     return Some(false);
                 }
-                if x + 1 <= x0 + 2
-                    && y + 1 <= y0 + 2
+                if x < x0 + 2
+                    && y < y0 + 2
                     && (c - inv(x + 1, y)? - inv(x, y + 1)? + inv(x + 1, y + 1)?).abs() > tol
                 {
                     return Some(false);
