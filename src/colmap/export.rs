@@ -203,7 +203,7 @@ pub fn export_workspace(
             }
             let mut depth = crate::io::pfm::read_pfm_map(&v.depth)?;
             for d in &mut depth.data {
-                if !(d.is_finite() && *d > 0.0) {
+                if d.is_nan() || *d <= 0.0 || d.is_infinite() {
                     *d = 0.0;
                 }
             }
@@ -334,7 +334,7 @@ pub fn normal_map(camera: &Camera, depth: &Map) -> ColmapArray {
                 _ => [-c[0], -c[1], -c[2]],
             };
             let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if !(norm > 0.0) {
+            if norm.is_nan() || norm <= 0.0 {
                 n = [-c[0], -c[1], -c[2]];
             }
             let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
@@ -409,7 +409,8 @@ fn workspace_model(
                             continue;
                         }
                         let (u, v, z) = other.project(p);
-                        if !(z > 0.0 && u >= 0.0 && v >= 0.0) {
+                        if z.is_nan() || z <= 0.0 || u.is_nan() || u < 0.0 || v.is_nan() || v < 0.0
+                        {
                             continue;
                         }
                         let (px, py) = (u as usize, v as usize);
@@ -429,8 +430,7 @@ fn workspace_model(
             out
         })
         .collect();
-    let mut next_id = 1u64;
-    for (p, rgb, track) in seeds.into_iter().flatten() {
+    for (next_id, (p, rgb, track)) in (1u64..).zip(seeds.into_iter().flatten()) {
         let mut colmap_track = Vec::with_capacity(track.len());
         for (view, [u, v]) in track {
             let image = model
@@ -454,7 +454,6 @@ fn workspace_model(
                 track: colmap_track,
             },
         );
-        next_id += 1;
     }
     model
 }
@@ -487,9 +486,9 @@ mod tests {
             [0.5 / l, 0.0, -1.0 / l]
         };
         for (x, y) in [(0, 0), (20, 15), (39, 29), (8, 5), (7, 6)] {
-            for k in 0..3 {
+            for (k, e) in expect.iter().enumerate() {
                 let v = n.data[k * 1200 + y * 40 + x] as f64;
-                assert!((v - expect[k]).abs() < 1e-4, "({x},{y})[{k}] = {v}");
+                assert!((v - e).abs() < 1e-4, "({x},{y})[{k}] = {v}");
             }
         }
         assert_eq!(n.data[5 * 40 + 7], 0.0, "no depth, no normal");

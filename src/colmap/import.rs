@@ -209,6 +209,9 @@ pub fn select_views(
         .collect()
 }
 
+/// An image that will be imported: its model entry, camera, depth range, file and observed points.
+type KeptImage<'a> = (&'a ColmapImage, Camera, DepthRange, PathBuf, HashSet<u64>);
+
 /// Imports the sparse model in `sparse` (text or binary; see [`SparseModel::read`]) with its
 /// images in `images` into the general layout under `out`: `images/%08d.jpg`,
 /// `cams/%08d_cam.txt` (31-token form: d_min Δ d_num d_max), `pair.txt` and `image_ids.txt`
@@ -219,7 +222,8 @@ pub fn import_sparse(
     out: &Path,
     opts: &ImportOptions,
 ) -> Result<ImportReport> {
-    if !(opts.interval_scale > 0.0) || opts.sigma1 <= 0.0 || opts.sigma2 <= 0.0 {
+    let positive = |v: f64| v.is_finite() && v > 0.0;
+    if !positive(opts.interval_scale) || !positive(opts.sigma1) || !positive(opts.sigma2) {
         return Err(Error::Msg(format!(
             "interval scale and sigmas must be positive, got {} / {} / {}",
             opts.interval_scale, opts.sigma1, opts.sigma2
@@ -240,7 +244,7 @@ pub fn import_sparse(
         return Err(Error::invalid(images, "the image folder does not exist"));
     }
 
-    let mut kept: Vec<(&ColmapImage, Camera, DepthRange, PathBuf, HashSet<u64>)> = Vec::new();
+    let mut kept: Vec<KeptImage> = Vec::new();
     let mut skipped = Vec::new();
     for image in model.images.values() {
         let camera = &model.cameras[&image.camera_id];
