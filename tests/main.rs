@@ -2,6 +2,7 @@
 mod colmap;
 mod common;
 mod config;
+mod data;
 mod io;
 mod synth;
 
