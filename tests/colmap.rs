@@ -423,6 +423,25 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
         .all(|e| !e.sources.is_empty()
             && e.sources.iter().all(|s| s.0 != e.ref_id && s.0 < ids.len())));
 
+    // The output is a general-layout scene the inference loader reads.
+    let dataset = vismvsnet::data::MvsDataset::new(vismvsnet::data::DatasetConfig {
+        layout: vismvsnet::data::Layout::General,
+        root: out.clone(),
+        scene_list: None,
+        mode: vismvsnet::data::Mode::Test,
+        num_src: 4,
+        max_d: 256,
+        resize: vismvsnet::data::Resize::Keep,
+        crop: None,
+        augment: false,
+        allow_fewer: true,
+        ..Default::default()
+    })
+    .unwrap();
+    assert_eq!(dataset.len(), ids.len());
+    let sample = dataset.get(0).unwrap();
+    assert_eq!(sample.images.size(), [5, 3, 256, 320]);
+
     let cams: Vec<Camera> = estimated.iter().map(|c| c.0).collect();
     let cmp = compare_cameras(&cams, &true_cams).unwrap();
     let size = scene_size(&scene);
