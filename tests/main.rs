@@ -1,4 +1,5 @@
 //! The integration tests: one crate, so libtorch links once.
+mod colmap;
 mod common;
 mod config;
 mod data;
@@ -6,6 +7,7 @@ mod io;
 mod export;
 mod model;
 mod parity;
+mod synth;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
