@@ -1,11 +1,18 @@
 #!/usr/bin/env bash
-# The whole test suite: set-up (idempotent), lint gates, Rust unit + integration tests
-# (the integration tests include the PyTorch parity tests, which call .venv/bin/python).
+# The whole test suite, on a fresh machine too: set-up (idempotent: PyTorch 2.13.0 in .venv, COLMAP
+# from Debian), the lint gates, then the Rust unit and integration tests. The integration tests
+# include the PyTorch parity tests (they run tests/parity/*.py with .venv/bin/python) and the tests
+# against the real COLMAP.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
 t0=$(date +%s)
+bash scripts/setup.sh
+bash scripts/install_colmap.sh
+echo "== python reference self-test" >&2
+.venv/bin/python tests/parity/test_reference.py
+echo "== format and lints" >&2
 cargo fmt --check
-cargo build --all-targets
+cargo clippy --all-targets -- -D warnings
+echo "== tests" >&2
 cargo test --all-targets -- --test-threads=2
-echo "tests: passed in $(( $(date +%s) - t0 )) s"
+echo "tests: passed in $(( $(date +%s) - t0 )) s" >&2
