@@ -100,6 +100,11 @@ fn run(a: Args) -> anyhow::Result<()> {
             s.gt_spacing,
             100.0 * s.occlusion.occluded_in_any
         );
+        let t = &s.seconds;
+        println!(
+            "  seconds: render {:.2}, pairs {:.2}, masks {:.2}, points {:.2}",
+            t.render, t.pairs, t.masks, t.points
+        );
     }
     println!(
         "wrote {} scenes to {} in {:.1} s",

@@ -167,9 +167,12 @@ impl SceneConfig {
                 self.supersampling
             ));
         }
-        if self.min_primitives == 0 || self.min_primitives > self.max_primitives {
+        if self.min_primitives == 0
+            || self.min_primitives > self.max_primitives
+            || self.max_primitives > 64
+        {
             return bad(format!(
-                "primitives {}..={} is not a non-empty range starting at 1 or more",
+                "primitives {}..={} is not a non-empty range within 1..=64",
                 self.min_primitives, self.max_primitives
             ));
         }
@@ -268,6 +271,22 @@ pub struct SceneSummary {
     pub gt_points: usize,
     /// Occlusion statistics of the written masks.
     pub occlusion: OcclusionStats,
+    /// Wall-clock seconds per stage (not written: the files must not depend on the machine).
+    #[serde(skip)]
+    pub seconds: StageSeconds,
+}
+
+/// Wall-clock seconds of the stages of [`render_scene`].
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StageSeconds {
+    /// Ray casting and writing images, depth maps and cams.
+    pub render: f64,
+    /// View selection and pair.txt.
+    pub pairs: f64,
+    /// Occlusion masks.
+    pub masks: f64,
+    /// The GT point cloud.
+    pub points: f64,
 }
 
 /// Builds the scene and its cameras for a seed (the geometry [`render_scene`] renders).

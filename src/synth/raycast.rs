@@ -1,6 +1,6 @@
 //! Exact ray casting against the scene, Lambertian shading, and the rendering of one view:
 //! antialiased colour from a jittered `n x n` grid of rays per pixel; depth, normal and point
-//! colour from the single ray through the pixel centre.
+//! surface from the single ray through the pixel centre.
 use rayon::prelude::*;
 
 use super::math::{add, dot, hash_combine, hash_unit, mat_t_vec, mat_vec, normalize, scale, sub};
@@ -201,25 +201,37 @@ impl Scene {
         !self.blocked(eye, scale(v, 1.0 / dist), dist * (1.0 - 1e-7))
     }
 
-    /// The albedo of a hit.
-    pub fn albedo(&self, hit: &Hit) -> Vec3 {
+    /// The albedo of surface `surface` at world point `p`.
+    pub fn albedo(&self, surface: usize, p: Vec3) -> Vec3 {
         let n = self.primitives.len();
-        let tex = if hit.surface < n {
-            &self.primitives[hit.surface].texture
+        if surface < n {
+            let prim = &self.primitives[surface];
+            prim.texture.albedo(prim.to_local(p))
         } else {
-            &self.room.textures[hit.surface - n]
-        };
-        tex.albedo(hit.texture_point)
+            self.room.textures[surface - n].albedo(p)
+        }
     }
 
-    /// The shaded colour in `[0, 1]^3` of a hit seen along `d` (Lambertian, view independent).
+    /// The shaded colour in `[0, 1]^3` of surface `surface` at world point `p` with unit normal
+    /// `normal` facing the viewer (Lambertian, so the same from every view).
+    pub fn surface_color(&self, surface: usize, p: Vec3, normal: Vec3) -> Vec3 {
+        scale(self.albedo(surface, p), self.lighting.shade(normal))
+    }
+
+    /// The shaded colour in `[0, 1]^3` of a hit seen along `d`.
     pub fn radiance(&self, hit: &Hit, d: Vec3) -> Vec3 {
         let n = if dot(hit.normal, d) > 0.0 {
             scale(hit.normal, -1.0)
         } else {
             hit.normal
         };
-        scale(self.albedo(hit), self.lighting.shade(n))
+        let n_prim = self.primitives.len();
+        let tex = if hit.surface < n_prim {
+            &self.primitives[hit.surface].texture
+        } else {
+            &self.room.textures[hit.surface - n_prim]
+        };
+        scale(tex.albedo(hit.texture_point), self.lighting.shade(n))
     }
 }
 
@@ -235,6 +247,9 @@ pub fn pixel_ray(cam: &Camera, u: f64, v: f64) -> (Vec3, f64) {
     (normalize(mat_t_vec(&r, [x, y, 1.0])), 1.0 / len)
 }
 
+/// The surface id of a pixel whose centre ray hits nothing.
+pub const NO_SURFACE: u16 = u16::MAX;
+
 /// One rendered view, row-major `[height * width]`, top row first.
 #[derive(Debug, Clone)]
 pub struct ViewRender {
@@ -246,17 +261,13 @@ pub struct ViewRender {
     pub depth: Vec<f64>,
     /// World normal of the pixel-centre hit (out of the solid), zero where nothing is hit.
     pub normal: Vec<[f32; 3]>,
-    /// Shaded colour of the pixel-centre hit, 8 bit (the ground-truth point colour).
-    pub center_color: Vec<[u8; 3]>,
+    /// Surface hit by the pixel-centre ray ([`NO_SURFACE`] where none).
+    pub surface: Vec<u16>,
     /// Antialiased shaded colour in `[0, 1]`, before exposure and sensor noise.
     pub color: Vec<[f32; 3]>,
 }
 
-fn to_u8(c: f64) -> u8 {
-    (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8
-}
-
-/// Renders a view: per pixel, one ray through the centre for depth, normal and point colour, and
+/// Renders a view: per pixel, one ray through the centre for depth, normal and surface, and
 /// `ss x ss` rays on a jittered grid (jitter hashed from `jitter_seed` and the pixel, so it does not
 /// depend on the thread schedule) whose mean is the colour. Rows run in parallel.
 pub fn render_view(
@@ -274,7 +285,7 @@ pub fn render_view(
         .map(|y| {
             let mut depth = Vec::with_capacity(width);
             let mut normal = Vec::with_capacity(width);
-            let mut center_color = Vec::with_capacity(width);
+            let mut surface = Vec::with_capacity(width);
             let mut color = Vec::with_capacity(width);
             for x in 0..width {
                 let (d, z_per_t) = pixel_ray(cam, x as f64 + 0.5, y as f64 + 0.5);
@@ -282,13 +293,12 @@ pub fn render_view(
                     Some(h) => {
                         depth.push(h.t * z_per_t);
                         normal.push([h.normal[0] as f32, h.normal[1] as f32, h.normal[2] as f32]);
-                        let c = scene.radiance(&h, d);
-                        center_color.push([to_u8(c[0]), to_u8(c[1]), to_u8(c[2])]);
+                        surface.push(h.surface as u16);
                     }
                     None => {
                         depth.push(0.0);
                         normal.push([0.0; 3]);
-                        center_color.push([0; 3]);
+                        surface.push(NO_SURFACE);
                     }
                 }
                 let mut sum = [0.0; 3];
@@ -311,7 +321,7 @@ pub fn render_view(
                     (sum[2] * w) as f32,
                 ]);
             }
-            (depth, normal, center_color, color)
+            (depth, normal, surface, color)
         })
         .collect();
     let mut out = ViewRender {
@@ -319,13 +329,13 @@ pub fn render_view(
         height,
         depth: Vec::with_capacity(width * height),
         normal: Vec::with_capacity(width * height),
-        center_color: Vec::with_capacity(width * height),
+        surface: Vec::with_capacity(width * height),
         color: Vec::with_capacity(width * height),
     };
     for (d, n, c, col) in rows {
         out.depth.extend(d);
         out.normal.extend(n);
-        out.center_color.extend(c);
+        out.surface.extend(c);
         out.color.extend(col);
     }
     out

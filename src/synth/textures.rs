@@ -47,10 +47,10 @@ fn value_noise(seed: u64, p: Vec3) -> f64 {
     let fade = |t: f64| t * t * t * (t * (t * 6.0 - 15.0) + 10.0);
     let w = [fade(f[0]), fade(f[1]), fade(f[2])];
     let corner = |dx: i64, dy: i64, dz: i64| {
-        let h = (i[0] + dx) as u64
+        let h = ((i[0] + dx) as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93)
             ^ ((i[1] + dy) as u64).wrapping_mul(0x9E37_79B1_85EB_CA87)
             ^ ((i[2] + dz) as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
-        hash_unit(hash64(seed ^ hash64(h)))
+        hash_unit(hash64(seed ^ h))
     };
     let lerp = |a: f64, b: f64, t: f64| a + (b - a) * t;
     let x00 = lerp(corner(0, 0, 0), corner(1, 0, 0), w[0]);

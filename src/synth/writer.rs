@@ -185,11 +185,12 @@ fn median_footprint(renders: &[ViewRender], cams: &[Camera]) -> f64 {
 }
 
 /// Back-projects every pixel with depth of every view and keeps the first point (in view, row,
-/// column order) of each `spacing`-sized voxel, with its exact normal and centre-ray colour.
-fn gt_points(renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointCloud {
+/// column order) of each `spacing`-sized voxel, with its exact normal and shaded colour.
+fn gt_points(scene: &Scene, renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointCloud {
     let mut seen: HashSet<(i64, i64, i64), BuildHasherDefault<VoxelHasher>> = HashSet::default();
-    let (mut points, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
-    for (r, cam) in renders.iter().zip(cams) {
+    // (view, pixel, world point) of the first point in each voxel.
+    let mut kept: Vec<(usize, usize, Vec3)> = Vec::new();
+    for (v, (r, cam)) in renders.iter().zip(cams).enumerate() {
         // [height * width] world points of this view (None where there is no depth).
         let xs: Vec<Option<Vec3>> = (0..r.height)
             .into_par_iter()
@@ -208,15 +209,21 @@ fn gt_points(renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointClou
                 (p[2] / spacing).floor() as i64,
             );
             if seen.insert(key) {
-                points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
-                normals.push(r.normal[i]);
-                colors.push(r.center_color[i]);
+                kept.push((v, i, p));
             }
         }
     }
+    let colors = kept
+        .par_iter()
+        .map(|&(v, i, p)| {
+            let n = renders[v].normal[i].map(f64::from);
+            let c = scene.surface_color(renders[v].surface[i] as usize, p, n);
+            c.map(|v| (v * 255.0 + 0.5).clamp(0.0, 255.0) as u8)
+        })
+        .collect();
     PointCloud {
-        points,
-        normals: Some(normals),
+        points: kept.iter().map(|&(_, _, p)| p.map(|c| c as f32)).collect(),
+        normals: Some(kept.iter().map(|&(v, i, _)| renders[v].normal[i]).collect()),
         colors: Some(colors),
     }
 }
@@ -262,6 +269,13 @@ pub fn write_scene(
         create_dir(&sub(name))?;
     }
 
+    let mut seconds = super::StageSeconds::default();
+    let mut clock = std::time::Instant::now();
+    let mut lap = || {
+        let t = clock.elapsed().as_secs_f64();
+        clock = std::time::Instant::now();
+        t
+    };
     let mut renders = Vec::with_capacity(n);
     let mut depth_ranges = Vec::with_capacity(n);
     let mut empty = 0usize;
@@ -297,6 +311,7 @@ pub fn write_scene(
         progress(i as u64 + 1);
     }
 
+    seconds.render = lap();
     let samples = pair_samples(&renders, cams, cfg.pair_samples_per_view);
     let scores = pair_scores(scene, cams, w, h, &samples);
     let sources = select_sources(&scores, cfg.max_sources.min(n - 1));
@@ -312,6 +327,7 @@ pub fn write_scene(
     };
     write_pair(&sub("cams").join("pair.txt"), &pairs)?;
     progress(n as u64 + 1);
+    seconds.pairs = lap();
 
     let occ_dir = sub("occlusion");
     let vis: Vec<RefVisibility> = (0..n)
@@ -343,12 +359,14 @@ pub fn write_scene(
         outside_per_pair: mean(&|p| p.1),
     };
     progress(n as u64 + 2);
+    seconds.masks = lap();
 
     let spacing = cfg
         .gt_spacing
         .unwrap_or_else(|| median_footprint(&renders, cams));
-    let cloud = gt_points(&renders, cams, spacing);
+    let cloud = gt_points(scene, &renders, cams, spacing);
     write_ply(&sub("gt").join("points.ply"), &cloud)?;
+    seconds.points = lap();
 
     let summary = SceneSummary {
         name: dir
@@ -366,6 +384,7 @@ pub fn write_scene(
         gt_spacing: spacing,
         gt_points: cloud.points.len(),
         occlusion,
+        seconds,
     };
     write_json(&sub("gt").join("scene.json"), &summary)?;
     progress(n as u64 + 3);
