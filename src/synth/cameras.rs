@@ -5,6 +5,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::math::{cross, dot, norm, normalize, scale, sub, uniform};
+use super::raycast::CameraCull;
 use super::scene::Scene;
 use crate::camera::{Camera, DepthRange, Mat3, Vec3};
 
@@ -170,9 +171,11 @@ pub fn in_frame(cam: &Camera, x: Vec3, width: usize, height: usize) -> Option<(f
 /// surface `samples` seen by both views (in frame and unoccluded), the sum of
 /// `exp(-(θ - θ0)² / (2σ²))`, θ the angle in degrees at the point between the rays to the two
 /// centres, θ0 = 5, σ = 1 below θ0 and 10 above. The diagonal is 0.
+/// `culls` are the cameras' [`CameraCull`]s.
 pub fn pair_scores(
     scene: &Scene,
     cameras: &[Camera],
+    culls: &[CameraCull],
     width: usize,
     height: usize,
     samples: &[Vec3],
@@ -184,9 +187,9 @@ pub fn pair_scores(
         .par_iter()
         .map(|&x| {
             (0..n)
-                .map(|j| {
-                    in_frame(&cameras[j], x, width, height).is_some()
-                        && scene.visible(centers[j], x)
+                .map(|j| match in_frame(&cameras[j], x, width, height) {
+                    Some((u, v, _)) => scene.visible_among(centers[j], x, culls[j].at(u, v)),
+                    None => false,
                 })
                 .collect()
         })

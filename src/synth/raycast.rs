@@ -7,6 +7,9 @@ use super::math::{add, dot, hash_combine, hash_unit, mat_t_vec, mat_vec, normali
 use super::scene::{Primitive, Scene, Shape};
 use crate::camera::{Camera, Vec3};
 
+/// Pixel block size of the [`CameraCull`] tiles.
+pub const CULL_TILE: usize = 16;
+
 /// Rays start at camera centres, outside every solid; hits closer than this are ignored.
 const T_MIN: f64 = 1e-9;
 
@@ -133,6 +136,17 @@ impl Scene {
 
     /// The first surface hit by the ray from `o` (inside the room) along unit `d`.
     pub fn intersect(&self, o: Vec3, d: Vec3) -> Option<Hit> {
+        self.intersect_among(o, d, 0..self.primitives.len())
+    }
+
+    /// [`Scene::intersect`] testing only the primitives `ids` (in increasing order, so that ties
+    /// resolve as with all of them), e.g. the candidates of a [`CameraCull`] tile.
+    pub fn intersect_among(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        ids: impl Iterator<Item = usize>,
+    ) -> Option<Hit> {
         // The room is closed and `o` is inside, so the exit through its faces bounds every ray.
         let room = &self.room;
         let (mut t_room, mut face) = (f64::INFINITY, usize::MAX);
@@ -148,8 +162,8 @@ impl Scene {
         }
         let mut best: Option<(f64, Vec3, usize)> = None;
         let mut t_max = t_room;
-        for (k, p) in self.primitives.iter().enumerate() {
-            if let Some((t, n)) = p.enter(o, d, t_max) {
+        for k in ids {
+            if let Some((t, n)) = self.primitives[k].enter(o, d, t_max) {
                 t_max = t;
                 best = Some((t, n, k));
             }
@@ -182,23 +196,39 @@ impl Scene {
         })
     }
 
-    /// Whether a primitive blocks the segment from `o` along unit `d` before `t_max`. The room is
-    /// left out: it is convex, so it never blocks a segment between two points inside it.
-    pub fn blocked(&self, o: Vec3, d: Vec3, t_max: f64) -> bool {
-        self.primitives
-            .iter()
-            .any(|p| p.enter(o, d, t_max).is_some())
+    /// Whether one of the primitives `ids` blocks the segment from `o` along unit `d` before
+    /// `t_max`. The room is left out: it is convex, so it never blocks a segment between two
+    /// points inside it.
+    pub fn blocked_among(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        t_max: f64,
+        mut ids: impl Iterator<Item = usize>,
+    ) -> bool {
+        ids.any(|k| self.primitives[k].enter(o, d, t_max).is_some())
     }
 
-    /// Whether the surface point `x` is seen unobstructed from `eye`. The tolerance (1e-7 of the
-    /// distance) absorbs the rounding of the hit on `x`'s own surface.
-    pub fn visible(&self, eye: Vec3, x: Vec3) -> bool {
+    /// Whether the surface point `x` is seen unobstructed from `eye`, testing the primitives
+    /// `ids` (all of them, or a [`CameraCull`] tile's candidates for the camera at `eye`). The
+    /// tolerance (1e-7 of the distance) absorbs the rounding of the hit on `x`'s own surface.
+    pub fn visible_among(&self, eye: Vec3, x: Vec3, ids: impl Iterator<Item = usize>) -> bool {
         let v = sub(x, eye);
         let dist = dot(v, v).sqrt();
         if dist <= 0.0 {
             return false;
         }
-        !self.blocked(eye, scale(v, 1.0 / dist), dist * (1.0 - 1e-7))
+        !self.blocked_among(eye, scale(v, 1.0 / dist), dist * (1.0 - 1e-7), ids)
+    }
+
+    /// [`Scene::blocked_among`] over all primitives.
+    pub fn blocked(&self, o: Vec3, d: Vec3, t_max: f64) -> bool {
+        self.blocked_among(o, d, t_max, 0..self.primitives.len())
+    }
+
+    /// [`Scene::visible_among`] over all primitives.
+    pub fn visible(&self, eye: Vec3, x: Vec3) -> bool {
+        self.visible_among(eye, x, 0..self.primitives.len())
     }
 
     /// The albedo of surface `surface` at world point `p`.
@@ -247,6 +277,82 @@ pub fn pixel_ray(cam: &Camera, u: f64, v: f64) -> (Vec3, f64) {
     (normalize(mat_t_vec(&r, [x, y, 1.0])), 1.0 / len)
 }
 
+/// For one camera, the primitives that a ray through each `tile x tile` block of pixels can meet:
+/// those whose bounding sphere's cone (seen from the camera centre) overlaps the block's cone of
+/// rays. The test is conservative (a margin of 1e-6 rad), so casting among a tile's candidates
+/// gives exactly the result of casting against every primitive, only faster.
+#[derive(Debug, Clone)]
+pub struct CameraCull {
+    tile: usize,
+    tiles_x: usize,
+    tiles_y: usize,
+    /// `[tiles_y * tiles_x]` ascending primitive indices.
+    lists: Vec<Vec<u16>>,
+}
+
+impl CameraCull {
+    /// Builds the tile lists of `cam` for a `width x height` image.
+    pub fn new(scene: &Scene, cam: &Camera, width: usize, height: usize, tile: usize) -> Self {
+        let tile = tile.max(1);
+        let (tiles_x, tiles_y) = (width.div_ceil(tile).max(1), height.div_ceil(tile).max(1));
+        let eye = cam.center();
+        let angle = |a: Vec3, b: Vec3| libm::acos(dot(a, b).clamp(-1.0, 1.0));
+        // Per primitive: unit direction from the eye and angular radius (None: the eye is inside
+        // the bounding sphere, so every ray may meet it).
+        let cones: Vec<Option<(Vec3, f64)>> = scene
+            .primitives
+            .iter()
+            .map(|p| {
+                let a = sub(p.center, eye);
+                let dist = dot(a, a).sqrt();
+                (dist > p.bound_radius * (1.0 + 1e-9) + 1e-12)
+                    .then(|| (scale(a, 1.0 / dist), libm::asin(p.bound_radius / dist)))
+            })
+            .collect();
+        let mut lists = Vec::with_capacity(tiles_x * tiles_y);
+        for ty in 0..tiles_y {
+            for tx in 0..tiles_x {
+                let (x0, y0) = ((tx * tile) as f64, (ty * tile) as f64);
+                let (x1, y1) = (
+                    ((tx + 1) * tile).min(width) as f64,
+                    ((ty + 1) * tile).min(height) as f64,
+                );
+                let axis = pixel_ray(cam, 0.5 * (x0 + x1), 0.5 * (y0 + y1)).0;
+                let half = [(x0, y0), (x1, y0), (x0, y1), (x1, y1)]
+                    .iter()
+                    .map(|&(u, v)| angle(axis, pixel_ray(cam, u, v).0))
+                    .fold(0.0, f64::max);
+                let list = cones
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| match c {
+                        None => true,
+                        Some((dir, r)) => angle(axis, *dir) <= half + r + 1e-6,
+                    })
+                    .map(|(k, _)| k as u16)
+                    .collect();
+                lists.push(list);
+            }
+        }
+        CameraCull {
+            tile,
+            tiles_x,
+            tiles_y,
+            lists,
+        }
+    }
+
+    /// The candidates for rays through continuous pixel `(u, v)` (clamped to the image).
+    #[inline]
+    pub fn at(&self, u: f64, v: f64) -> impl Iterator<Item = usize> + '_ {
+        let tx = ((u.max(0.0) as usize) / self.tile).min(self.tiles_x - 1);
+        let ty = ((v.max(0.0) as usize) / self.tile).min(self.tiles_y - 1);
+        self.lists[ty * self.tiles_x + tx]
+            .iter()
+            .map(|&k| k as usize)
+    }
+}
+
 /// The surface id of a pixel whose centre ray hits nothing.
 pub const NO_SURFACE: u16 = u16::MAX;
 
@@ -280,6 +386,7 @@ pub fn render_view(
 ) -> ViewRender {
     let eye = cam.center();
     let ss = ss.max(1);
+    let cull = CameraCull::new(scene, cam, width, height, CULL_TILE);
     let rows: Vec<_> = (0..height)
         .into_par_iter()
         .map(|y| {
@@ -289,7 +396,8 @@ pub fn render_view(
             let mut color = Vec::with_capacity(width);
             for x in 0..width {
                 let (d, z_per_t) = pixel_ray(cam, x as f64 + 0.5, y as f64 + 0.5);
-                match scene.intersect(eye, d) {
+                let (uc, vc) = (x as f64 + 0.5, y as f64 + 0.5);
+                match scene.intersect_among(eye, d, cull.at(uc, vc)) {
                     Some(h) => {
                         depth.push(h.t * z_per_t);
                         normal.push([h.normal[0] as f32, h.normal[1] as f32, h.normal[2] as f32]);
@@ -309,7 +417,7 @@ pub fn render_view(
                     let u = x as f64 + ((s % ss) as f64 + jx) / ss as f64;
                     let v = y as f64 + ((s / ss) as f64 + jy) / ss as f64;
                     let (d, _) = pixel_ray(cam, u, v);
-                    if let Some(hit) = scene.intersect(eye, d) {
+                    if let Some(hit) = scene.intersect_among(eye, d, cull.at(uc, vc)) {
                         let c = scene.radiance(&hit, d);
                         sum = [sum[0] + c[0], sum[1] + c[1], sum[2] + c[2]];
                     }
@@ -418,5 +526,40 @@ mod tests {
         assert!(s.visible(eye, [-1.0, 0.0, 5.0]));
         assert!(!s.visible(eye, [1.0, 0.0, 5.0]));
         assert!(!s.visible(eye, [3.0, 0.0, 5.0]));
+    }
+
+    #[test]
+    fn culling_changes_nothing() {
+        use crate::synth::{build_scene, SceneConfig};
+        let cfg = SceneConfig {
+            views: 4,
+            width: 80,
+            height: 60,
+            ..SceneConfig::default()
+        };
+        for seed in 0..6 {
+            let (scene, rig) = build_scene(&cfg, seed);
+            for cam in &rig.cameras {
+                let cull = CameraCull::new(&scene, cam, 80, 60, 16);
+                let eye = cam.center();
+                for k in 0..2000u64 {
+                    let u = 80.0 * hash_unit(hash_combine(&[seed, k, 1]));
+                    let v = 60.0 * hash_unit(hash_combine(&[seed, k, 2]));
+                    let (d, _) = pixel_ray(cam, u, v);
+                    let all = scene.intersect(eye, d);
+                    assert_eq!(all, scene.intersect_among(eye, d, cull.at(u, v)));
+                    if let Some(h) = all {
+                        let p = add(eye, scale(d, h.t * 1.5));
+                        let q = add(eye, scale(d, h.t * 0.999));
+                        for x in [p, q] {
+                            assert_eq!(
+                                scene.visible(eye, x),
+                                scene.visible_among(eye, x, cull.at(u, v))
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 }

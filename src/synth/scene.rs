@@ -308,12 +308,12 @@ fn random_cluster_member(rng: &mut impl Rng) -> Primitive {
     }
 }
 
-/// A pole or a plank between a random camera and its target, 25-50% of the way, offset sideways;
+/// A pole or a plank between a random camera and its target, 30-55% of the way, offset sideways;
 /// also returns that camera's distance to its target.
 fn random_thin(rng: &mut impl Rng, room: &Room, place: &Placement) -> (Primitive, f64) {
     let k = rng.random_range(0..place.centers.len());
     let (c, g) = (place.centers[k], place.targets[k]);
-    let s = uniform(rng, 0.25, 0.5);
+    let s = uniform(rng, 0.3, 0.55);
     let dir = sub(g, c);
     let side = normalize([-dir[1], dir[0], 0.0]);
     let off = uniform(rng, -0.12, 0.12) * norm(dir);
@@ -345,9 +345,9 @@ fn random_thin(rng: &mut impl Rng, room: &Room, place: &Placement) -> (Primitive
     } else {
         // A plank: wide, tall and thin, turned and tilted.
         let half = [
-            uniform(rng, 0.15, 0.4),
+            uniform(rng, 0.08, 0.25),
             uniform(rng, 0.008, 0.025),
-            uniform(rng, 0.3, 0.9),
+            uniform(rng, 0.2, 0.6),
         ];
         let rot = rotation_z_then_x(
             uniform(rng, 0.0, std::f64::consts::TAU),

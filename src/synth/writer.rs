@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use super::cameras::{depth_range, in_frame, pair_scores, select_sources, Rig};
 use super::math::{hash64, hash_combine, normal, uniform};
-use super::raycast::{render_view, ViewRender};
+use super::raycast::{render_view, CameraCull, ViewRender, CULL_TILE};
 use super::scene::{Scene, Shape};
 use super::textures::Pattern;
 use super::{OcclusionStats, PrimitiveInfo, SceneConfig, SceneSummary};
@@ -99,6 +99,7 @@ struct RefVisibility {
 fn occlusion_masks(
     scene: &Scene,
     cams: &[Camera],
+    culls: &[CameraCull],
     render: &ViewRender,
     r: usize,
     sources: &[(usize, f64)],
@@ -124,10 +125,12 @@ fn occlusion_masks(
             let p = cams[r].unproject(x as f64 + 0.5, y as f64 + 0.5, d);
             let (mut occluded, mut invisible) = (false, false);
             for (k, &(s, _)) in sources.iter().enumerate() {
-                if in_frame(&cams[s], p, w, h).is_none() {
+                let Some((u, v, _)) = in_frame(&cams[s], p, w, h) else {
                     out.per_source[k].1 += 1;
                     invisible = true;
-                } else if scene.visible(centers[k], p) {
+                    continue;
+                };
+                if scene.visible_among(centers[k], p, culls[s].at(u, v)) {
                     masks[k][i] = VISIBLE;
                 } else {
                     out.per_source[k].0 += 1;
@@ -313,7 +316,11 @@ pub fn write_scene(
 
     seconds.render = lap();
     let samples = pair_samples(&renders, cams, cfg.pair_samples_per_view);
-    let scores = pair_scores(scene, cams, w, h, &samples);
+    let culls: Vec<CameraCull> = cams
+        .par_iter()
+        .map(|c| CameraCull::new(scene, c, w, h, CULL_TILE))
+        .collect();
+    let scores = pair_scores(scene, cams, &culls, w, h, &samples);
     let sources = select_sources(&scores, cfg.max_sources.min(n - 1));
     let pairs = PairList {
         entries: sources
@@ -332,7 +339,7 @@ pub fn write_scene(
     let occ_dir = sub("occlusion");
     let vis: Vec<RefVisibility> = (0..n)
         .into_par_iter()
-        .map(|r| occlusion_masks(scene, cams, &renders[r], r, &sources[r], &occ_dir))
+        .map(|r| occlusion_masks(scene, cams, &culls, &renders[r], r, &sources[r], &occ_dir))
         .collect::<Result<_>>()?;
     let valid: u64 = vis.iter().map(|v| v.valid).sum();
     let frac = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
