@@ -44,9 +44,10 @@ use serde::{Deserialize, Serialize};
 pub use cameras::{
     depth_range, look_at, pair_scores, place_cameras, select_sources, CameraLayout, Rig,
 };
-pub use raycast::{render_view, Hit, ViewRender};
+pub use raycast::{render_view, CameraCull, Hit, ViewRender, CULL_TILE, NO_SURFACE};
 pub use scene::{Lighting, Primitive, Room, Scene, Shape};
 pub use textures::{Pattern, Texture};
+pub use writer::{NOT_VISIBLE, VISIBLE};
 
 use crate::{Error, Result};
 
