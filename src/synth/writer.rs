@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use super::cameras::{depth_range, in_frame, pair_scores, select_sources, Rig};
 use super::math::{hash64, hash_combine, normal, uniform};
-use super::raycast::{render_view, ViewRender};
+use super::raycast::{render_view, CameraCull, ViewRender, CULL_TILE};
 use super::scene::{Scene, Shape};
 use super::textures::Pattern;
 use super::{OcclusionStats, PrimitiveInfo, SceneConfig, SceneSummary};
@@ -99,6 +99,7 @@ struct RefVisibility {
 fn occlusion_masks(
     scene: &Scene,
     cams: &[Camera],
+    culls: &[CameraCull],
     render: &ViewRender,
     r: usize,
     sources: &[(usize, f64)],
@@ -124,10 +125,12 @@ fn occlusion_masks(
             let p = cams[r].unproject(x as f64 + 0.5, y as f64 + 0.5, d);
             let (mut occluded, mut invisible) = (false, false);
             for (k, &(s, _)) in sources.iter().enumerate() {
-                if in_frame(&cams[s], p, w, h).is_none() {
+                let Some((u, v, _)) = in_frame(&cams[s], p, w, h) else {
                     out.per_source[k].1 += 1;
                     invisible = true;
-                } else if scene.visible(centers[k], p) {
+                    continue;
+                };
+                if scene.visible_among(centers[k], p, culls[s].at(u, v)) {
                     masks[k][i] = VISIBLE;
                 } else {
                     out.per_source[k].0 += 1;
@@ -185,11 +188,12 @@ fn median_footprint(renders: &[ViewRender], cams: &[Camera]) -> f64 {
 }
 
 /// Back-projects every pixel with depth of every view and keeps the first point (in view, row,
-/// column order) of each `spacing`-sized voxel, with its exact normal and centre-ray colour.
-fn gt_points(renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointCloud {
+/// column order) of each `spacing`-sized voxel, with its exact normal and shaded colour.
+fn gt_points(scene: &Scene, renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointCloud {
     let mut seen: HashSet<(i64, i64, i64), BuildHasherDefault<VoxelHasher>> = HashSet::default();
-    let (mut points, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
-    for (r, cam) in renders.iter().zip(cams) {
+    // (view, pixel, world point) of the first point in each voxel.
+    let mut kept: Vec<(usize, usize, Vec3)> = Vec::new();
+    for (v, (r, cam)) in renders.iter().zip(cams).enumerate() {
         // [height * width] world points of this view (None where there is no depth).
         let xs: Vec<Option<Vec3>> = (0..r.height)
             .into_par_iter()
@@ -208,15 +212,21 @@ fn gt_points(renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointClou
                 (p[2] / spacing).floor() as i64,
             );
             if seen.insert(key) {
-                points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
-                normals.push(r.normal[i]);
-                colors.push(r.center_color[i]);
+                kept.push((v, i, p));
             }
         }
     }
+    let colors = kept
+        .par_iter()
+        .map(|&(v, i, p)| {
+            let n = renders[v].normal[i].map(f64::from);
+            let c = scene.surface_color(renders[v].surface[i] as usize, p, n);
+            c.map(|v| (v * 255.0 + 0.5).clamp(0.0, 255.0) as u8)
+        })
+        .collect();
     PointCloud {
-        points,
-        normals: Some(normals),
+        points: kept.iter().map(|&(_, _, p)| p.map(|c| c as f32)).collect(),
+        normals: Some(kept.iter().map(|&(v, i, _)| renders[v].normal[i]).collect()),
         colors: Some(colors),
     }
 }
@@ -262,6 +272,13 @@ pub fn write_scene(
         create_dir(&sub(name))?;
     }
 
+    let mut seconds = super::StageSeconds::default();
+    let mut clock = std::time::Instant::now();
+    let mut lap = || {
+        let t = clock.elapsed().as_secs_f64();
+        clock = std::time::Instant::now();
+        t
+    };
     let mut renders = Vec::with_capacity(n);
     let mut depth_ranges = Vec::with_capacity(n);
     let mut empty = 0usize;
@@ -297,8 +314,13 @@ pub fn write_scene(
         progress(i as u64 + 1);
     }
 
+    seconds.render = lap();
     let samples = pair_samples(&renders, cams, cfg.pair_samples_per_view);
-    let scores = pair_scores(scene, cams, w, h, &samples);
+    let culls: Vec<CameraCull> = cams
+        .par_iter()
+        .map(|c| CameraCull::new(scene, c, w, h, CULL_TILE))
+        .collect();
+    let scores = pair_scores(scene, cams, &culls, w, h, &samples);
     let sources = select_sources(&scores, cfg.max_sources.min(n - 1));
     let pairs = PairList {
         entries: sources
@@ -312,11 +334,12 @@ pub fn write_scene(
     };
     write_pair(&sub("cams").join("pair.txt"), &pairs)?;
     progress(n as u64 + 1);
+    seconds.pairs = lap();
 
     let occ_dir = sub("occlusion");
     let vis: Vec<RefVisibility> = (0..n)
         .into_par_iter()
-        .map(|r| occlusion_masks(scene, cams, &renders[r], r, &sources[r], &occ_dir))
+        .map(|r| occlusion_masks(scene, cams, &culls, &renders[r], r, &sources[r], &occ_dir))
         .collect::<Result<_>>()?;
     let valid: u64 = vis.iter().map(|v| v.valid).sum();
     let frac = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
@@ -343,12 +366,14 @@ pub fn write_scene(
         outside_per_pair: mean(&|p| p.1),
     };
     progress(n as u64 + 2);
+    seconds.masks = lap();
 
     let spacing = cfg
         .gt_spacing
         .unwrap_or_else(|| median_footprint(&renders, cams));
-    let cloud = gt_points(&renders, cams, spacing);
+    let cloud = gt_points(scene, &renders, cams, spacing);
     write_ply(&sub("gt").join("points.ply"), &cloud)?;
+    seconds.points = lap();
 
     let summary = SceneSummary {
         name: dir
@@ -366,6 +391,7 @@ pub fn write_scene(
         gt_spacing: spacing,
         gt_points: cloud.points.len(),
         occlusion,
+        seconds,
     };
     write_json(&sub("gt").join("scene.json"), &summary)?;
     progress(n as u64 + 3);
