@@ -59,7 +59,11 @@ fn run(a: Args) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let pairs = vismvsnet::io::pair::read_pair(&a.pair)?;
     let cfg = FusionConfig {
-        prob_thresholds: [a.prob_thresholds[0], a.prob_thresholds[1], a.prob_thresholds[2]],
+        prob_thresholds: [
+            a.prob_thresholds[0],
+            a.prob_thresholds[1],
+            a.prob_thresholds[2],
+        ],
         min_consistent: a.min_consistent,
         sources: a.sources,
         pixel_threshold: a.pixel_threshold,
@@ -72,12 +76,21 @@ fn run(a: Args) -> anyhow::Result<()> {
     let fused = fuse(&a.data, &pairs, &cfg).context("fusion failed")?;
     vismvsnet::io::ply::write_ply(&a.out, &fused.cloud)?;
     let s = &fused.summary;
-    println!("{:>8} {:>9} {:>7} {:>7} {:>7} {:>9} {:>5}", "view", "pixels", "photo", "geo", "final", "points", "srcs");
+    println!(
+        "{:>8} {:>9} {:>7} {:>7} {:>7} {:>9} {:>5}",
+        "view", "pixels", "photo", "geo", "final", "points", "srcs"
+    );
     for v in &s.views {
         let share = |n: usize| 100.0 * n as f64 / v.pixels.max(1) as f64;
         println!(
             "{:>8} {:>9} {:>6.1}% {:>6.1}% {:>6.1}% {:>9} {:>5}",
-            v.view, v.pixels, share(v.photometric), share(v.geometric), 100.0 * v.kept_fraction(), v.points, v.sources_used
+            v.view,
+            v.pixels,
+            share(v.photometric),
+            share(v.geometric),
+            100.0 * v.kept_fraction(),
+            v.points,
+            v.sources_used
         );
     }
     for (id, why) in &s.skipped {
@@ -91,8 +104,14 @@ fn run(a: Args) -> anyhow::Result<()> {
         vismvsnet::io::atomic_write(p, |w| std::io::Write::write_all(w, json.as_bytes()))?;
     }
     println!(
-        "{} views fused, {} skipped: {} points ({} before voxels) -> {} in {:.1} s",
-        s.views.len(), s.skipped.len(), s.points, s.points_before_voxel, a.out.display(), t0.elapsed().as_secs_f64()
+        "{} views fused, {} skipped: {} points ({} before voxels) -> {} in {:.1} s, peak RSS {:.2} GiB",
+        s.views.len(),
+        s.skipped.len(),
+        s.points,
+        s.points_before_voxel,
+        a.out.display(),
+        t0.elapsed().as_secs_f64(),
+        vismvsnet::runtime::peak_rss_bytes() as f64 / (1u64 << 30) as f64
     );
     Ok(())
 }

@@ -23,10 +23,15 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
     let mut points = Vec::with_capacity(n_points);
     let mut normals = Vec::with_capacity(n_points);
     let mut colors = Vec::with_capacity(n_points);
-    let point_at = |x: usize, y: usize| -> Option<(Vec3, f64)> {
-        let d = depth.data[y * w + x] as f64;
-        (d > 0.0).then(|| (camera.unproject(x as f64 + 0.5, y as f64 + 0.5, d), d))
-    };
+    // Every pixel's point once; the normals look at the neighbours.
+    let grid: Vec<Option<(Vec3, f64)>> = (0..w * h)
+        .map(|i| {
+            let d = depth.data[i] as f64;
+            let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            (d > 0.0).then(|| (camera.unproject(x, y, d), d))
+        })
+        .collect();
+    let point_at = |x: usize, y: usize| grid[y * w + x];
     for y in 0..h {
         for x in 0..w {
             let Some((p, d)) = point_at(x, y) else {
@@ -36,10 +41,26 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
                 q.filter(|(_, dq)| (dq - d).abs() < NORMAL_CONTINUITY * d)
                     .map(|(q, _)| q)
             };
-            let left = if x > 0 { near(point_at(x - 1, y)) } else { None };
-            let right = if x + 1 < w { near(point_at(x + 1, y)) } else { None };
-            let up = if y > 0 { near(point_at(x, y - 1)) } else { None };
-            let down = if y + 1 < h { near(point_at(x, y + 1)) } else { None };
+            let left = if x > 0 {
+                near(point_at(x - 1, y))
+            } else {
+                None
+            };
+            let right = if x + 1 < w {
+                near(point_at(x + 1, y))
+            } else {
+                None
+            };
+            let up = if y > 0 {
+                near(point_at(x, y - 1))
+            } else {
+                None
+            };
+            let down = if y + 1 < h {
+                near(point_at(x, y + 1))
+            } else {
+                None
+            };
             let to_cam = sub(center, p);
             let tangent = |a: Option<Vec3>, b: Option<Vec3>| match (a, b) {
                 (Some(a), Some(b)) => Some(sub(b, a)),
@@ -64,7 +85,8 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
                 Some(img) => {
                     let ix = ((x as u64 * img.width() as u64) / w as u64) as u32;
                     let iy = ((y as u64 * img.height() as u64) / h as u64) as u32;
-                    img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1)).0
+                    img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1))
+                        .0
                 }
                 None => [128, 128, 128],
             });

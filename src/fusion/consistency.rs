@@ -47,7 +47,9 @@ pub struct SourceView<'a> {
 pub struct PassOutput {
     /// The updated depth, `height * width`; 0 where the pixel failed.
     pub depth: Vec<f32>,
-    /// Consistent source views per pixel (0 where the reference had no depth).
+    /// Consistent source views per pixel (0 where the reference had no depth). The count stops
+    /// early once the outcome is decided, so for [`PassKind::Check`] it is only "at least
+    /// `min_consistent`", and a failing pixel may show fewer than it has.
     pub consistent: Vec<u8>,
 }
 
@@ -143,6 +145,7 @@ pub fn geometric_pass(
         .collect();
     let px2 = thresholds.pixel_threshold * thresholds.pixel_threshold;
     let rel = thresholds.depth_threshold;
+    let need = thresholds.min_consistent;
     let mut out_depth = vec![0f32; width * height];
     let mut consistent = vec![0u8; width * height];
     out_depth
@@ -161,6 +164,12 @@ pub fn geometric_pass(
                 let x = col as f64 + 0.5;
                 values.clear();
                 for (s, src) in sources.iter().enumerate() {
+                    // Stop once the outcome is decided: a check needs no more than enough
+                    // agreeing sources, and no pass can reach the minimum with too few left.
+                    let n = values.len();
+                    if (kind == PassKind::Check && n >= need) || n + (sources.len() - s) < need {
+                        break;
+                    }
                     let (u, v, z) = forward[s].map(x, y, d);
                     if z <= 0.0 {
                         continue;
@@ -171,10 +180,7 @@ pub fn geometric_pass(
                     let (xr, yr, zr) = backward[s].map(u, v, ds);
                     let dx = xr - x;
                     let dy = yr - y;
-                    if zr > 0.0
-                        && dx * dx + dy * dy < px2
-                        && (d - zr).abs() < rel * d.max(zr)
-                    {
+                    if zr > 0.0 && dx * dx + dy * dy < px2 && (d - zr).abs() < rel * d.max(zr) {
                         values.push(zr);
                     }
                 }
@@ -192,8 +198,7 @@ pub fn geometric_pass(
                         // i.e. the lower middle for an even count.
                         let m = values.len();
                         let k = m / 2;
-                        let (_, kth, _) =
-                            values.select_nth_unstable_by(k, |a, b| b.total_cmp(a));
+                        let (_, kth, _) = values.select_nth_unstable_by(k, |a, b| b.total_cmp(a));
                         *kth as f32
                     }
                 };

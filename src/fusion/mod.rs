@@ -159,7 +159,10 @@ struct LoadedView {
 /// folder cannot be written.
 pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion> {
     if !data.is_dir() {
-        return Err(Error::invalid(data, "not a folder (expected the inference output)"));
+        return Err(Error::invalid(
+            data,
+            "not a folder (expected the inference output)",
+        ));
     }
     let scratch_tmp;
     let scratch = match &cfg.scratch_dir {
@@ -246,7 +249,15 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
         let counts: Vec<Result<usize>> = (0..views.len())
             .into_par_iter()
             .map(|k| {
-                let out = run_pass(&views, k, &source_lists[k], pass - 1, &store, &thresholds, kind)?;
+                let out = run_pass(
+                    &views,
+                    k,
+                    &source_lists[k],
+                    pass - 1,
+                    &store,
+                    &thresholds,
+                    kind,
+                )?;
                 let kept = out.depth.iter().filter(|&&d| d > 0.0).count();
                 if pass == 1 {
                     if let Some(dir) = &cfg.masks_dir {
@@ -269,7 +280,15 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
     let per_view: Vec<Result<(PointCloud, Vec<String>)>> = (0..views.len())
         .into_par_iter()
         .map(|k| {
-            let out = run_pass(&views, k, &source_lists[k], 2, &store, &thresholds, PassKind::Check)?;
+            let out = run_pass(
+                &views,
+                k,
+                &source_lists[k],
+                2,
+                &store,
+                &thresholds,
+                PassKind::Check,
+            )?;
             let v = &views[k];
             if let Some(dir) = &cfg.masks_dir {
                 write_mask(dir, v.id, "final", v, &out.depth)?;
@@ -288,7 +307,10 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
                 height: v.height,
                 data: out.depth,
             };
-            Ok((cloud::back_project(&v.camera, &depth, image.as_ref()), warnings))
+            Ok((
+                cloud::back_project(&v.camera, &depth, image.as_ref()),
+                warnings,
+            ))
         })
         .collect();
     store.drop_pass(2, views.iter().map(|v| v.id));
@@ -315,7 +337,9 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
     summary.points_before_voxel = merged.points.len();
     if let Some(size) = cfg.voxel {
         if !(size > 0.0 && size.is_finite()) {
-            return Err(Error::Msg(format!("voxel size {size} is not a positive number")));
+            return Err(Error::Msg(format!(
+                "voxel size {size} is not a positive number"
+            )));
         }
         merged = cloud::voxel_down_sample(&merged, size);
     }
@@ -333,11 +357,19 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
 
 /// Loads view `id`, checks its files against each other, applies the photometric filter and
 /// stores the filtered depth as pass 0.
-fn load_view(data: &Path, id: usize, cfg: &FusionConfig, store: &store::DepthStore) -> Result<LoadedView> {
+fn load_view(
+    data: &Path,
+    id: usize,
+    cfg: &FusionConfig,
+    store: &store::DepthStore,
+) -> Result<LoadedView> {
     let files = ViewFiles::new(data, id);
     let (camera, _) = crate::io::cam::read_cam(&files.camera)?;
     if !camera.intrinsic_is_invertible() {
-        return Err(Error::invalid(&files.camera, "the intrinsic matrix is not invertible"));
+        return Err(Error::invalid(
+            &files.camera,
+            "the intrinsic matrix is not invertible",
+        ));
     }
     let mut depth = crate::io::pfm::read_pfm_map(&files.depth)?;
     let mut pixels = 0;
@@ -420,7 +452,10 @@ fn run_pass(
 
 /// Writes `<dir>/%08d_<what>.png`: 255 where `depth` > 0.
 fn write_mask(dir: &Path, id: usize, what: &str, v: &LoadedView, depth: &[f32]) -> Result<()> {
-    let pixels: Vec<u8> = depth.iter().map(|&d| if d > 0.0 { 255 } else { 0 }).collect();
+    let pixels: Vec<u8> = depth
+        .iter()
+        .map(|&d| if d > 0.0 { 255 } else { 0 })
+        .collect();
     let path = dir.join(format!("{id:08}_{what}.png"));
     let img = image::GrayImage::from_raw(v.width as u32, v.height as u32, pixels)
         .ok_or_else(|| Error::invalid(&path, "mask size does not match the depth map"))?;
