@@ -1,6 +1,8 @@
 //! The integration tests: one crate, so libtorch links once.
 mod common;
+mod fusion;
 mod io;
+mod metrics;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
