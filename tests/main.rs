@@ -1,8 +1,10 @@
 //! The integration tests: one crate, so libtorch links once.
 mod common;
+mod config;
 mod fusion;
 mod io;
 mod metrics;
+mod synth;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
