@@ -64,7 +64,13 @@ pub fn depth_metrics(
         n1 += (err < 1.0) as usize;
         n3 += (err < 3.0) as usize;
     }
-    let share = |k: usize| if n == 0 { f64::NAN } else { k as f64 / n as f64 };
+    let share = |k: usize| {
+        if n == 0 {
+            f64::NAN
+        } else {
+            k as f64 / n as f64
+        }
+    };
     Ok(DepthMetrics {
         l1: if n == 0 { f64::NAN } else { sum / n as f64 },
         less1: share(n1),
@@ -105,7 +111,13 @@ pub fn resize_bilinear(map: &Map, width: usize, height: usize) -> Map {
 
 /// Nearest resize of a `[h, w]` grid to `[height, width]`: source index `floor(dst * scale)`
 /// (PyTorch `nearest` and OpenCV `INTER_NEAREST`).
-pub fn resize_nearest<T: Copy>(data: &[T], w: usize, h: usize, width: usize, height: usize) -> Vec<T> {
+pub fn resize_nearest<T: Copy>(
+    data: &[T],
+    w: usize,
+    h: usize,
+    width: usize,
+    height: usize,
+) -> Vec<T> {
     let mut out = Vec::with_capacity(width * height);
     for y in 0..height {
         let sy = ((y * h) / height).min(h - 1);
@@ -208,7 +220,10 @@ pub struct DepthReport {
 pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<DepthReport> {
     let ids = view_ids(pred, "_flow3.pfm")?;
     if ids.is_empty() {
-        return Err(Error::invalid(pred, "no %08d_flow3.pfm depth map in this folder"));
+        return Err(Error::invalid(
+            pred,
+            "no %08d_flow3.pfm depth map in this folder",
+        ));
     }
     let pairs = crate::io::pair::read_pair(&gt.join("cams/pair.txt")).ok();
     let mut notes = Vec::new();
@@ -265,7 +280,8 @@ fn evaluate_view(
     pairs: Option<&crate::io::pair::PairList>,
     cfg: &DepthEvalConfig,
 ) -> Result<ViewDepthReport> {
-    let gt_depth = crate::io::pfm::read_pfm_map(&gt.join(format!("rendered_depth_maps/{id:08}.pfm")))?;
+    let gt_depth =
+        crate::io::pfm::read_pfm_map(&gt.join(format!("rendered_depth_maps/{id:08}.pfm")))?;
     let (_, range) = crate::io::cam::read_cam(&gt.join(format!("cams/{id:08}_cam.txt")))?;
     let interval = range.interval * cfg.interval_scale;
     let max_d = range.num.unwrap_or(cfg.max_d);
@@ -392,7 +408,10 @@ pub fn point_metrics(
     cfg: &PointMetricsConfig,
 ) -> Result<(PointMetrics, Vec<[f32; 3]>, Vec<f32>)> {
     if !(cfg.tau > 0.0 && cfg.tau.is_finite()) {
-        return Err(Error::Msg(format!("tau {} is not a positive number", cfg.tau)));
+        return Err(Error::Msg(format!(
+            "tau {} is not a positive number",
+            cfg.tau
+        )));
     }
     let pred_t = match cfg.thin {
         Some(d) => thin(pred, d),
@@ -514,7 +533,13 @@ pub fn error_colors(dist: &[f32], max: f64) -> Vec<[u8; 3]> {
             let t = (d as f64 / max).clamp(0.0, 1.0);
             let t = if t.is_finite() { t } else { 1.0 };
             // Piecewise linear through blue (0), cyan, green, yellow, red (1).
-            let stops = [[0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 0.0]];
+            let stops = [
+                [0.0, 0.0, 1.0],
+                [0.0, 1.0, 1.0],
+                [0.0, 1.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [1.0, 0.0, 0.0],
+            ];
             let x = t * 4.0;
             let i = (x.floor() as usize).min(3);
             let f = x - i as f64;
@@ -552,7 +577,10 @@ pub fn evaluate_points(
 
 /// Where the error-coloured prediction goes by default: `<pred stem>_error.ply` beside it.
 pub fn default_error_ply(pred: &Path) -> PathBuf {
-    let stem = pred.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = pred
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     pred.with_file_name(format!("{stem}_error.ply"))
 }
 
@@ -562,12 +590,22 @@ mod tests {
 
     #[test]
     fn auroc_known_answers() {
-        assert_eq!(auroc(&[0.1, 0.2, 0.8, 0.9], &[false, false, true, true]), Some(1.0));
-        assert_eq!(auroc(&[0.9, 0.8, 0.2, 0.1], &[false, false, true, true]), Some(0.0));
+        assert_eq!(
+            auroc(&[0.1, 0.2, 0.8, 0.9], &[false, false, true, true]),
+            Some(1.0)
+        );
+        assert_eq!(
+            auroc(&[0.9, 0.8, 0.2, 0.1], &[false, false, true, true]),
+            Some(0.0)
+        );
         assert_eq!(auroc(&[0.5; 4], &[false, true, false, true]), Some(0.5));
         // Positives at 0.3 and 0.7, negatives at 0.1, 0.5 and 0.7: of the 6 pairs, 0.3 wins 1,
         // 0.7 wins 2 and ties 1 (half a win).
-        let a = auroc(&[0.3, 0.7, 0.1, 0.5, 0.7], &[true, true, false, false, false]).unwrap();
+        let a = auroc(
+            &[0.3, 0.7, 0.1, 0.5, 0.7],
+            &[true, true, false, false, false],
+        )
+        .unwrap();
         assert!((a - 3.5 / 6.0).abs() < 1e-12);
         assert_eq!(auroc(&[0.1, 0.2], &[true, true]), None);
         assert_eq!(auroc(&[0.1], &[true, false]), None);
@@ -575,8 +613,16 @@ mod tests {
 
     #[test]
     fn depth_metrics_known_answer() {
-        let gt = Map { width: 4, height: 1, data: vec![10.0, 12.0, 0.0, 100.0] };
-        let pred = Map { width: 4, height: 1, data: vec![10.5, 14.0, 5.0, 100.0] };
+        let gt = Map {
+            width: 4,
+            height: 1,
+            data: vec![10.0, 12.0, 0.0, 100.0],
+        };
+        let pred = Map {
+            width: 4,
+            height: 1,
+            data: vec![10.5, 14.0, 5.0, 100.0],
+        };
         // d_min 10, Δ 1, max_d 12: valid range [10, 20]; pixels 0 and 1 are valid.
         let m = depth_metrics(&pred, &gt, 10.0, 1.0, 12.0).unwrap();
         assert_eq!(m.valid_pixels, 2);
@@ -587,7 +633,11 @@ mod tests {
 
     #[test]
     fn bilinear_halving_averages_blocks() {
-        let m = Map { width: 4, height: 2, data: vec![1.0, 3.0, 0.0, 8.0, 5.0, 7.0, 0.0, 0.0] };
+        let m = Map {
+            width: 4,
+            height: 2,
+            data: vec![1.0, 3.0, 0.0, 8.0, 5.0, 7.0, 0.0, 0.0],
+        };
         let r = resize_bilinear(&m, 2, 1);
         assert_eq!(r.data, vec![4.0, 2.0]);
         assert_eq!(resize_nearest(&[1, 2, 3, 4], 2, 2, 1, 1), vec![1]);

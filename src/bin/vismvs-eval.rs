@@ -75,18 +75,42 @@ fn write_json(path: &Option<PathBuf>, value: &impl serde::Serialize) -> anyhow::
 
 fn run(a: Args) -> anyhow::Result<()> {
     match a.what {
-        What::Depth { pred, gt, max_d, interval_scale, uncert_pattern, json } => {
-            let cfg = DepthEvalConfig { max_d, interval_scale, uncert_pattern };
+        What::Depth {
+            pred,
+            gt,
+            max_d,
+            interval_scale,
+            uncert_pattern,
+            json,
+        } => {
+            let cfg = DepthEvalConfig {
+                max_d,
+                interval_scale,
+                uncert_pattern,
+            };
             let r = metrics::evaluate_depth(&pred, &gt, &cfg)?;
-            println!("{:>8} {:>5} {:>9} {:>7} {:>7} {:>9} {:>7}", "view", "stage", "l1", "<1", "<3", "valid", "auroc");
+            println!(
+                "{:>8} {:>5} {:>9} {:>7} {:>7} {:>9} {:>7}",
+                "view", "stage", "l1", "<1", "<3", "valid", "auroc"
+            );
             for v in &r.views {
                 for (stage, m) in &v.stages {
-                    let au = if *stage == 3 { v.auroc.map_or("-".into(), |x| format!("{x:.4}")) } else { String::new() };
-                    println!("{:>8} {stage:>5} {:>9.4} {:>7.4} {:>7.4} {:>9} {au:>7}", v.view, m.l1, m.less1, m.less3, m.valid_pixels);
+                    let au = if *stage == 3 {
+                        v.auroc.map_or("-".into(), |x| format!("{x:.4}"))
+                    } else {
+                        String::new()
+                    };
+                    println!(
+                        "{:>8} {stage:>5} {:>9.4} {:>7.4} {:>7.4} {:>9} {au:>7}",
+                        v.view, m.l1, m.less1, m.less3, m.valid_pixels
+                    );
                 }
             }
             for (stage, l1, l1s, l3s, n) in &r.mean {
-                println!("{:>8} {stage:>5} {l1:>9.4} {l1s:>7.4} {l3s:>7.4} {n:>9}", "mean");
+                println!(
+                    "{:>8} {stage:>5} {l1:>9.4} {l1s:>7.4} {l3s:>7.4} {n:>9}",
+                    "mean"
+                );
             }
             if let Some(au) = r.mean_auroc {
                 println!("mean AUROC of the pair uncertainty for occlusion: {au:.4}");
@@ -96,17 +120,39 @@ fn run(a: Args) -> anyhow::Result<()> {
             }
             write_json(&json, &r)
         }
-        What::Points { pred, gt, tau, thin, max_dist, error_ply, json } => {
-            let cfg = PointMetricsConfig { tau, thin: Some(thin.unwrap_or(tau / 2.0)), max_dist: Some(max_dist.unwrap_or(10.0 * tau)) };
+        What::Points {
+            pred,
+            gt,
+            tau,
+            thin,
+            max_dist,
+            error_ply,
+            json,
+        } => {
+            let cfg = PointMetricsConfig {
+                tau,
+                thin: Some(thin.unwrap_or(tau / 2.0)),
+                max_dist: Some(max_dist.unwrap_or(10.0 * tau)),
+            };
             let (m, coloured) = metrics::evaluate_points(&pred, &gt, &cfg)?;
             let err_path = error_ply.unwrap_or_else(|| metrics::default_error_ply(&pred));
             vismvsnet::io::ply::write_ply(&err_path, &coloured)?;
-            println!("{:>10} {:>12} {:>8} {:>9} {:>9} {:>9} {:>8}", "accuracy", "completeness", "overall", "precision", "recall", "f-score", "tau");
+            println!(
+                "{:>10} {:>12} {:>8} {:>9} {:>9} {:>9} {:>8}",
+                "accuracy", "completeness", "overall", "precision", "recall", "f-score", "tau"
+            );
             println!(
                 "{:>10.5} {:>12.5} {:>8.5} {:>9.4} {:>9.4} {:>9.4} {:>8}",
                 m.accuracy, m.completeness, m.overall, m.precision, m.recall, m.f_score, m.tau
             );
-            println!("points: pred {} (thinned {}), gt {} (thinned {}); error colours -> {}", m.pred_points, m.pred_thinned, m.gt_points, m.gt_thinned, err_path.display());
+            println!(
+                "points: pred {} (thinned {}), gt {} (thinned {}); error colours -> {}",
+                m.pred_points,
+                m.pred_thinned,
+                m.gt_points,
+                m.gt_thinned,
+                err_path.display()
+            );
             write_json(&json, &m)
         }
     }
