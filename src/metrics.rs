@@ -315,11 +315,11 @@ fn evaluate_view(
         );
         let g = resize_bilinear(&gt_depth, u.width, u.height);
         let d_max = range.start + (max_d - 2.0) * interval;
-        for i in 0..u.data.len() {
-            let gd = g.data[i] as f64;
+        for ((&s, &gd), &o) in u.data.iter().zip(&g.data).zip(&occ_small) {
+            let gd = gd as f64;
             if gd >= range.start && gd <= d_max {
-                scores.push(u.data[i]);
-                labels.push(occ_small[i] < 128);
+                scores.push(s);
+                labels.push(o < 128);
             }
         }
         n_pairs += 1;
@@ -490,7 +490,7 @@ pub fn nearest_distances(from: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f32> {
 /// Greedy thinning as DTU's evaluation: points in input order, each kept unless a point kept
 /// before it lies within `spacing`. A hash grid of cell `spacing` finds the kept neighbours.
 pub fn thin(points: &[[f32; 3]], spacing: f64) -> Vec<[f32; 3]> {
-    if !(spacing > 0.0) {
+    if spacing.is_nan() || spacing <= 0.0 {
         return points.to_vec();
     }
     let mut grid: std::collections::HashMap<[i64; 3], Vec<u32>> = std::collections::HashMap::new();

@@ -398,7 +398,7 @@ fn load_view(
         let t = cfg.prob_thresholds[stage];
         for (d, p) in depth.data.iter_mut().zip(&prob.data) {
             // Strict `>` as the official filter; NaN fails it.
-            if !(*p > t) {
+            if p.partial_cmp(&t) != Some(std::cmp::Ordering::Greater) {
                 *d = 0.0;
             }
         }

@@ -13,9 +13,12 @@ pub struct DepthStore {
     cache: Mutex<Lru>,
 }
 
+/// `(pass, view)` -> (last use, depth).
+type Entries = HashMap<(usize, usize), (u64, Arc<Vec<f32>>)>;
+
 struct Lru {
     tick: u64,
-    entries: HashMap<(usize, usize), (u64, Arc<Vec<f32>>)>,
+    entries: Entries,
 }
 
 impl DepthStore {
