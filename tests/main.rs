@@ -7,6 +7,9 @@ mod io;
 mod export;
 mod model;
 mod parity;
+mod fusion;
+mod io;
+mod metrics;
 mod synth;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).

@@ -104,13 +104,14 @@ fn run(a: Args) -> anyhow::Result<()> {
         vismvsnet::io::atomic_write(p, |w| std::io::Write::write_all(w, json.as_bytes()))?;
     }
     println!(
-        "{} views fused, {} skipped: {} points ({} before voxels) -> {} in {:.1} s",
+        "{} views fused, {} skipped: {} points ({} before voxels) -> {} in {:.1} s, peak RSS {:.2} GiB",
         s.views.len(),
         s.skipped.len(),
         s.points,
         s.points_before_voxel,
         a.out.display(),
-        t0.elapsed().as_secs_f64()
+        t0.elapsed().as_secs_f64(),
+        vismvsnet::runtime::peak_rss_bytes() as f64 / (1u64 << 30) as f64
     );
     Ok(())
 }

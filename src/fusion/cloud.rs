@@ -23,10 +23,15 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
     let mut points = Vec::with_capacity(n_points);
     let mut normals = Vec::with_capacity(n_points);
     let mut colors = Vec::with_capacity(n_points);
-    let point_at = |x: usize, y: usize| -> Option<(Vec3, f64)> {
-        let d = depth.data[y * w + x] as f64;
-        (d > 0.0).then(|| (camera.unproject(x as f64 + 0.5, y as f64 + 0.5, d), d))
-    };
+    // Every pixel's point once; the normals look at the neighbours.
+    let grid: Vec<Option<(Vec3, f64)>> = (0..w * h)
+        .map(|i| {
+            let d = depth.data[i] as f64;
+            let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            (d > 0.0).then(|| (camera.unproject(x, y, d), d))
+        })
+        .collect();
+    let point_at = |x: usize, y: usize| grid[y * w + x];
     for y in 0..h {
         for x in 0..w {
             let Some((p, d)) = point_at(x, y) else {
