@@ -39,9 +39,11 @@ $BIN/vismvs-fuse --data "$OUT/depth" --pair "$SCENE/cams/pair.txt" --out "$OUT/c
 step "score the depth maps against the ground truth"
 $BIN/vismvs-eval depth --pred "$OUT/depth" --gt "$SCENE" --json "$OUT/depth_metrics.json" | tee "$OUT/depth_metrics.txt"
 
-step "score the point cloud against gt/points.ply"
+# Precision/recall threshold: 3 base depth intervals of the first view.
+TAU=$(awk 'END { printf "%.6f", 3 * $2 }' "$SCENE/cams/00000000_cam.txt")
+step "score the point cloud against gt/points.ply (tau = $TAU)"
 $BIN/vismvs-eval points --pred "$OUT/cloud.ply" --gt "$SCENE/gt/points.ply" \
-  --json "$OUT/cloud_metrics.json" --colored "$OUT/cloud_error.ply" | tee "$OUT/cloud_metrics.txt"
+  --json "$OUT/cloud_metrics.json" --tau "$TAU" --error-ply "$OUT/cloud_error.ply" | tee "$OUT/cloud_metrics.txt"
 
 step "draw overview.png"
 $BIN/vismvs-eval overview --pred "$OUT/depth" --gt "$SCENE" --views 0,7,14 --out "$OUT/overview.png"

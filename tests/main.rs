@@ -3,13 +3,13 @@ mod colmap;
 mod common;
 mod config;
 mod data;
-mod io;
 mod export;
-mod model;
-mod parity;
 mod fusion;
 mod io;
+mod io;
 mod metrics;
+mod model;
+mod parity;
 mod synth;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).

@@ -56,6 +56,45 @@ enum What {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// A picture per reference view: image | GT depth | predicted depth | error | confidence |
+    /// pair uncertainty next to the GT occlusion mask of that source.
+    Overview {
+        /// The inference output folder.
+        #[arg(long)]
+        pred: PathBuf,
+        /// The scene (BlendedMVS layout, as vismvs-synth writes it).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Reference views, one row each.
+        #[arg(long, value_delimiter = ',', default_values_t = [0usize])]
+        views: Vec<usize>,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// A heading line on top of the picture.
+        #[arg(long, default_value = "")]
+        heading: String,
+    },
+    /// The demo's short table from the JSON files of `depth`, `points` and vismvs-infer.
+    Report {
+        /// JSON of `vismvs-eval depth`.
+        #[arg(long)]
+        depth: PathBuf,
+        /// JSON of `vismvs-eval points`.
+        #[arg(long)]
+        cloud: PathBuf,
+        /// summary.json of vismvs-infer.
+        #[arg(long)]
+        infer_summary: PathBuf,
+        /// Wall time of the whole pipeline, printed as is.
+        #[arg(long)]
+        total_seconds: Option<f64>,
+    },
+}
+
+fn read_json(path: &PathBuf) -> anyhow::Result<serde_json::Value> {
+    let text = vismvsnet::io::read_text(path)?;
+    serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
 
 fn main() {
@@ -154,6 +193,83 @@ fn run(a: Args) -> anyhow::Result<()> {
                 err_path.display()
             );
             write_json(&json, &m)
+        }
+        What::Overview {
+            pred,
+            gt,
+            views,
+            out,
+            heading,
+        } => {
+            let inputs = vismvsnet::viz::OverviewInputs {
+                scene: &gt,
+                pred: &pred,
+                views: &views,
+            };
+            vismvsnet::viz::demo_overview(&inputs, &out, &heading)?;
+            println!("overview -> {}", out.display());
+            Ok(())
+        }
+        What::Report {
+            depth,
+            cloud,
+            infer_summary,
+            total_seconds,
+        } => {
+            let d = read_json(&depth)?;
+            let c = read_json(&cloud)?;
+            let s = read_json(&infer_summary)?;
+            let num = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+            // The last stage's row of the mean table: [stage, l1, <1, <3, views].
+            let last = d["mean"]
+                .as_array()
+                .and_then(|rows| rows.iter().max_by_key(|r| r[0].as_u64().unwrap_or(0)))
+                .cloned()
+                .unwrap_or_default();
+            let rows = [
+                ("depth L1 (intervals)", format!("{:.3}", num(&last[1]))),
+                (
+                    "depth < 1 interval",
+                    format!("{:.1} %", 100.0 * num(&last[2])),
+                ),
+                (
+                    "depth < 3 intervals",
+                    format!("{:.1} %", 100.0 * num(&last[3])),
+                ),
+                (
+                    "occlusion AUROC of the uncertainty",
+                    d["mean_auroc"]
+                        .as_f64()
+                        .map_or("n/a".into(), |a| format!("{a:.3}")),
+                ),
+                ("cloud precision", format!("{:.3}", num(&c["precision"]))),
+                ("cloud recall", format!("{:.3}", num(&c["recall"]))),
+                ("cloud F-score", format!("{:.3}", num(&c["f_score"]))),
+                ("tau", format!("{:.4}", num(&c["tau"]))),
+                ("cloud accuracy", format!("{:.4}", num(&c["accuracy"]))),
+                (
+                    "cloud completeness",
+                    format!("{:.4}", num(&c["completeness"])),
+                ),
+                ("points", format!("{}", num(&c["pred_points"]))),
+                (
+                    "views / seconds per view",
+                    format!(
+                        "{} / {:.2}",
+                        num(&s["views_done"]),
+                        num(&s["seconds_per_view"])
+                    ),
+                ),
+                (
+                    "total time",
+                    total_seconds.map_or("n/a".into(), |t| format!("{t:.1} s")),
+                ),
+            ];
+            println!("{:<36} {:>12}", "metric", "value");
+            for (k, v) in rows {
+                println!("{k:<36} {v:>12}");
+            }
+            Ok(())
         }
     }
 }
