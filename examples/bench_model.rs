@@ -69,10 +69,7 @@ fn main() -> Result<()> {
             let l = loss(&out, gt, cams, &lcfg, cfg.fusion);
             l.total.backward();
         } else {
-            tch::no_grad(|| {
-                let out = net.forward_t(images, cams, &stages, false);
-                out.depth.sum(tch::Kind::Float); // forces nothing lazy; keeps `out` used
-            });
+            drop(tch::no_grad(|| net.forward_t(images, cams, &stages, false)));
         }
     };
     step(); // warm-up

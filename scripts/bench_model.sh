@@ -6,7 +6,9 @@
 # Each measurement is a fresh process (peak RSS includes one warm-up run), median of $REPEATS runs.
 # Both sides keep freed memory in the heap (GLIBC_TUNABLES below; the Rust binary also calls mallopt),
 # which perf-anchors.md measured to be worth ~2x to either. Takes several minutes.
-#   usage: scripts/bench_model.sh [OUT.md]        env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10")
+#   usage: scripts/bench_model.sh [OUT.md]
+#   env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10"), PROFILE (release; "dev" reuses the test build: all the
+#   time is spent inside libtorch, whose wrapper is unoptimised in both profiles)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPEATS=${REPEATS:-3}
@@ -14,8 +16,14 @@ THREADS=${THREADS:-2}
 SOURCES=${SOURCES:-"2 4 7 10"}
 out=${1:-/dev/stdout}
 py=.venv/bin/python
-cargo build --release --example bench_model
-bench=target/release/examples/bench_model
+PROFILE=${PROFILE:-release}
+if [ "$PROFILE" = dev ]; then
+    cargo build --example bench_model
+    bench=target/debug/examples/bench_model
+else
+    cargo build --release --example bench_model
+    bench=target/release/examples/bench_model
+fi
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 export GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736

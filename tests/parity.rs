@@ -120,7 +120,7 @@ impl Comparison {
         let mut diff = (&got - want).abs();
         if let Some(m) = mask {
             let kind = diff.kind();
-            diff = diff * m.to_kind(kind);
+            diff *= m.to_kind(kind);
         }
         let d = f64::try_from(diff.max()).unwrap();
         let scale = f64::try_from(want.abs().max()).unwrap().max(1.0);

@@ -45,7 +45,7 @@ impl StageLoss {
     pub fn total(&self) -> Tensor {
         let mut t = self.l1.shallow_clone();
         for term in [&self.pair_l1, &self.pair_uncert].into_iter().flatten() {
-            t = t + term;
+            t = &t + term; // not `+=`: that is in place on the shared l1 tensor
         }
         t
     }
