@@ -6,7 +6,6 @@ mod data;
 mod export;
 mod fusion;
 mod io;
-mod io;
 mod metrics;
 mod model;
 mod parity;

@@ -92,7 +92,7 @@ enum What {
     },
 }
 
-fn read_json(path: &PathBuf) -> anyhow::Result<serde_json::Value> {
+fn read_json(path: &std::path::Path) -> anyhow::Result<serde_json::Value> {
     let text = vismvsnet::io::read_text(path)?;
     serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
 }
