@@ -4,6 +4,7 @@ mod config;
 mod io;
 mod model;
 mod parity;
+mod synth;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
