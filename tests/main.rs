@@ -2,6 +2,7 @@
 mod common;
 mod config;
 mod data;
+mod inference;
 mod io;
 mod model;
 mod parity;

@@ -1,0 +1,75 @@
+//! Depth maps for every reference view of one scene (reference §6, docs/inference.md).
+use anyhow::Context;
+use clap::Parser;
+use indicatif::{ProgressBar, ProgressStyle};
+use vismvsnet::inference::{run, summary_name, Event, InferArgs};
+
+/// Infer depth, probability and pair-uncertainty maps in the official output layout.
+/// Re-running skips complete views; --shard I/N splits a scene across jobs.
+#[derive(Parser)]
+#[command(version)]
+struct Args {
+    #[command(flatten)]
+    infer: InferArgs,
+}
+
+fn main() {
+    vismvsnet::runtime::keep_freed_memory();
+    match main_inner(Args::parse()) {
+        Ok(true) => {}
+        Ok(false) => std::process::exit(1),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
+
+/// Ok(false) when some view failed.
+fn main_inner(a: Args) -> anyhow::Result<bool> {
+    let cfg = a.infer.resolve()?;
+    let bar = ProgressBar::new(0).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} views  {msg}  ETA {eta}")
+            .expect("valid template"),
+    );
+    let mut seconds = 0.0;
+    let summary = run(&cfg, &mut |e| match e {
+        Event::Started { to_compute, skipped_existing } => {
+            bar.set_length(to_compute as u64);
+            if skipped_existing > 0 {
+                bar.println(format!("{skipped_existing} view(s) already complete, skipped"));
+            }
+        }
+        Event::ViewDone(d) => {
+            seconds += d.seconds;
+            bar.inc(1);
+            bar.set_message(format!("{:.2} s/view", seconds / bar.position() as f64));
+            bar.println(format!(
+                "view {:08}: {:.2} s ({} sources)",
+                d.view,
+                d.seconds,
+                d.sources.len()
+            ));
+        }
+        Event::ViewFailed(f) => {
+            bar.inc(u64::from(bar.position() < bar.length().unwrap_or(0)));
+            bar.println(format!("view {:08} FAILED: {}", f.view, f.reason));
+        }
+        Event::Warning(w) => bar.println(format!("warning: {w}")),
+    })
+    .with_context(|| format!("inference into {} failed", cfg.out.display()))?;
+    bar.finish_and_clear();
+    let spv = summary
+        .seconds_per_view
+        .map_or("-".to_string(), |s| format!("{s:.2}"));
+    println!(
+        "{} of {} views done, {} skipped (complete), {} failed; {spv} s/view; peak RSS {:.2} GiB; {}",
+        summary.views_done,
+        summary.views_total,
+        summary.views_skipped_existing,
+        summary.views_failed.len(),
+        summary.peak_rss_bytes as f64 / (1u64 << 30) as f64,
+        cfg.out.join(summary_name(cfg.shard)).display()
+    );
+    Ok(summary.views_failed.is_empty())
+}
