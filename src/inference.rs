@@ -76,7 +76,11 @@ impl FromStr for Shard {
     type Err = Error;
     /// `I/N`, e.g. `0/4`.
     fn from_str(s: &str) -> Result<Self> {
-        let bad = || Error::Msg(format!("shard {s:?}: expected I/N with 0 <= I < N, e.g. 0/4"));
+        let bad = || {
+            Error::Msg(format!(
+                "shard {s:?}: expected I/N with 0 <= I < N, e.g. 0/4"
+            ))
+        };
         let (i, n) = s.split_once('/').ok_or_else(bad)?;
         let shard = Shard {
             index: i.trim().parse().map_err(|_| bad())?,
@@ -238,9 +242,9 @@ impl InferConfig {
         let value: serde_yaml_ng::Value = crate::config::load(path)?;
         let section = match value {
             serde_yaml_ng::Value::Null => serde_yaml_ng::Value::Null,
-            serde_yaml_ng::Value::Mapping(mut m) => m
-                .remove("inference")
-                .unwrap_or(serde_yaml_ng::Value::Null),
+            serde_yaml_ng::Value::Mapping(mut m) => {
+                m.remove("inference").unwrap_or(serde_yaml_ng::Value::Null)
+            }
             _ => {
                 return Err(Error::Config {
                     path: path.to_path_buf(),
@@ -332,9 +336,7 @@ impl InferConfig {
         }
         if let Some(d) = &self.depth_nums {
             if d.is_empty() || d.iter().any(|&n| n < 2 || n % 2 != 0) {
-                return bad(format!(
-                    "depth_nums {d:?}: each must be even and >= 2"
-                ));
+                return bad(format!("depth_nums {d:?}: each must be even and >= 2"));
             }
         }
         if let Some(x) = self.interval_scale {
@@ -705,10 +707,7 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
     for &id in &selected {
         let index = index_of[&id];
         let complete = match datasets.base.sources(index, None) {
-            Ok((srcs, _)) => names
-                .required(cfg, id, &srcs)
-                .iter()
-                .all(|p| p.is_file()),
+            Ok((srcs, _)) => names.required(cfg, id, &srcs).iter().all(|p| p.is_file()),
             Err(_) => false,
         };
         if complete {
@@ -796,8 +795,8 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
         Some(s) => format!("infer.shard-{}-of-{}.yaml", s.index, s.count),
     };
     crate::config::save(&out.join(cfg_name), &resolved)?;
-    let json = serde_json::to_string_pretty(&summary)
-        .map_err(|e| Error::Msg(format!("summary: {e}")))?;
+    let json =
+        serde_json::to_string_pretty(&summary).map_err(|e| Error::Msg(format!("summary: {e}")))?;
     crate::io::atomic_write(&out.join(summary_name(cfg.shard)), |w| {
         std::io::Write::write_all(w, json.as_bytes())
     })?;
@@ -824,7 +823,10 @@ fn unreadable_views(ds: &MvsDataset, ids: &BTreeSet<usize>) -> HashMap<usize, St
                 let finite = cam.extrinsic.iter().flatten().all(|x| x.is_finite())
                     && cam.intrinsic.iter().flatten().all(|x| x.is_finite());
                 if !finite || !cam.intrinsic_is_invertible() {
-                    return Err(Error::invalid(&f.cam, "camera is not finite or not invertible"));
+                    return Err(Error::invalid(
+                        &f.cam,
+                        "camera is not finite or not invertible",
+                    ));
                 }
                 crate::io::image::read_rgb(&f.image)?;
                 Ok(())
@@ -1139,11 +1141,31 @@ impl InferArgs {
         macro_rules! set {
             ($($f:ident),*) => { $( if let Some(v) = self.$f { c.$f = v; } )* };
         }
-        set!(data, layout, checkpoint, out, pad, device, threads, write_uncertainty, previews, colmap);
+        set!(
+            data,
+            layout,
+            checkpoint,
+            out,
+            pad,
+            device,
+            threads,
+            write_uncertainty,
+            previews,
+            colmap
+        );
         macro_rules! set_opt {
             ($($f:ident),*) => { $( if self.$f.is_some() { c.$f = self.$f; } )* };
         }
-        set_opt!(scan, num_src, max_dim, depth_nums, interval_scale, max_d, views, shard);
+        set_opt!(
+            scan,
+            num_src,
+            max_dim,
+            depth_nums,
+            interval_scale,
+            max_d,
+            views,
+            shard
+        );
         if let (Some(width), Some(height)) = (self.width, self.height) {
             c.size = Some(Size::new(width, height));
             c.max_dim = None;

@@ -6,9 +6,7 @@ use std::path::{Path, PathBuf};
 use tch::nn::VarStore;
 use tch::Device;
 use vismvsnet::data::{Layout, Size};
-use vismvsnet::inference::{
-    cover, run, InferArgs, InferConfig, OutputNames, Shard, Summary,
-};
+use vismvsnet::inference::{cover, run, InferArgs, InferConfig, OutputNames, Shard, Summary};
 use vismvsnet::io::cam::read_cam;
 use vismvsnet::io::pfm::read_pfm_map;
 use vismvsnet::model::{ModelConfig, VisMvsNet};
@@ -87,10 +85,19 @@ fn every_output_exists_with_the_right_size_and_a_rerun_skips_done_views() {
     let out = tmp.path().join("out");
     let cfg = config(&data, &ckpt, &out);
     let s = run_quiet(&cfg);
-    assert_eq!((s.views_total, s.views_done, s.views_skipped_existing), (4, 4, 0));
+    assert_eq!(
+        (s.views_total, s.views_done, s.views_skipped_existing),
+        (4, 4, 0)
+    );
     assert!(s.views_failed.is_empty(), "{:?}", s.views_failed);
-    assert_eq!(read_summary(&out), s);
-    assert!(s.geometry[0].contains("64x48 resized to 64x48"), "{:?}", s.geometry);
+    let on_disk: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(on_disk, serde_json::to_value(&s).unwrap());
+    assert!(
+        s.geometry[0].contains("64x48 resized to 64x48"),
+        "{:?}",
+        s.geometry
+    );
 
     let (dw, dh) = (W / 2, H / 2);
     let names = OutputNames::new(&out, 3);
@@ -105,12 +112,19 @@ fn every_output_exists_with_the_right_size_and_a_rerun_skips_done_views() {
         assert!(depth.iter().any(|&d| d > 0.0));
         for k in 1..=3 {
             let p = assert_finite(&names.prob(v, k), dw, dh);
-            assert!(p.iter().all(|&x| (-1e-5..=1.0 + 1e-5).contains(&x)), "prob {k}");
+            assert!(
+                p.iter().all(|&x| (-1e-5..=1.0 + 1e-5).contains(&x)),
+                "prob {k}"
+            );
         }
         for &src in &sources {
             assert_finite(&names.uncertainty(v, src), dw, dh);
         }
-        for png in [names.image(v), names.depth_preview(v), names.conf_preview(v)] {
+        for png in [
+            names.image(v),
+            names.depth_preview(v),
+            names.conf_preview(v),
+        ] {
             let img = image::open(&png).unwrap();
             assert_eq!((img.width() as usize, img.height() as usize), (dw, dh));
         }
@@ -152,7 +166,15 @@ fn a_corrupted_image_fails_its_view_only_and_is_not_used_as_a_source() {
     // View 2's cam gets a negative depth start: only view 2 fails for it (sources' ranges are unused).
     let cam2 = data.join("cams/00000002_cam.txt");
     let (c, r) = read_cam(&cam2).unwrap();
-    vismvsnet::io::write_cam(&cam2, &c, &vismvsnet::DepthRange { start: -r.start, ..r }).unwrap();
+    vismvsnet::io::write_cam(
+        &cam2,
+        &c,
+        &vismvsnet::DepthRange {
+            start: -r.start,
+            ..r
+        },
+    )
+    .unwrap();
 
     let mut warnings = Vec::new();
     let s = run(&config(&data, &ckpt, &out), &mut |e| {
@@ -163,14 +185,31 @@ fn a_corrupted_image_fails_its_view_only_and_is_not_used_as_a_source() {
     .unwrap();
     let failed: Vec<usize> = s.views_failed.iter().map(|f| f.view).collect();
     assert_eq!(failed, vec![1, 2], "{:?}", s.views_failed);
-    assert!(s.views_failed[0].reason.contains("00000001.jpg"), "{}", s.views_failed[0].reason);
-    assert!(s.views_failed[1].reason.contains("00000002_cam.txt"), "{}", s.views_failed[1].reason);
+    assert!(
+        s.views_failed[0].reason.contains("00000001.jpg"),
+        "{}",
+        s.views_failed[0].reason
+    );
+    assert!(
+        s.views_failed[1].reason.contains("00000002_cam.txt"),
+        "{}",
+        s.views_failed[1].reason
+    );
     assert_eq!(s.views_done, 2);
     for d in &s.views {
-        assert!(!d.sources.contains(&1), "view {} used the broken view 1", d.view);
+        assert!(
+            !d.sources.contains(&1),
+            "view {} used the broken view 1",
+            d.view
+        );
         assert_eq!(d.sources.len(), 2);
     }
-    assert!(warnings.iter().any(|w| w.contains("view 1 is not used as a source")), "{warnings:?}");
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.contains("view 1 is not used as a source")),
+        "{warnings:?}"
+    );
     assert_eq!(read_summary(&out).views_failed, s.views_failed);
 }
 
@@ -196,7 +235,13 @@ fn fewer_sources_than_asked_warn_and_views_and_shards_select() {
     assert_eq!(s.views[0].sources.len(), VIEWS - 1);
     assert_eq!(s.views_failed.len(), 1);
     assert!(s.views_failed[0].reason.contains("view 7 has no record"));
-    assert!(s.warnings.iter().any(|w| w.contains("3 source view(s) instead of 10")), "{:?}", s.warnings);
+    assert!(
+        s.warnings
+            .iter()
+            .any(|w| w.contains("3 source view(s) instead of 10")),
+        "{:?}",
+        s.warnings
+    );
     assert!(out.join("summary.shard-1-of-2.json").is_file());
     assert!(!out.join("00000000_flow3_uncert_00000001.pfm").exists());
     assert!(!out.join("00000003_flow3.pfm").exists());
@@ -245,7 +290,10 @@ fn config_file_flags_and_presets() {
     )
     .unwrap();
     let c = InferConfig::load(&path).unwrap();
-    assert_eq!((c.layout, c.scan, c.num_src), (Layout::Dtu, Some(4), Some(3)));
+    assert_eq!(
+        (c.layout, c.scan, c.num_src),
+        (Layout::Dtu, Some(4), Some(3))
+    );
     assert_eq!(c.shard, Some(Shard { index: 2, count: 5 }));
 
     // Flags override the file; the preset fills what neither gives.
@@ -256,8 +304,22 @@ fn config_file_flags_and_presets() {
         i: InferArgs,
     }
     let a = A::parse_from([
-        "x", "--config", path.to_str().unwrap(), "--num-src", "6", "--width", "640", "--height", "512",
-        "--views", "1,2", "--shard", "0/2", "--previews", "false", "--colmap",
+        "x",
+        "--config",
+        path.to_str().unwrap(),
+        "--num-src",
+        "6",
+        "--width",
+        "640",
+        "--height",
+        "512",
+        "--views",
+        "1,2",
+        "--shard",
+        "0/2",
+        "--previews",
+        "false",
+        "--colmap",
     ]);
     let c = a.i.resolve().unwrap();
     assert_eq!(c.num_src, Some(6));
@@ -266,7 +328,11 @@ fn config_file_flags_and_presets() {
     assert_eq!(c.shard, Some(Shard { index: 0, count: 2 }));
     assert!(!c.previews && c.colmap && c.write_uncertainty);
     assert_eq!(c.data, PathBuf::from("scenes/a"));
-    assert!(c.validate().unwrap_err().to_string().contains("--checkpoint"));
+    assert!(c
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("--checkpoint"));
     assert_eq!(c.interval_scale.unwrap_or(c.preset().interval_scale), 0.75);
 
     // Typos and bad values are errors naming the field.
@@ -277,14 +343,30 @@ fn config_file_flags_and_presets() {
         size: Some(Size::new(650, 512)),
         ..config(Path::new("d"), Path::new("c"), Path::new("o"))
     };
-    assert!(bad.validate().unwrap_err().to_string().contains("multiples of 16"));
+    assert!(bad
+        .validate()
+        .unwrap_err()
+        .to_string()
+        .contains("multiples of 16"));
     assert!("3/3".parse::<Shard>().is_err() && "1-2".parse::<Shard>().is_err());
 
     // Cover-and-crop sizes: the official DTU and TnT sizes, and 16:9 to 1280x720.
-    assert_eq!(cover(Size::new(1600, 1200), Size::new(1600, 1184)), Size::new(1600, 1200));
-    assert_eq!(cover(Size::new(1920, 1080), Size::new(1920, 1056)), Size::new(1920, 1080));
-    assert_eq!(cover(Size::new(3840, 2160), Size::new(1280, 720)), Size::new(1280, 720));
-    assert_eq!(cover(Size::new(1000, 1000), Size::new(640, 512)), Size::new(640, 640));
+    assert_eq!(
+        cover(Size::new(1600, 1200), Size::new(1600, 1184)),
+        Size::new(1600, 1200)
+    );
+    assert_eq!(
+        cover(Size::new(1920, 1080), Size::new(1920, 1056)),
+        Size::new(1920, 1080)
+    );
+    assert_eq!(
+        cover(Size::new(3840, 2160), Size::new(1280, 720)),
+        Size::new(1280, 720)
+    );
+    assert_eq!(
+        cover(Size::new(1000, 1000), Size::new(640, 512)),
+        Size::new(640, 640)
+    );
 }
 
 #[test]
@@ -302,7 +384,11 @@ fn explicit_size_and_max_dim_resize_and_crop_with_the_intrinsics_adjusted() {
     };
     let s = run_quiet(&cfg);
     assert_eq!(s.views_done, 1, "{:?}", s.views_failed);
-    assert!(s.geometry[0].contains("resized to 43x32, window 32x32 at (5, 0)"), "{:?}", s.geometry);
+    assert!(
+        s.geometry[0].contains("resized to 43x32, window 32x32 at (5, 0)"),
+        "{:?}",
+        s.geometry
+    );
     assert_finite(&out.join("00000000_flow3.pfm"), 16, 16);
     let (cam, _) = read_cam(&out.join("cam_00000000_flow3.txt")).unwrap();
     let sx = 43.0 / 64.0;
@@ -365,5 +451,8 @@ fn demo_checkpoint_is_accurate_on_a_held_out_scene() {
     .unwrap();
     let (_, l1, _, less3, views) = *report.mean.iter().find(|m| m.0 == 3).expect("stage 3");
     eprintln!("demo checkpoint, held-out scene: l1 {l1:.2} intervals, <3 intervals {less3:.3} ({views} views)");
-    assert!(less3 >= 0.60, "<3-interval accuracy {less3:.3} is below the floor 0.60");
+    assert!(
+        less3 >= 0.60,
+        "<3-interval accuracy {less3:.3} is below the floor 0.60"
+    );
 }

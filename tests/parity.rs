@@ -73,7 +73,11 @@ impl CaseConfig {
             other => panic!("unknown fusion {other}"),
         };
         ModelConfig {
-            stages: self.stages.iter().map(|&(s, d, i)| StageSpec::new(s, d, i)).collect(),
+            stages: self
+                .stages
+                .iter()
+                .map(|&(s, d, i)| StageSpec::new(s, d, i))
+                .collect(),
             fusion,
         }
     }
@@ -121,12 +125,29 @@ impl Comparison {
             .iter()
             .map(|(_, d, s)| d / s)
             .fold(0.0f64, |a, b| if b.is_nan() { f64::NAN } else { a.max(b) });
-        println!("parity {}: max scaled diff {:.3e} over {} tensors", self.case, worst, self.diffs.len());
+        println!(
+            "parity {}: max scaled diff {:.3e} over {} tensors",
+            self.case,
+            worst,
+            self.diffs.len()
+        );
         for (k, d, s) in &self.diffs {
-            println!("  {k}: {d:.3e}{}", if *s > 1.0 { format!(" (scale {s:.3e})") } else { String::new() });
+            println!(
+                "  {k}: {d:.3e}{}",
+                if *s > 1.0 {
+                    format!(" (scale {s:.3e})")
+                } else {
+                    String::new()
+                }
+            );
         }
         for (k, d, s) in &self.diffs {
-            assert!(*d <= TOLERANCE * s, "{}: {k}: max abs diff {d:.3e} > {:.1e}", self.case, TOLERANCE * s);
+            assert!(
+                *d <= TOLERANCE * s,
+                "{}: {k}: max abs diff {d:.3e} > {:.1e}",
+                self.case,
+                TOLERANCE * s
+            );
         }
     }
 }
@@ -150,21 +171,47 @@ fn run_case(name: &str, weights: Option<&Path>) {
 
     let feats = out.features.as_ref().unwrap();
     for (i, f) in feats.iter().enumerate() {
-        let used = model_cfg.stages.iter().any(|s| s.feature_scale == [8, 4, 2][i]);
+        let used = model_cfg
+            .stages
+            .iter()
+            .any(|s| s.feature_scale == [8, 4, 2][i]);
         if used {
-            cmp.check(&format!("feat.{}", i + 1), f, &expected[&format!("feat.{}", i + 1)], None);
+            cmp.check(
+                &format!("feat.{}", i + 1),
+                f,
+                &expected[&format!("feat.{}", i + 1)],
+                None,
+            );
         }
     }
     for (k, st) in out.stages.iter().enumerate() {
         let k = k + 1;
-        cmp.check(&format!("stage{k}.depth"), &st.depth, &expected[&format!("stage{k}.depth")], None);
+        cmp.check(
+            &format!("stage{k}.depth"),
+            &st.depth,
+            &expected[&format!("stage{k}.depth")],
+            None,
+        );
         let keep = margins[&format!("stage{k}.prob_margin")].gt(PROB_MARGIN);
-        cmp.check(&format!("stage{k}.prob"), &st.prob, &expected[&format!("stage{k}.prob")], Some(&keep));
-        let n_pairs = expected.keys().filter(|key| key.starts_with(&format!("stage{k}.pair")) && key.ends_with(".depth")).count();
+        cmp.check(
+            &format!("stage{k}.prob"),
+            &st.prob,
+            &expected[&format!("stage{k}.prob")],
+            Some(&keep),
+        );
+        let n_pairs = expected
+            .keys()
+            .filter(|key| key.starts_with(&format!("stage{k}.pair")) && key.ends_with(".depth"))
+            .count();
         assert_eq!(st.pairs.len(), n_pairs, "{name}: stage{k} pairs");
         for (i, p) in st.pairs.iter().enumerate() {
             let key = format!("stage{k}.pair{i}");
-            cmp.check(&format!("{key}.depth"), &p.depth, &expected[&format!("{key}.depth")], None);
+            cmp.check(
+                &format!("{key}.depth"),
+                &p.depth,
+                &expected[&format!("{key}.depth")],
+                None,
+            );
             cmp.check(
                 &format!("{key}.log_uncertainty"),
                 &p.log_uncertainty,
@@ -182,26 +229,54 @@ fn run_case(name: &str, weights: Option<&Path>) {
         let margin = &margins[&format!("stage{}.prob_margin", k + 1)];
         let size = p.size();
         // A source pixel near a flip contaminates the bilinear neighbours: erode by max-pooling.
-        let unsafe_px = margin.le(PROB_MARGIN).to_kind(Kind::Float).max_pool2d([3, 3], [1, 1], [1, 1], [1, 1], false);
-        let keep = unsafe_px.upsample_nearest2d([size[2], size[3]], None, None).lt(0.5);
-        let keep = if k + 1 == last { margin.gt(PROB_MARGIN) } else { keep };
+        let unsafe_px = margin.le(PROB_MARGIN).to_kind(Kind::Float).max_pool2d(
+            [3, 3],
+            [1, 1],
+            [1, 1],
+            [1, 1],
+            false,
+        );
+        let keep = unsafe_px
+            .upsample_nearest2d([size[2], size[3]], None, None)
+            .lt(0.5);
+        let keep = if k + 1 == last {
+            margin.gt(PROB_MARGIN)
+        } else {
+            keep
+        };
         cmp.check(&key, p, &expected[&key], Some(&keep));
     }
 
     if cfg.train {
-        let lcfg = LossConfig { stage_weights: cfg.stage_weights.clone(), max_d: cfg.max_d };
+        let lcfg = LossConfig {
+            stage_weights: cfg.stage_weights.clone(),
+            max_d: cfg.max_d,
+        };
         let l = loss(&out, &inputs["gt"], cams, &lcfg, model_cfg.fusion);
         cmp.check("loss.total", &l.total, &expected["loss.total"], None);
         for (k, s) in l.stages.iter().enumerate() {
             let k = k + 1;
-            cmp.check(&format!("loss.stage{k}.l1"), &s.l1, &expected[&format!("loss.stage{k}.l1")], None);
+            cmp.check(
+                &format!("loss.stage{k}.l1"),
+                &s.l1,
+                &expected[&format!("loss.stage{k}.l1")],
+                None,
+            );
             let pair_key = format!("loss.stage{k}.pair_l1");
-            assert_eq!(s.pair_l1.is_some(), expected.contains_key(&pair_key), "{name}: {pair_key}");
+            assert_eq!(
+                s.pair_l1.is_some(),
+                expected.contains_key(&pair_key),
+                "{name}: {pair_key}"
+            );
             if let Some(t) = &s.pair_l1 {
                 cmp.check(&pair_key, t, &expected[&pair_key], None);
             }
             let unc_key = format!("loss.stage{k}.pair_uncert");
-            assert_eq!(s.pair_uncert.is_some(), expected.contains_key(&unc_key), "{name}: {unc_key}");
+            assert_eq!(
+                s.pair_uncert.is_some(),
+                expected.contains_key(&unc_key),
+                "{name}: {unc_key}"
+            );
             if let Some(t) = &s.pair_uncert {
                 cmp.check(&unc_key, t, &expected[&unc_key], None);
             }

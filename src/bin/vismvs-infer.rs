@@ -34,10 +34,15 @@ fn main_inner(a: Args) -> anyhow::Result<bool> {
     );
     let mut seconds = 0.0;
     let summary = run(&cfg, &mut |e| match e {
-        Event::Started { to_compute, skipped_existing } => {
+        Event::Started {
+            to_compute,
+            skipped_existing,
+        } => {
             bar.set_length(to_compute as u64);
             if skipped_existing > 0 {
-                bar.println(format!("{skipped_existing} view(s) already complete, skipped"));
+                bar.println(format!(
+                    "{skipped_existing} view(s) already complete, skipped"
+                ));
             }
         }
         Event::ViewDone(d) => {
