@@ -4,6 +4,7 @@ mod config;
 mod data;
 mod inference;
 mod io;
+mod export;
 mod model;
 mod parity;
 mod synth;
