@@ -733,7 +733,7 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
             Ok(r) => r,
             Err(payload) => Err(Error::Msg(format!(
                 "internal error: {}",
-                panic_message(&payload)
+                panic_message(&*payload)
             ))),
         };
         match result {
@@ -1053,7 +1053,7 @@ fn infer_view(
     })
 }
 
-fn panic_message(payload: &Box<dyn std::any::Any + Send>) -> String {
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     if let Some(s) = payload.downcast_ref::<&str>() {
         s.to_string()
     } else if let Some(s) = payload.downcast_ref::<String>() {
