@@ -2,6 +2,7 @@
 mod common;
 mod config;
 mod io;
+mod model;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
