@@ -4,6 +4,7 @@ mod config;
 mod data;
 mod io;
 mod model;
+mod parity;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
