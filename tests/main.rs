@@ -5,6 +5,7 @@ mod data;
 mod io;
 mod model;
 mod parity;
+mod synth;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]
