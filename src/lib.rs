@@ -24,6 +24,7 @@ pub mod inference;
 pub mod io;
 pub mod metrics;
 pub mod model;
+pub mod optim;
 pub mod runtime;
 pub mod synth;
 pub mod training;

@@ -6,6 +6,7 @@ mod io;
 mod model;
 mod parity;
 mod synth;
+mod training;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]

@@ -1,0 +1,77 @@
+//! Trains Vis-MVSNet: `vismvs-train --config configs/train/blended.yaml [--resume]`.
+//! `--evaluate WEIGHTS|init` only validates (the weights, or the seeded initialisation).
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use vismvsnet::training::{self, TrainConfig};
+
+#[derive(Parser)]
+#[command(version, about = "Train Vis-MVSNet (losses and schedule of the paper), resumably")]
+struct Args {
+    /// The training config (YAML: model, data, val, train).
+    #[arg(long)]
+    config: PathBuf,
+    /// Continue from the latest checkpoint in train.run_dir.
+    #[arg(long)]
+    resume: bool,
+    /// Overrides train.run_dir.
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// Overrides train.steps.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Overrides train.batch_size.
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Overrides train.threads.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Overrides data.root.
+    #[arg(long)]
+    data_root: Option<PathBuf>,
+    /// Only validate these weights (`init` = the untrained network) and print the table.
+    #[arg(long)]
+    evaluate: Option<String>,
+}
+
+fn main() {
+    vismvsnet::runtime::keep_freed_memory();
+    if let Err(e) = run(Args::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(args: Args) -> Result<()> {
+    let mut cfg = TrainConfig::load(&args.config)?;
+    let t = &mut cfg.train;
+    t.run_dir = args.run_dir.unwrap_or(t.run_dir.clone());
+    t.steps = args.steps.unwrap_or(t.steps);
+    t.batch_size = args.batch_size.unwrap_or(t.batch_size);
+    t.threads = args.threads.unwrap_or(t.threads);
+    cfg.data.root = args.data_root.unwrap_or(cfg.data.root.clone());
+    if let Some(w) = args.evaluate {
+        let weights = (w != "init").then(|| PathBuf::from(&w));
+        let v = training::evaluate(&cfg, weights.as_deref()).context("evaluating")?;
+        print!("{}", v.markdown());
+        return Ok(());
+    }
+    let s = training::train(&cfg, args.resume).context("training")?;
+    println!(
+        "{} steps ({} this session, {} skipped), {:.2} s/step, {:.0} s in all; last weights {}",
+        s.steps,
+        s.steps_this_session,
+        s.skipped,
+        s.step_seconds / s.steps_this_session.max(1) as f64,
+        s.elapsed_s,
+        s.last_weights.display()
+    );
+    if let Some(b) = s.best {
+        println!("best validation: step {} (last-stage L1 {:.3})", b.step, b.l1);
+    }
+    if let Some(v) = s.validation {
+        print!("{}", v.markdown());
+    }
+    Ok(())
+}

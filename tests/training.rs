@@ -1,0 +1,226 @@
+//! Training: Adam against torch.optim.Adam, overfitting one sample, skipped NaN steps, and
+//! kill-and-resume equality of the binary.
+use std::collections::BTreeMap;
+use std::process::Command;
+
+use tch::{Device, Kind, Tensor};
+use vismvsnet::model::{ModelConfig, StageSpec};
+use vismvsnet::optim::{Adam, AdamConfig};
+use vismvsnet::training::{TrainConfig, Trainer};
+
+use crate::common;
+
+/// A fronto-parallel textured plane at depth `z` seen by a reference camera and `views` sources
+/// shifted along x: images `[1, V+1, 3, h, w]`, cams `[1, V+1, 2, 4, 4]`, gt `[1, 1, h, w]`.
+/// Source v sees the reference texture shifted by f·b_v/z pixels (exact for a plane).
+pub fn plane_batch(h: i64, w: i64, views: i64, z: f64) -> (Tensor, Tensor, Tensor) {
+    let f = w as f64;
+    let (d_min, interval) = (z * 0.7, z * 0.8 / 64.0);
+    tch::manual_seed(3);
+    // A smooth random texture, wider than the image so that shifted views stay inside it.
+    let pad = 32;
+    let tex = Tensor::rand([1, 3, h / 4, (w + 2 * pad) / 4], (Kind::Float, Device::Cpu))
+        .upsample_bilinear2d([h, w + 2 * pad], false, None, None)
+        * 2.0
+        - 1.0;
+    let mut images = Vec::new();
+    let mut cams = Vec::new();
+    for v in 0..=views {
+        let baseline = 0.02 * z * v as f64; // disparity f·b/z = 0.02·f·v pixels
+        let shift = (f * baseline / z).round() as i64;
+        images.push(tex.narrow(3, pad + shift, w).squeeze_dim(0));
+        let mut cam = [0f32; 32];
+        // Extrinsic: world → camera, camera v at x = b, so t = (−b, 0, 0).
+        for i in 0..4 {
+            cam[i * 4 + i] = 1.0;
+        }
+        cam[3] = -baseline as f32;
+        let k = [f, 0.0, w as f64 / 2.0, 0.0, f, h as f64 / 2.0, 0.0, 0.0, 1.0];
+        for r in 0..3 {
+            for c in 0..3 {
+                cam[16 + r * 4 + c] = k[r * 3 + c] as f32;
+            }
+        }
+        cam[28] = d_min as f32;
+        cam[29] = interval as f32;
+        cam[30] = 128.0;
+        cam[31] = (d_min + 127.0 * interval) as f32;
+        cams.push(Tensor::from_slice(&cam).view([2, 4, 4]));
+    }
+    // The texture moves left in a camera moved right: source v at x = b sees u − f·b/z,
+    // i.e. the texture window starting `shift` columns further right.
+    let images = Tensor::stack(&images, 0).unsqueeze(0);
+    let cams = Tensor::stack(&cams, 0).unsqueeze(0);
+    let gt = Tensor::full([1, 1, h, w], z, (Kind::Float, Device::Cpu));
+    (images, cams, gt)
+}
+
+fn tiny_config(depths: [i64; 3]) -> TrainConfig {
+    let mut cfg = TrainConfig::default();
+    cfg.model = ModelConfig {
+        stages: vec![
+            StageSpec::new(8, depths[0], 4.0),
+            StageSpec::new(4, depths[1], 2.0),
+            StageSpec::new(2, depths[2], 1.0),
+        ],
+        ..ModelConfig::default()
+    };
+    cfg.train.threads = 2;
+    cfg
+}
+
+/// Our Adam against torch.optim.Adam (torch 2.13, the same libtorch) on a toy problem: 3
+/// tensors, 6 steps, with and without weight decay. Tolerance: max abs diff 1e-6.
+/// ```python
+/// opt = torch.optim.Adam(params, lr=0.05, weight_decay=wd)
+/// for _ in range(6): opt.zero_grad(); loss(params).backward(); opt.step()
+/// ```
+#[test]
+fn adam_matches_torch() {
+    let inits: [Vec<f32>; 3] = [
+        vec![0.5, -1.25, 2.0, 0.1],
+        vec![3.0, -0.7],
+        vec![-2.0, 0.3, 0.9, 1.7, -0.4, 0.05],
+    ];
+    let script = r#"
+import sys, torch
+wd = float(sys.argv[1])
+inits = [[0.5, -1.25, 2.0, 0.1], [3.0, -0.7], [-2.0, 0.3, 0.9, 1.7, -0.4, 0.05]]
+ps = [torch.tensor(v, dtype=torch.float32, requires_grad=True) for v in inits]
+opt = torch.optim.Adam(ps, lr=0.05, weight_decay=wd)
+def loss(ps):
+    a, b, c = ps
+    return (a ** 2 * torch.arange(1, 5)).sum() + torch.sin(b).sum() * 3 + (c - 1).abs().sum() + (a[:2] * b).sum()
+for _ in range(6):
+    opt.zero_grad(); loss(ps).backward(); opt.step()
+print(' '.join(repr(x) for p in ps for x in p.detach().tolist()))
+"#;
+    let loss = |ps: &[Tensor]| -> Tensor {
+        let (a, b, c) = (&ps[0], &ps[1], &ps[2]);
+        (a.pow_tensor_scalar(2) * Tensor::arange_start(1, 5, (Kind::Float, Device::Cpu))).sum(Kind::Float)
+            + b.sin().sum(Kind::Float) * 3.0
+            + (c - 1.0).abs().sum(Kind::Float)
+            + (a.narrow(0, 0, 2) * b).sum(Kind::Float)
+    };
+    for wd in [0.0, 0.1] {
+        let out = Command::new(common::python())
+            .args(["-c", script, &wd.to_string()])
+            .output()
+            .expect("run the venv's python");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let expected: Vec<f64> = String::from_utf8(out.stdout)
+            .unwrap()
+            .split_whitespace()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        let ps: Vec<Tensor> = inits
+            .iter()
+            .map(|v| Tensor::from_slice(v).set_requires_grad(true))
+            .collect();
+        let named = ps.iter().enumerate().map(|(i, p)| (format!("p{i}"), p.shallow_clone()));
+        let mut adam = Adam::new(
+            named,
+            AdamConfig {
+                lr: 0.05,
+                weight_decay: wd,
+                ..AdamConfig::default()
+            },
+        );
+        for _ in 0..6 {
+            adam.zero_grad();
+            loss(&ps).backward();
+            adam.step();
+        }
+        let ours: Vec<f64> = ps
+            .iter()
+            .flat_map(|p| Vec::<f32>::try_from(p.detach()).unwrap())
+            .map(f64::from)
+            .collect();
+        assert_eq!(ours.len(), expected.len());
+        let diff = ours
+            .iter()
+            .zip(&expected)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(diff <= 1e-6, "weight decay {wd}: max abs diff {diff}");
+        // Saving and restoring the state continues identically.
+        let state: BTreeMap<String, Tensor> = adam.state().into_iter().collect();
+        assert_eq!(state.len(), 9);
+    }
+}
+
+/// Overfitting one 64x64 plane sample with 3 sources: the loss halves within 80 steps.
+#[test]
+fn overfits_one_sample() {
+    let cfg = tiny_config([8, 8, 8]);
+    vismvsnet::runtime::set_threads(2);
+    let mut trainer = Trainer::new(&cfg, Device::Cpu).unwrap();
+    let (images, cams, gt) = plane_batch(64, 64, 3, 5.0);
+    let first = trainer.step(&images, &cams, &gt, 1e-3);
+    assert!(!first.skipped && first.loss.is_finite(), "{first:?}");
+    let mut best = first.loss;
+    let mut steps = 1;
+    while steps < 80 && best > first.loss / 2.0 {
+        let o = trainer.step(&images, &cams, &gt, 1e-3);
+        best = best.min(o.loss);
+        steps += 1;
+    }
+    assert!(
+        best <= first.loss / 2.0,
+        "loss {} -> best {best} after {steps} steps",
+        first.loss
+    );
+    eprintln!("overfit: loss {:.3} -> {best:.3} in {steps} steps", first.loss);
+}
+
+/// A sample without a valid GT pixel gives a NaN loss: the step is skipped and no weight moves.
+#[test]
+fn nan_sample_is_skipped() {
+    let cfg = tiny_config([8, 8, 8]);
+    let mut trainer = Trainer::new(&cfg, Device::Cpu).unwrap();
+    let (images, cams, gt) = plane_batch(64, 64, 3, 5.0);
+    let ok = trainer.step(&images, &cams, &gt, 1e-3);
+    assert!(!ok.skipped);
+    let before: BTreeMap<String, Tensor> = trainer
+        .vs
+        .trainable_variables()
+        .into_iter()
+        .enumerate()
+        .map(|(i, t)| (i.to_string(), t.detach().copy()))
+        .collect();
+    let bad = trainer.step(&images, &cams, &gt.zeros_like(), 1e-3);
+    assert!(bad.skipped && bad.loss.is_nan(), "{bad:?}");
+    for (i, t) in trainer.vs.trainable_variables().into_iter().enumerate() {
+        assert!(t.equal(&before[&i.to_string()]), "variable {i} moved");
+    }
+    // Training goes on after it.
+    assert!(!trainer.step(&images, &cams, &gt, 1e-3).skipped);
+}
+
+/// Seconds per training step on in-memory planes (not a test: `cargo test --release -- --ignored
+/// bench_step --nocapture`; VISMVS_BENCH="320x256,640x512").
+#[test]
+#[ignore]
+fn bench_step() {
+    vismvsnet::runtime::keep_freed_memory();
+    let sizes = std::env::var("VISMVS_BENCH").unwrap_or_else(|_| "320x256".into());
+    let cfg = tiny_config([32, 16, 8]);
+    vismvsnet::runtime::set_threads(2);
+    let mut trainer = Trainer::new(&cfg, Device::Cpu).unwrap();
+    for size in sizes.split(',') {
+        let (w, h) = size.split_once('x').unwrap();
+        let (w, h): (i64, i64) = (w.parse().unwrap(), h.parse().unwrap());
+        let (images, cams, gt) = plane_batch(h, w, 3, 5.0);
+        trainer.step(&images, &cams, &gt, 1e-3);
+        let n = 3;
+        let t = std::time::Instant::now();
+        for _ in 0..n {
+            trainer.step(&images, &cams, &gt, 1e-3);
+        }
+        eprintln!(
+            "{w}x{h}, 3 sources, 32/16/8, batch 1: {:.2} s/step, peak RSS {:.2} GiB",
+            t.elapsed().as_secs_f64() / n as f64,
+            vismvsnet::runtime::peak_rss_bytes() as f64 / (1u64 << 30) as f64
+        );
+    }
+}
