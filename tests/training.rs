@@ -224,3 +224,92 @@ fn bench_step() {
         );
     }
 }
+
+/// Renders a tiny synthetic dataset (3 scenes of 6 views, 64x64: 2 training, 1 validation) and
+/// writes a training config for it: 8/8/8 hypotheses, batch 1, one thread, checkpoints every 2
+/// steps, validation every 3.
+fn tiny_run(root: &std::path::Path, run_dir: &std::path::Path, steps: usize) -> std::path::PathBuf {
+    let data = root.join("data");
+    if !data.join("synth.json").exists() {
+        let scene = vismvsnet::synth::SceneConfig {
+            views: 6,
+            width: 64,
+            height: 64,
+            supersampling: 1,
+            max_sources: 5,
+            pair_samples_per_view: 256,
+            image_format: vismvsnet::synth::ImageFormat::Png,
+            ..Default::default()
+        };
+        vismvsnet::synth::render_dataset(&scene, 3, 11, &data, &|_| {}).unwrap();
+    }
+    let yaml = format!(
+        "model:\n  stages:\n    - {{feature_scale: 8, depth_num: 8, interval_scale: 4}}\n    \
+         - {{feature_scale: 4, depth_num: 8, interval_scale: 2}}\n    \
+         - {{feature_scale: 2, depth_num: 8, interval_scale: 1}}\n\
+         data:\n  root: {d}\n  resize: {{kind: keep}}\n  crop: null\n\
+         val:\n  root: {d}\n  scene_list: validation_list.txt\n  mode: val\n  resize: {{kind: keep}}\n  crop: null\n  augment: false\n\
+         train:\n  run_dir: {r}\n  steps: {steps}\n  batch_size: 1\n  seed: 5\n  threads: 1\n  workers: 1\n  \
+         checkpoint_every: 2\n  keep_last: 2\n  validate_every: 3\n  val_samples: 2\n  log_every: 1\n",
+        d = data.display(),
+        r = run_dir.display()
+    );
+    let path = run_dir.with_extension("yaml");
+    std::fs::write(&path, yaml).unwrap();
+    path
+}
+
+fn train_bin(config: &std::path::Path, resume: bool) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_vismvs-train"));
+    cmd.arg("--config").arg(config);
+    if resume {
+        cmd.arg("--resume");
+    }
+    cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+    cmd
+}
+
+fn run_ok(mut cmd: Command) {
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A run SIGKILLed after its first checkpoint and resumed ends with the same bytes (weights and
+/// Adam state) as an uninterrupted run; a fresh start over existing checkpoints is refused.
+#[test]
+fn kill_and_resume_is_bitwise_equal() {
+    let tmp = common::tmpdir();
+    let steps = 6;
+    let straight = tmp.path().join("straight");
+    run_ok(train_bin(&tiny_run(tmp.path(), &straight, steps), false));
+
+    let killed = tmp.path().join("killed");
+    let cfg = tiny_run(tmp.path(), &killed, steps);
+    let mut child = train_bin(&cfg, false).spawn().unwrap();
+    let first = vismvsnet::training::checkpoint_paths(&killed, 2).2;
+    let t0 = std::time::Instant::now();
+    while !first.exists() {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended before its first checkpoint");
+        assert!(t0.elapsed().as_secs() < 600, "no checkpoint after 10 minutes");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let done = vismvsnet::training::checkpoint_steps(&killed).unwrap();
+    assert!(!done.contains(&steps), "killed too late: {done:?}");
+
+    let out = train_bin(&cfg, false).output().unwrap();
+    assert!(!out.status.success(), "a fresh start over checkpoints must be refused");
+    run_ok(train_bin(&cfg, true));
+
+    let (w_a, s_a, _) = vismvsnet::training::checkpoint_paths(&straight, steps);
+    let (w_b, s_b, _) = vismvsnet::training::checkpoint_paths(&killed, steps);
+    assert!(std::fs::read(&w_a).unwrap() == std::fs::read(&w_b).unwrap(), "weights differ");
+    assert!(std::fs::read(&s_a).unwrap() == std::fs::read(&s_b).unwrap(), "Adam state differs");
+    // Only the last keep_last = 2 checkpoints are kept; the log has one train row per step.
+    assert_eq!(vismvsnet::training::checkpoint_steps(&killed).unwrap(), vec![4, 6]);
+    let log = std::fs::read_to_string(killed.join("log.csv")).unwrap();
+    let train_rows = log.lines().filter(|l| l.contains(",train,")).count();
+    assert_eq!(train_rows, steps, "{log}");
+    assert!(killed.join("curves.png").exists() && killed.join("best.safetensors").exists());
+}
