@@ -139,9 +139,10 @@ impl Adam {
     pub fn load_state(&mut self, state: &BTreeMap<String, Tensor>) -> Result<()> {
         let mut problems = Vec::new();
         for name in state.keys() {
-            let known = ["adam.m.", "adam.v.", "adam.step."]
-                .iter()
-                .any(|p| name.strip_prefix(p).is_some_and(|n| self.slots.contains_key(n)));
+            let known = ["adam.m.", "adam.v.", "adam.step."].iter().any(|p| {
+                name.strip_prefix(p)
+                    .is_some_and(|n| self.slots.contains_key(n))
+            });
             if !known {
                 problems.push(format!("unexpected tensor {name}"));
             }
@@ -170,7 +171,10 @@ impl Adam {
         if problems.is_empty() {
             Ok(())
         } else {
-            Err(Error::Msg(format!("optimizer state: {}", problems.join("; "))))
+            Err(Error::Msg(format!(
+                "optimizer state: {}",
+                problems.join("; ")
+            )))
         }
     }
 }
@@ -210,16 +214,25 @@ mod tests {
     #[test]
     fn state_round_trip_and_mismatch() {
         let p = Tensor::from_slice(&[1f32, -2.0]).set_requires_grad(true);
-        let mut adam = Adam::new([("w".to_string(), p.shallow_clone())], AdamConfig::default());
+        let mut adam = Adam::new(
+            [("w".to_string(), p.shallow_clone())],
+            AdamConfig::default(),
+        );
         (&p * &p).sum(Kind::Float).backward();
         adam.step();
         let state: BTreeMap<String, Tensor> = adam.state().into_iter().collect();
         assert_eq!(state.len(), 3);
-        let mut other = Adam::new([("w".to_string(), p.shallow_clone())], AdamConfig::default());
+        let mut other = Adam::new(
+            [("w".to_string(), p.shallow_clone())],
+            AdamConfig::default(),
+        );
         other.load_state(&state).unwrap();
         assert_eq!(other.slots["w"].step, 1);
         let mut wrong = Adam::new([("x".to_string(), p)], AdamConfig::default());
         let e = wrong.load_state(&state).unwrap_err().to_string();
-        assert!(e.contains("unexpected tensor adam.m.w") && e.contains("missing adam.step.x"), "{e}");
+        assert!(
+            e.contains("unexpected tensor adam.m.w") && e.contains("missing adam.step.x"),
+            "{e}"
+        );
     }
 }

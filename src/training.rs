@@ -134,7 +134,7 @@ impl Default for TrainOptions {
 
 /// A training config file: `model:`, `data:` (the training set), `val:` (the validation set,
 /// optional) and `train:`. Missing fields take the paper's values.
-#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
     /// The network.
@@ -145,17 +145,6 @@ pub struct TrainConfig {
     pub val: Option<DatasetConfig>,
     /// Optimiser, schedule and bookkeeping.
     pub train: TrainOptions,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            model: ModelConfig::default(),
-            data: DatasetConfig::default(),
-            val: None,
-            train: TrainOptions::default(),
-        }
-    }
 }
 
 impl TrainConfig {
@@ -203,10 +192,15 @@ impl TrainConfig {
             return bad("checkpoint_every", "must be at least 1");
         }
         if t.keep_last == 0 {
-            return bad("keep_last", "must be at least 1 (resuming needs the last checkpoint)");
+            return bad(
+                "keep_last",
+                "must be at least 1 (resuming needs the last checkpoint)",
+            );
         }
         if self.data.mode != Mode::Train {
-            return Err(Error::Msg("data.mode: the training set needs mode train".into()));
+            return Err(Error::Msg(
+                "data.mode: the training set needs mode train".into(),
+            ));
         }
         if let Some(v) = &self.val {
             if v.mode == Mode::Test {
@@ -272,7 +266,12 @@ impl Validation {
             );
         }
         match self.auroc {
-            Some(a) => s += &format!("\nOcclusion AUROC of the last stage's S: {a:.3} ({} images)\n", self.images),
+            Some(a) => {
+                s += &format!(
+                    "\nOcclusion AUROC of the last stage's S: {a:.3} ({} images)\n",
+                    self.images
+                )
+            }
             None => s += &format!("\n({} images, no occlusion masks)\n", self.images),
         }
         s
@@ -336,7 +335,9 @@ impl Trainer {
     /// device. A non-finite loss (e.g. no valid GT pixel) makes no update (`skipped`); BatchNorm's
     /// running statistics have still moved, as in the official code.
     pub fn step(&mut self, images: &Tensor, cams: &Tensor, gt: &Tensor, lr: f64) -> StepOutcome {
-        let out = self.net.forward_t(images, cams, &self.cfg.model.stages, true);
+        let out = self
+            .net
+            .forward_t(images, cams, &self.cfg.model.stages, true);
         let l = loss(&out, gt, cams, &self.loss_cfg, self.cfg.model.fusion);
         let total = scalar(&l.total);
         let stages = stage_stats(&l);
@@ -615,7 +616,8 @@ fn load_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {
         path: path.to_path_buf(),
         msg,
     };
-    let file = SafeTensors::deserialize(&bytes).map_err(|e| err(format!("not safetensors: {e}")))?;
+    let file =
+        SafeTensors::deserialize(&bytes).map_err(|e| err(format!("not safetensors: {e}")))?;
     let mut out = BTreeMap::new();
     for (name, view) in file.tensors() {
         let kind = match view.dtype() {
@@ -756,7 +758,10 @@ fn plot_curves(path: &Path, rows: &[Row]) -> Result<()> {
         .map(|i| {
             let lo = i.saturating_sub(24);
             let w = &train[lo..=i];
-            (train[i].0, w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64)
+            (
+                train[i].0,
+                w.iter().map(|p| p.1).sum::<f64>() / w.len() as f64,
+            )
         })
         .collect();
     let x_max = rows.iter().map(|r| r.step).max().unwrap_or(1).max(1) as f64;
@@ -768,7 +773,9 @@ fn plot_curves(path: &Path, rows: &[Row]) -> Result<()> {
         let range = |v: &mut dyn Iterator<Item = f64>| {
             let (lo, hi) = v
                 .filter(|x| x.is_finite())
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                    (a.min(x), b.max(x))
+                });
             if lo.is_finite() && hi > lo {
                 let pad = 0.05 * (hi - lo);
                 (lo - pad, hi + pad)
@@ -791,10 +798,13 @@ fn plot_curves(path: &Path, rows: &[Row]) -> Result<()> {
             .x_desc("step")
             .draw()
             .map_err(|e| plot_err(e.to_string()))?;
-        c.draw_series(LineSeries::new(train.iter().copied(), RGBColor(170, 200, 230)))
-            .map_err(|e| plot_err(e.to_string()))?
-            .label("per step")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], RGBColor(170, 200, 230)));
+        c.draw_series(LineSeries::new(
+            train.iter().copied(),
+            RGBColor(170, 200, 230),
+        ))
+        .map_err(|e| plot_err(e.to_string()))?
+        .label("per step")
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], RGBColor(170, 200, 230)));
         c.draw_series(LineSeries::new(smooth, BLUE.stroke_width(2)))
             .map_err(|e| plot_err(e.to_string()))?
             .label("mean of 25")
@@ -848,9 +858,18 @@ fn plot_curves(path: &Path, rows: &[Row]) -> Result<()> {
             .draw()
             .map_err(|e| plot_err(e.to_string()))?;
         if stages > 0 {
-            let series: [(&str, RGBColor, Box<dyn Fn(&Row) -> Option<f64>>); 3] = [
-                ("< 1 interval", RED, Box::new(|r: &Row| r.stages.last().map(|s| s.less1))),
-                ("< 3 intervals", GREEN, Box::new(|r: &Row| r.stages.last().map(|s| s.less3))),
+            type Get = Box<dyn Fn(&Row) -> Option<f64>>;
+            let series: [(&str, RGBColor, Get); 3] = [
+                (
+                    "< 1 interval",
+                    RED,
+                    Box::new(|r: &Row| r.stages.last().map(|s| s.less1)),
+                ),
+                (
+                    "< 3 intervals",
+                    GREEN,
+                    Box::new(|r: &Row| r.stages.last().map(|s| s.less3)),
+                ),
                 ("occlusion AUROC", BLACK, Box::new(|r: &Row| r.auroc)),
             ];
             for (label, color, get) in series {
@@ -923,7 +942,8 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
         if saved.model != cfg.model {
             return Err(Error::Config {
                 path: config_path,
-                msg: "the run was trained with another model config; resuming needs the same".into(),
+                msg: "the run was trained with another model config; resuming needs the same"
+                    .into(),
             });
         }
     }
@@ -957,20 +977,25 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
     if let (true, Some(&step)) = (resume, existing.last()) {
         let (w, st, js) = checkpoint_paths(dir, step);
         crate::checkpoint::load_weights(&mut trainer.vs, &w)?;
-        trainer.adam.load_state(&load_tensors(&st)?).map_err(|e| Error::Checkpoint {
-            path: st.clone(),
-            msg: e.to_string(),
-        })?;
+        trainer
+            .adam
+            .load_state(&load_tensors(&st)?)
+            .map_err(|e| Error::Checkpoint {
+                path: st.clone(),
+                msg: e.to_string(),
+            })?;
         let text = crate::io::read_text(&js)?;
-        state = serde_json::from_str(&text).map_err(|e| {
-            Error::parse(&js, e.line(), format!("checkpoint state: {e}"))
-        })?;
+        state = serde_json::from_str(&text)
+            .map_err(|e| Error::parse(&js, e.line(), format!("checkpoint state: {e}")))?;
         loader.resume_at(state.loader);
     }
     let stages_n = cfg.model.stages.len();
     let resumed = resume && !existing.is_empty();
-    let (mut log, mut rows) =
-        CsvLog::open(&dir.join("log.csv"), stages_n, resumed.then_some(state.step))?;
+    let (mut log, mut rows) = CsvLog::open(
+        &dir.join("log.csv"),
+        stages_n,
+        resumed.then_some(state.step),
+    )?;
     let mut rng = rng_from_words(&state.rng);
 
     let bar = indicatif::ProgressBar::new(t.steps as u64);
@@ -998,7 +1023,13 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
                 batch.ref_ids[0].0, batch.ref_ids[0].1
             )));
         };
-        let lr = piecewise_lr(t.learning_rate, t.lr_factor, &t.lr_milestones, t.steps, state.step);
+        let lr = piecewise_lr(
+            t.learning_rate,
+            t.lr_factor,
+            &t.lr_milestones,
+            t.steps,
+            state.step,
+        );
         tch::manual_seed((rng.next_u64() >> 1) as i64);
         let started = Instant::now();
         let outcome = trainer.step(
@@ -1141,7 +1172,13 @@ pub fn evaluate(cfg: &TrainConfig, weights: Option<&Path>) -> Result<Validation>
     if let Some(w) = weights {
         crate::checkpoint::load_weights(&mut trainer.vs, w)?;
     }
-    validate(&trainer.net, &cfg.model.stages, &set, cfg.train.val_samples, device)
+    validate(
+        &trainer.net,
+        &cfg.model.stages,
+        &set,
+        cfg.train.val_samples,
+        device,
+    )
 }
 
 #[cfg(test)]
@@ -1192,9 +1229,12 @@ mod tests {
         assert_eq!(c.train.stage_weights, vec![0.5, 1.0, 2.0]);
         assert_eq!(c.data.num_src, 3);
         c.validate().unwrap();
-        let e = crate::config::from_str::<TrainConfig>("train:\n  lerning_rate: 1\n", Path::new("x.yaml"))
-            .unwrap_err()
-            .to_string();
+        let e = crate::config::from_str::<TrainConfig>(
+            "train:\n  lerning_rate: 1\n",
+            Path::new("x.yaml"),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("lerning_rate") && e.contains("line 2"), "{e}");
     }
 }

@@ -35,7 +35,17 @@ pub fn plane_batch(h: i64, w: i64, views: i64, z: f64) -> (Tensor, Tensor, Tenso
             cam[i * 4 + i] = 1.0;
         }
         cam[3] = -baseline as f32;
-        let k = [f, 0.0, w as f64 / 2.0, 0.0, f, h as f64 / 2.0, 0.0, 0.0, 1.0];
+        let k = [
+            f,
+            0.0,
+            w as f64 / 2.0,
+            0.0,
+            f,
+            h as f64 / 2.0,
+            0.0,
+            0.0,
+            1.0,
+        ];
         for r in 0..3 {
             for c in 0..3 {
                 cam[16 + r * 4 + c] = k[r * 3 + c] as f32;
@@ -97,7 +107,8 @@ print(' '.join(repr(x) for p in ps for x in p.detach().tolist()))
 "#;
     let loss = |ps: &[Tensor]| -> Tensor {
         let (a, b, c) = (&ps[0], &ps[1], &ps[2]);
-        (a.pow_tensor_scalar(2) * Tensor::arange_start(1, 5, (Kind::Float, Device::Cpu))).sum(Kind::Float)
+        (a.pow_tensor_scalar(2) * Tensor::arange_start(1, 5, (Kind::Float, Device::Cpu)))
+            .sum(Kind::Float)
             + b.sin().sum(Kind::Float) * 3.0
             + (c - 1.0).abs().sum(Kind::Float)
             + (a.narrow(0, 0, 2) * b).sum(Kind::Float)
@@ -107,7 +118,11 @@ print(' '.join(repr(x) for p in ps for x in p.detach().tolist()))
             .args(["-c", script, &wd.to_string()])
             .output()
             .expect("run the venv's python");
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let expected: Vec<f64> = String::from_utf8(out.stdout)
             .unwrap()
             .split_whitespace()
@@ -117,7 +132,10 @@ print(' '.join(repr(x) for p in ps for x in p.detach().tolist()))
             .iter()
             .map(|v| Tensor::from_slice(v).set_requires_grad(true))
             .collect();
-        let named = ps.iter().enumerate().map(|(i, p)| (format!("p{i}"), p.shallow_clone()));
+        let named = ps
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (format!("p{i}"), p.shallow_clone()));
         let mut adam = Adam::new(
             named,
             AdamConfig {
@@ -149,7 +167,8 @@ print(' '.join(repr(x) for p in ps for x in p.detach().tolist()))
     }
 }
 
-/// Overfitting one 64x64 plane sample with 3 sources: the loss halves within 80 steps.
+/// Overfitting one 64x64 plane sample with 3 sources: within 60 steps the loss halves, and so
+/// does the last stage's mean L1 (the uncertainty term alone could halve the loss).
 #[test]
 fn overfits_one_sample() {
     let cfg = tiny_config([8, 8, 8]);
@@ -158,19 +177,23 @@ fn overfits_one_sample() {
     let (images, cams, gt) = plane_batch(64, 64, 3, 5.0);
     let first = trainer.step(&images, &cams, &gt, 1e-3);
     assert!(!first.skipped && first.loss.is_finite(), "{first:?}");
-    let mut best = first.loss;
-    let mut steps = 1;
-    while steps < 80 && best > first.loss / 2.0 {
+    let first_l1 = first.stages.last().unwrap().l1;
+    let (mut best, mut best_l1, mut steps) = (first.loss, first_l1, 1);
+    while steps < 60 && (best > first.loss / 2.0 || best_l1 > first_l1 / 2.0) {
         let o = trainer.step(&images, &cams, &gt, 1e-3);
         best = best.min(o.loss);
+        best_l1 = best_l1.min(o.stages.last().unwrap().l1);
         steps += 1;
     }
     assert!(
-        best <= first.loss / 2.0,
-        "loss {} -> best {best} after {steps} steps",
+        best <= first.loss / 2.0 && best_l1 <= first_l1 / 2.0,
+        "loss {} -> {best}, last-stage L1 {first_l1} -> {best_l1} after {steps} steps",
         first.loss
     );
-    eprintln!("overfit: loss {:.3} -> {best:.3} in {steps} steps", first.loss);
+    eprintln!(
+        "overfit: loss {:.3} -> {best:.3}, last-stage L1 {first_l1:.3} -> {best_l1:.3} in {steps} steps",
+        first.loss
+    );
 }
 
 /// A sample without a valid GT pixel gives a NaN loss: the step is skipped and no weight moves.
@@ -212,7 +235,7 @@ fn bench_step() {
         let (w, h): (i64, i64) = (w.parse().unwrap(), h.parse().unwrap());
         let (images, cams, gt) = plane_batch(h, w, 3, 5.0);
         trainer.step(&images, &cams, &gt, 1e-3);
-        let n = 3;
+        let n = 2;
         let t = std::time::Instant::now();
         for _ in 0..n {
             trainer.step(&images, &cams, &gt, 1e-3);
@@ -265,13 +288,18 @@ fn train_bin(config: &std::path::Path, resume: bool) -> Command {
     if resume {
         cmd.arg("--resume");
     }
-    cmd.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped());
+    cmd.stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
     cmd
 }
 
 fn run_ok(mut cmd: Command) {
     let out = cmd.output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// A run SIGKILLed after its first checkpoint and resumed ends with the same bytes (weights and
@@ -289,8 +317,14 @@ fn kill_and_resume_is_bitwise_equal() {
     let first = vismvsnet::training::checkpoint_paths(&killed, 2).2;
     let t0 = std::time::Instant::now();
     while !first.exists() {
-        assert!(child.try_wait().unwrap().is_none(), "the run ended before its first checkpoint");
-        assert!(t0.elapsed().as_secs() < 600, "no checkpoint after 10 minutes");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before its first checkpoint"
+        );
+        assert!(
+            t0.elapsed().as_secs() < 600,
+            "no checkpoint after 10 minutes"
+        );
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     child.kill().unwrap(); // SIGKILL
@@ -299,15 +333,27 @@ fn kill_and_resume_is_bitwise_equal() {
     assert!(!done.contains(&steps), "killed too late: {done:?}");
 
     let out = train_bin(&cfg, false).output().unwrap();
-    assert!(!out.status.success(), "a fresh start over checkpoints must be refused");
+    assert!(
+        !out.status.success(),
+        "a fresh start over checkpoints must be refused"
+    );
     run_ok(train_bin(&cfg, true));
 
     let (w_a, s_a, _) = vismvsnet::training::checkpoint_paths(&straight, steps);
     let (w_b, s_b, _) = vismvsnet::training::checkpoint_paths(&killed, steps);
-    assert!(std::fs::read(&w_a).unwrap() == std::fs::read(&w_b).unwrap(), "weights differ");
-    assert!(std::fs::read(&s_a).unwrap() == std::fs::read(&s_b).unwrap(), "Adam state differs");
+    assert!(
+        std::fs::read(&w_a).unwrap() == std::fs::read(&w_b).unwrap(),
+        "weights differ"
+    );
+    assert!(
+        std::fs::read(&s_a).unwrap() == std::fs::read(&s_b).unwrap(),
+        "Adam state differs"
+    );
     // Only the last keep_last = 2 checkpoints are kept; the log has one train row per step.
-    assert_eq!(vismvsnet::training::checkpoint_steps(&killed).unwrap(), vec![4, 6]);
+    assert_eq!(
+        vismvsnet::training::checkpoint_steps(&killed).unwrap(),
+        vec![4, 6]
+    );
     let log = std::fs::read_to_string(killed.join("log.csv")).unwrap();
     let train_rows = log.lines().filter(|l| l.contains(",train,")).count();
     assert_eq!(train_rows, steps, "{log}");

@@ -7,7 +7,10 @@ use clap::Parser;
 use vismvsnet::training::{self, TrainConfig};
 
 #[derive(Parser)]
-#[command(version, about = "Train Vis-MVSNet (losses and schedule of the paper), resumably")]
+#[command(
+    version,
+    about = "Train Vis-MVSNet (losses and schedule of the paper), resumably"
+)]
 struct Args {
     /// The training config (YAML: model, data, val, train).
     #[arg(long)]
@@ -30,6 +33,9 @@ struct Args {
     /// Overrides data.root.
     #[arg(long)]
     data_root: Option<PathBuf>,
+    /// Overrides train.val_samples (0 = the whole validation set).
+    #[arg(long)]
+    val_samples: Option<usize>,
     /// Only validate these weights (`init` = the untrained network) and print the table.
     #[arg(long)]
     evaluate: Option<String>,
@@ -50,6 +56,7 @@ fn run(args: Args) -> Result<()> {
     t.steps = args.steps.unwrap_or(t.steps);
     t.batch_size = args.batch_size.unwrap_or(t.batch_size);
     t.threads = args.threads.unwrap_or(t.threads);
+    t.val_samples = args.val_samples.unwrap_or(t.val_samples);
     cfg.data.root = args.data_root.unwrap_or(cfg.data.root.clone());
     if let Some(w) = args.evaluate {
         let weights = (w != "init").then(|| PathBuf::from(&w));
@@ -68,7 +75,10 @@ fn run(args: Args) -> Result<()> {
         s.last_weights.display()
     );
     if let Some(b) = s.best {
-        println!("best validation: step {} (last-stage L1 {:.3})", b.step, b.l1);
+        println!(
+            "best validation: step {} (last-stage L1 {:.3})",
+            b.step, b.l1
+        );
     }
     if let Some(v) = s.validation {
         print!("{}", v.markdown());
