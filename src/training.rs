@@ -785,8 +785,10 @@ fn plot_curves(path: &Path, rows: &[Row]) -> Result<()> {
                 (0.0, 1.0)
             }
         };
-        // Training loss.
-        let (lo, hi) = range(&mut train.iter().map(|p| p.1));
+        // Training loss. The first steps' loss can be 100x the rest (the uncertainty term with
+        // an untrained S), so the y range is set by the later 90 % of the steps.
+        let skip = train.len() / 10;
+        let (lo, hi) = range(&mut train[skip..].iter().map(|p| p.1));
         let mut c = ChartBuilder::on(&panels[0])
             .caption("training loss", ("sans-serif", 22))
             .margin(12)
@@ -895,6 +897,20 @@ fn plot_curves(path: &Path, rows: &[Row]) -> Result<()> {
         root.present().map_err(|e| plot_err(e.to_string()))?;
     }
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Redraws `<run_dir>/curves.png` from `<run_dir>/log.csv` (a run with `stages` stages).
+pub fn plot_log(run_dir: &Path, stages: usize) -> Result<PathBuf> {
+    let csv = run_dir.join("log.csv");
+    let text = crate::io::read_text(&csv)?;
+    let rows: Vec<Row> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| Row::parse(l, stages))
+        .collect();
+    let out = run_dir.join("curves.png");
+    plot_curves(&out, &rows)?;
+    Ok(out)
 }
 
 /// What a finished run reports.

@@ -18,7 +18,7 @@ pub fn plane_batch(h: i64, w: i64, views: i64, z: f64) -> (Tensor, Tensor, Tenso
     let (d_min, interval) = (z * 0.7, z * 0.8 / 64.0);
     tch::manual_seed(3);
     // A smooth random texture, wider than the image so that shifted views stay inside it.
-    let pad = 32;
+    let pad = ((0.02 * w as f64 * views as f64) as i64 / 4 + 2) * 4;
     let tex = Tensor::rand([1, 3, h / 4, (w + 2 * pad) / 4], (Kind::Float, Device::Cpu))
         .upsample_bilinear2d([h, w + 2 * pad], false, None, None)
         * 2.0
@@ -221,7 +221,7 @@ fn nan_sample_is_skipped() {
 }
 
 /// Seconds per training step on in-memory planes (not a test: `cargo test --release -- --ignored
-/// bench_step --nocapture`; VISMVS_BENCH="320x256,640x512").
+/// bench_step --nocapture`; VISMVS_BENCH="320x256,640x512", VISMVS_BENCH_STEPS=2).
 #[test]
 #[ignore]
 fn bench_step() {
@@ -235,7 +235,10 @@ fn bench_step() {
         let (w, h): (i64, i64) = (w.parse().unwrap(), h.parse().unwrap());
         let (images, cams, gt) = plane_batch(h, w, 3, 5.0);
         trainer.step(&images, &cams, &gt, 1e-3);
-        let n = 2;
+        let n: usize = std::env::var("VISMVS_BENCH_STEPS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(2);
         let t = std::time::Instant::now();
         for _ in 0..n {
             trainer.step(&images, &cams, &gt, 1e-3);

@@ -31,7 +31,7 @@ val:
   augment: false
 train:
   run_dir: runs/demo
-  steps: 320
+  steps: 500
   batch_size: 1
   learning_rate: 1.0e-3
   lr_milestones: [0.625, 0.75, 0.875]

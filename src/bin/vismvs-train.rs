@@ -36,6 +36,9 @@ struct Args {
     /// Overrides train.val_samples (0 = the whole validation set).
     #[arg(long)]
     val_samples: Option<usize>,
+    /// Only redraw curves.png of train.run_dir from its log.csv.
+    #[arg(long)]
+    plot: bool,
     /// Only validate these weights (`init` = the untrained network) and print the table.
     #[arg(long)]
     evaluate: Option<String>,
@@ -58,6 +61,11 @@ fn run(args: Args) -> Result<()> {
     t.threads = args.threads.unwrap_or(t.threads);
     t.val_samples = args.val_samples.unwrap_or(t.val_samples);
     cfg.data.root = args.data_root.unwrap_or(cfg.data.root.clone());
+    if args.plot {
+        let png = training::plot_log(&cfg.train.run_dir, cfg.model.stages.len())?;
+        println!("wrote {}", png.display());
+        return Ok(());
+    }
     if let Some(w) = args.evaluate {
         let weights = (w != "init").then(|| PathBuf::from(&w));
         let v = training::evaluate(&cfg, weights.as_deref()).context("evaluating")?;
