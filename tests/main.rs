@@ -11,6 +11,7 @@ mod metrics;
 mod model;
 mod parity;
 mod synth;
+mod training;
 
 /// libtorch links and runs with nothing exported (build.rs sets the rpath).
 #[test]

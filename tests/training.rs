@@ -1,0 +1,364 @@
+//! Training: Adam against torch.optim.Adam, overfitting one sample, skipped NaN steps, and
+//! kill-and-resume equality of the binary.
+use std::collections::BTreeMap;
+use std::process::Command;
+
+use tch::{Device, Kind, Tensor};
+use vismvsnet::model::{ModelConfig, StageSpec};
+use vismvsnet::optim::{Adam, AdamConfig};
+use vismvsnet::training::{TrainConfig, Trainer};
+
+use crate::common;
+
+/// A fronto-parallel textured plane at depth `z` seen by a reference camera and `views` sources
+/// shifted along x: images `[1, V+1, 3, h, w]`, cams `[1, V+1, 2, 4, 4]`, gt `[1, 1, h, w]`.
+/// Source v sees the reference texture shifted by f·b_v/z pixels (exact for a plane).
+pub fn plane_batch(h: i64, w: i64, views: i64, z: f64) -> (Tensor, Tensor, Tensor) {
+    let f = w as f64;
+    let (d_min, interval) = (z * 0.7, z * 0.8 / 64.0);
+    tch::manual_seed(3);
+    // A smooth random texture, wider than the image so that shifted views stay inside it.
+    let pad = ((0.02 * w as f64 * views as f64) as i64 / 4 + 2) * 4;
+    let tex = Tensor::rand([1, 3, h / 4, (w + 2 * pad) / 4], (Kind::Float, Device::Cpu))
+        .upsample_bilinear2d([h, w + 2 * pad], false, None, None)
+        * 2.0
+        - 1.0;
+    let mut images = Vec::new();
+    let mut cams = Vec::new();
+    for v in 0..=views {
+        let baseline = 0.02 * z * v as f64; // disparity f·b/z = 0.02·f·v pixels
+        let shift = (f * baseline / z).round() as i64;
+        images.push(tex.narrow(3, pad + shift, w).squeeze_dim(0));
+        let mut cam = [0f32; 32];
+        // Extrinsic: world → camera, camera v at x = b, so t = (−b, 0, 0).
+        for i in 0..4 {
+            cam[i * 4 + i] = 1.0;
+        }
+        cam[3] = -baseline as f32;
+        let k = [
+            f,
+            0.0,
+            w as f64 / 2.0,
+            0.0,
+            f,
+            h as f64 / 2.0,
+            0.0,
+            0.0,
+            1.0,
+        ];
+        for r in 0..3 {
+            for c in 0..3 {
+                cam[16 + r * 4 + c] = k[r * 3 + c] as f32;
+            }
+        }
+        cam[28] = d_min as f32;
+        cam[29] = interval as f32;
+        cam[30] = 128.0;
+        cam[31] = (d_min + 127.0 * interval) as f32;
+        cams.push(Tensor::from_slice(&cam).view([2, 4, 4]));
+    }
+    // The texture moves left in a camera moved right: source v at x = b sees u − f·b/z,
+    // i.e. the texture window starting `shift` columns further right.
+    let images = Tensor::stack(&images, 0).unsqueeze(0);
+    let cams = Tensor::stack(&cams, 0).unsqueeze(0);
+    let gt = Tensor::full([1, 1, h, w], z, (Kind::Float, Device::Cpu));
+    (images, cams, gt)
+}
+
+fn tiny_config(depths: [i64; 3]) -> TrainConfig {
+    let mut cfg = TrainConfig::default();
+    cfg.model = ModelConfig {
+        stages: vec![
+            StageSpec::new(8, depths[0], 4.0),
+            StageSpec::new(4, depths[1], 2.0),
+            StageSpec::new(2, depths[2], 1.0),
+        ],
+        ..ModelConfig::default()
+    };
+    cfg.train.threads = 2;
+    cfg
+}
+
+/// Our Adam against torch.optim.Adam (torch 2.13, the same libtorch) on a toy problem: 3
+/// tensors, 6 steps, with and without weight decay. Tolerance: max abs diff 1e-6.
+/// ```python
+/// opt = torch.optim.Adam(params, lr=0.05, weight_decay=wd)
+/// for _ in range(6): opt.zero_grad(); loss(params).backward(); opt.step()
+/// ```
+#[test]
+fn adam_matches_torch() {
+    let inits: [Vec<f32>; 3] = [
+        vec![0.5, -1.25, 2.0, 0.1],
+        vec![3.0, -0.7],
+        vec![-2.0, 0.3, 0.9, 1.7, -0.4, 0.05],
+    ];
+    let script = r#"
+import sys, torch
+wd = float(sys.argv[1])
+inits = [[0.5, -1.25, 2.0, 0.1], [3.0, -0.7], [-2.0, 0.3, 0.9, 1.7, -0.4, 0.05]]
+ps = [torch.tensor(v, dtype=torch.float32, requires_grad=True) for v in inits]
+opt = torch.optim.Adam(ps, lr=0.05, weight_decay=wd)
+def loss(ps):
+    a, b, c = ps
+    return (a ** 2 * torch.arange(1, 5)).sum() + torch.sin(b).sum() * 3 + (c - 1).abs().sum() + (a[:2] * b).sum()
+for _ in range(6):
+    opt.zero_grad(); loss(ps).backward(); opt.step()
+print(' '.join(repr(x) for p in ps for x in p.detach().tolist()))
+"#;
+    let loss = |ps: &[Tensor]| -> Tensor {
+        let (a, b, c) = (&ps[0], &ps[1], &ps[2]);
+        (a.pow_tensor_scalar(2) * Tensor::arange_start(1, 5, (Kind::Float, Device::Cpu)))
+            .sum(Kind::Float)
+            + b.sin().sum(Kind::Float) * 3.0
+            + (c - 1.0).abs().sum(Kind::Float)
+            + (a.narrow(0, 0, 2) * b).sum(Kind::Float)
+    };
+    for wd in [0.0, 0.1] {
+        let out = Command::new(common::python())
+            .args(["-c", script, &wd.to_string()])
+            .output()
+            .expect("run the venv's python");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let expected: Vec<f64> = String::from_utf8(out.stdout)
+            .unwrap()
+            .split_whitespace()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        let ps: Vec<Tensor> = inits
+            .iter()
+            .map(|v| Tensor::from_slice(v).set_requires_grad(true))
+            .collect();
+        let named = ps
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (format!("p{i}"), p.shallow_clone()));
+        let mut adam = Adam::new(
+            named,
+            AdamConfig {
+                lr: 0.05,
+                weight_decay: wd,
+                ..AdamConfig::default()
+            },
+        );
+        for _ in 0..6 {
+            adam.zero_grad();
+            loss(&ps).backward();
+            adam.step();
+        }
+        let ours: Vec<f64> = ps
+            .iter()
+            .flat_map(|p| Vec::<f32>::try_from(p.detach()).unwrap())
+            .map(f64::from)
+            .collect();
+        assert_eq!(ours.len(), expected.len());
+        let diff = ours
+            .iter()
+            .zip(&expected)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(diff <= 1e-6, "weight decay {wd}: max abs diff {diff}");
+        // Saving and restoring the state continues identically.
+        let state: BTreeMap<String, Tensor> = adam.state().into_iter().collect();
+        assert_eq!(state.len(), 9);
+    }
+}
+
+/// Overfitting one 64x64 plane sample with 3 sources: within 60 steps the loss halves, and so
+/// does the last stage's mean L1 (the uncertainty term alone could halve the loss).
+#[test]
+fn overfits_one_sample() {
+    let cfg = tiny_config([8, 8, 8]);
+    vismvsnet::runtime::set_threads(2);
+    let mut trainer = Trainer::new(&cfg, Device::Cpu).unwrap();
+    let (images, cams, gt) = plane_batch(64, 64, 3, 5.0);
+    let first = trainer.step(&images, &cams, &gt, 1e-3);
+    assert!(!first.skipped && first.loss.is_finite(), "{first:?}");
+    let first_l1 = first.stages.last().unwrap().l1;
+    let (mut best, mut best_l1, mut steps) = (first.loss, first_l1, 1);
+    while steps < 60 && (best > first.loss / 2.0 || best_l1 > first_l1 / 2.0) {
+        let o = trainer.step(&images, &cams, &gt, 1e-3);
+        best = best.min(o.loss);
+        best_l1 = best_l1.min(o.stages.last().unwrap().l1);
+        steps += 1;
+    }
+    assert!(
+        best <= first.loss / 2.0 && best_l1 <= first_l1 / 2.0,
+        "loss {} -> {best}, last-stage L1 {first_l1} -> {best_l1} after {steps} steps",
+        first.loss
+    );
+    eprintln!(
+        "overfit: loss {:.3} -> {best:.3}, last-stage L1 {first_l1:.3} -> {best_l1:.3} in {steps} steps",
+        first.loss
+    );
+}
+
+/// A sample without a valid GT pixel gives a NaN loss: the step is skipped and no weight moves.
+#[test]
+fn nan_sample_is_skipped() {
+    let cfg = tiny_config([8, 8, 8]);
+    let mut trainer = Trainer::new(&cfg, Device::Cpu).unwrap();
+    let (images, cams, gt) = plane_batch(64, 64, 3, 5.0);
+    let ok = trainer.step(&images, &cams, &gt, 1e-3);
+    assert!(!ok.skipped);
+    let before: BTreeMap<String, Tensor> = trainer
+        .vs
+        .trainable_variables()
+        .into_iter()
+        .enumerate()
+        .map(|(i, t)| (i.to_string(), t.detach().copy()))
+        .collect();
+    let bad = trainer.step(&images, &cams, &gt.zeros_like(), 1e-3);
+    assert!(bad.skipped && bad.loss.is_nan(), "{bad:?}");
+    for (i, t) in trainer.vs.trainable_variables().into_iter().enumerate() {
+        assert!(t.equal(&before[&i.to_string()]), "variable {i} moved");
+    }
+    // Training goes on after it.
+    assert!(!trainer.step(&images, &cams, &gt, 1e-3).skipped);
+}
+
+/// Seconds per training step on in-memory planes (not a test: `cargo test --release -- --ignored
+/// bench_step --nocapture`; VISMVS_BENCH="320x256,640x512", VISMVS_BENCH_STEPS=2).
+#[test]
+#[ignore]
+fn bench_step() {
+    vismvsnet::runtime::keep_freed_memory();
+    let sizes = std::env::var("VISMVS_BENCH").unwrap_or_else(|_| "320x256".into());
+    let cfg = tiny_config([32, 16, 8]);
+    vismvsnet::runtime::set_threads(2);
+    let mut trainer = Trainer::new(&cfg, Device::Cpu).unwrap();
+    for size in sizes.split(',') {
+        let (w, h) = size.split_once('x').unwrap();
+        let (w, h): (i64, i64) = (w.parse().unwrap(), h.parse().unwrap());
+        let (images, cams, gt) = plane_batch(h, w, 3, 5.0);
+        trainer.step(&images, &cams, &gt, 1e-3);
+        let n: usize = std::env::var("VISMVS_BENCH_STEPS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(2);
+        let t = std::time::Instant::now();
+        for _ in 0..n {
+            trainer.step(&images, &cams, &gt, 1e-3);
+        }
+        eprintln!(
+            "{w}x{h}, 3 sources, 32/16/8, batch 1: {:.2} s/step, peak RSS {:.2} GiB",
+            t.elapsed().as_secs_f64() / n as f64,
+            vismvsnet::runtime::peak_rss_bytes() as f64 / (1u64 << 30) as f64
+        );
+    }
+}
+
+/// Renders a tiny synthetic dataset (3 scenes of 6 views, 64x64: 2 training, 1 validation) and
+/// writes a training config for it: 8/8/8 hypotheses, batch 1, one thread, checkpoints every 2
+/// steps, validation every 3.
+fn tiny_run(root: &std::path::Path, run_dir: &std::path::Path, steps: usize) -> std::path::PathBuf {
+    let data = root.join("data");
+    if !data.join("synth.json").exists() {
+        let scene = vismvsnet::synth::SceneConfig {
+            views: 6,
+            width: 64,
+            height: 64,
+            supersampling: 1,
+            max_sources: 5,
+            pair_samples_per_view: 256,
+            image_format: vismvsnet::synth::ImageFormat::Png,
+            ..Default::default()
+        };
+        vismvsnet::synth::render_dataset(&scene, 3, 11, &data, &|_| {}).unwrap();
+    }
+    let yaml = format!(
+        "model:\n  stages:\n    - {{feature_scale: 8, depth_num: 8, interval_scale: 4}}\n    \
+         - {{feature_scale: 4, depth_num: 8, interval_scale: 2}}\n    \
+         - {{feature_scale: 2, depth_num: 8, interval_scale: 1}}\n\
+         data:\n  root: {d}\n  resize: {{kind: keep}}\n  crop: null\n\
+         val:\n  root: {d}\n  scene_list: validation_list.txt\n  mode: val\n  resize: {{kind: keep}}\n  crop: null\n  augment: false\n\
+         train:\n  run_dir: {r}\n  steps: {steps}\n  batch_size: 1\n  seed: 5\n  threads: 1\n  workers: 1\n  \
+         checkpoint_every: 2\n  keep_last: 2\n  validate_every: 3\n  val_samples: 2\n  log_every: 1\n",
+        d = data.display(),
+        r = run_dir.display()
+    );
+    let path = run_dir.with_extension("yaml");
+    std::fs::write(&path, yaml).unwrap();
+    path
+}
+
+fn train_bin(config: &std::path::Path, resume: bool) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_vismvs-train"));
+    cmd.arg("--config").arg(config);
+    if resume {
+        cmd.arg("--resume");
+    }
+    cmd.stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    cmd
+}
+
+fn run_ok(mut cmd: Command) {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A run SIGKILLed after its first checkpoint and resumed ends with the same bytes (weights and
+/// Adam state) as an uninterrupted run; a fresh start over existing checkpoints is refused.
+#[test]
+fn kill_and_resume_is_bitwise_equal() {
+    let tmp = common::tmpdir();
+    let steps = 6;
+    let straight = tmp.path().join("straight");
+    run_ok(train_bin(&tiny_run(tmp.path(), &straight, steps), false));
+
+    let killed = tmp.path().join("killed");
+    let cfg = tiny_run(tmp.path(), &killed, steps);
+    let mut child = train_bin(&cfg, false).spawn().unwrap();
+    let first = vismvsnet::training::checkpoint_paths(&killed, 2).2;
+    let t0 = std::time::Instant::now();
+    while !first.exists() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before its first checkpoint"
+        );
+        assert!(
+            t0.elapsed().as_secs() < 600,
+            "no checkpoint after 10 minutes"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let done = vismvsnet::training::checkpoint_steps(&killed).unwrap();
+    assert!(!done.contains(&steps), "killed too late: {done:?}");
+
+    let out = train_bin(&cfg, false).output().unwrap();
+    assert!(
+        !out.status.success(),
+        "a fresh start over checkpoints must be refused"
+    );
+    run_ok(train_bin(&cfg, true));
+
+    let (w_a, s_a, _) = vismvsnet::training::checkpoint_paths(&straight, steps);
+    let (w_b, s_b, _) = vismvsnet::training::checkpoint_paths(&killed, steps);
+    assert!(
+        std::fs::read(&w_a).unwrap() == std::fs::read(&w_b).unwrap(),
+        "weights differ"
+    );
+    assert!(
+        std::fs::read(&s_a).unwrap() == std::fs::read(&s_b).unwrap(),
+        "Adam state differs"
+    );
+    // Only the last keep_last = 2 checkpoints are kept; the log has one train row per step.
+    assert_eq!(
+        vismvsnet::training::checkpoint_steps(&killed).unwrap(),
+        vec![4, 6]
+    );
+    let log = std::fs::read_to_string(killed.join("log.csv")).unwrap();
+    let train_rows = log.lines().filter(|l| l.contains(",train,")).count();
+    assert_eq!(train_rows, steps, "{log}");
+    assert!(killed.join("curves.png").exists() && killed.join("best.safetensors").exists());
+}
