@@ -3,16 +3,17 @@
 # occlusion-heavy synthetic scene, infer depth with the shipped demo checkpoint, fuse a point cloud,
 # score both against the exact ground truth, and draw overview.png.
 #   bash scripts/demo.sh [OUT_DIR]        (default outputs/demo)
-# Environment: DEMO_VIEWS (20), DEMO_WIDTH (640), DEMO_HEIGHT (512), DEMO_SEED (9001), DEMO_THREADS (2).
+# Environment: DEMO_VIEWS (20), DEMO_WIDTH (320), DEMO_HEIGHT (256), DEMO_SEED (9001), DEMO_THREADS (2),
+# DEMO_CHECKPOINT (checkpoints/demo.safetensors; its model config is the .yaml beside it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-outputs/demo}
 VIEWS=${DEMO_VIEWS:-20}
-WIDTH=${DEMO_WIDTH:-640}
-HEIGHT=${DEMO_HEIGHT:-512}
+WIDTH=${DEMO_WIDTH:-320}
+HEIGHT=${DEMO_HEIGHT:-256}
 SEED=${DEMO_SEED:-9001}
 THREADS=${DEMO_THREADS:-2}
-CKPT=checkpoints/demo.safetensors
+CKPT=${DEMO_CHECKPOINT:-checkpoints/demo.safetensors}
 
 step() { printf '\n== %s\n' "$*" >&2; CURRENT="$*"; }
 trap 'echo "demo: FAILED at step: ${CURRENT:-set-up}" >&2' ERR

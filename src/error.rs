@@ -4,13 +4,10 @@ use std::path::PathBuf;
 /// The library's error. Binaries print it with its cause chain (`error: ...`) and exit non-zero.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// Opening, reading or writing a file failed.
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    /// Opening, reading or writing a file failed. The OS error is part of the message (not a
+    /// separate cause), so `{:#}` chains print it once.
+    #[error("{}: {err}", path.display())]
+    Io { path: PathBuf, err: std::io::Error },
     /// A text format is malformed at a line (1-based).
     #[error("{}:{line}: {msg}", path.display())]
     Parse {
@@ -50,7 +47,7 @@ impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),
-            source,
+            err: source,
         }
     }
     /// A parse error on `path` at 1-based `line`.
