@@ -2,6 +2,7 @@
 mod common;
 mod config;
 mod data;
+mod export;
 mod io;
 mod model;
 mod parity;

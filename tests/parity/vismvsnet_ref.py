@@ -219,11 +219,11 @@ def scale_camera(cam, scale):
     return cam
 
 
-def pixel_grid(h, w, device=None):
+def pixel_grid(h, w, dtype=torch.float32, device=None):
     """[h, w, 3, 1] homogeneous pixel centres (col + 0.5, row + 0.5, 1)."""
     ys, xs = torch.meshgrid(
-        torch.arange(h, dtype=torch.float32, device=device) + 0.5,
-        torch.arange(w, dtype=torch.float32, device=device) + 0.5,
+        torch.arange(h, dtype=dtype, device=device) + 0.5,
+        torch.arange(w, dtype=dtype, device=device) + 0.5,
         indexing="ij",
     )
     return torch.stack([xs, ys, torch.ones_like(xs)], dim=-1).unsqueeze(-1)
@@ -235,7 +235,7 @@ def homographies(ref_cam, src_cam, depth):
     ref_cam, src_cam [B, 2, 4, 4] (K already at the feature resolution); depth [B, D, h', w'] with h', w' = 1
     (stage 1) or the feature size. Returns [B, D, h', w', 3, 3]:
     H(d) = (K_s R_s) (I - (c_s - c_r) n_r^T / (d + 1e-9)) (R_r^T K_r^-1), associated as written
-    (c = -R^T t, n_r = third row of R_r, K_r^-1 in float32).
+    (c = -R^T t, n_r = third row of R_r, K_r^-1 in the cameras' dtype: float32 in the model).
     """
     R_r, t_r, K_r = ref_cam[:, 0, :3, :3], ref_cam[:, 0, :3, 3:4], ref_cam[:, 1, :3, :3]
     R_s, t_s, K_s = src_cam[:, 0, :3, :3], src_cam[:, 0, :3, 3:4], src_cam[:, 1, :3, :3]
@@ -260,7 +260,7 @@ def warp_source(src_feat, ref_cam, src_cam, depth):
     d = depth.shape[1]
     with torch.no_grad():
         hom = homographies(ref_cam, src_cam, depth)  # [B, D, h', w', 3, 3]
-        p = hom @ pixel_grid(h, w, src_feat.device)  # [B, D, h, w, 3, 1]
+        p = hom @ pixel_grid(h, w, hom.dtype, src_feat.device)  # [B, D, h, w, 3, 1]
         p = p.squeeze(-1)
         xy = p[..., :2] / (p[..., 2:3] + 1e-9)  # no z > 0 check (official)
         # Normalised by the coordinate-grid (= ref feature) size, as the official code does.
@@ -363,14 +363,13 @@ class SingleStage(nn.Module):
         k = torch.arange(depth_num, dtype=ref_feat.dtype, device=ref_feat.device).view(1, -1, 1, 1)
         depth = depth_start + depth_interval * k  # [B, D, 1|h, 1|w]
         ref_vol = ref_feat.unsqueeze(2).repeat(1, 1, depth_num, 1, 1)  # [B, C, D, h, w]
-        warped = [warp_source(f, ref_cam, c, depth) for f, c in zip(src_feats, src_cams)]
-
         pairs = []
         if self.fusion == Fusion.VARIANCE:
-            fused = variance_cost(ref_vol, warped)
+            fused = variance_cost(ref_vol, [warp_source(f, ref_cam, c, depth) for f, c in zip(src_feats, src_cams)])
         else:
             fused, weight_sum = None, None
-            for w in warped:
+            for src_feat, src_cam in zip(src_feats, src_cams):  # one source at a time, as the official loop
+                w = warp_source(src_feat, ref_cam, src_cam, depth)  # [B, C, D, h, w]
                 latent = self.reg(group_correlation(ref_vol, w))  # [B, 8, D, h, w]
                 e, _, p = soft_argmax(self.reg_pair(latent))
                 pair_depth = e * depth_interval + depth_start
@@ -388,7 +387,7 @@ class SingleStage(nn.Module):
             if self.fusion == Fusion.VISIBILITY:
                 fused = fused / weight_sum
             elif self.fusion == Fusion.AVERAGE:
-                fused = fused / len(warped)
+                fused = fused / len(src_feats)
 
         e, prob, _ = soft_argmax(self.reg_fuse(fused), window=PROB_WINDOW)
         return StageResult(e * depth_interval + depth_start, prob, e, pairs)
