@@ -66,14 +66,16 @@ pub fn plane_batch(h: i64, w: i64, views: i64, z: f64) -> (Tensor, Tensor, Tenso
 }
 
 fn tiny_config(depths: [i64; 3]) -> TrainConfig {
-    let mut cfg = TrainConfig::default();
-    cfg.model = ModelConfig {
-        stages: vec![
-            StageSpec::new(8, depths[0], 4.0),
-            StageSpec::new(4, depths[1], 2.0),
-            StageSpec::new(2, depths[2], 1.0),
-        ],
-        ..ModelConfig::default()
+    let mut cfg = TrainConfig {
+        model: ModelConfig {
+            stages: vec![
+                StageSpec::new(8, depths[0], 4.0),
+                StageSpec::new(4, depths[1], 2.0),
+                StageSpec::new(2, depths[2], 1.0),
+            ],
+            ..ModelConfig::default()
+        },
+        ..TrainConfig::default()
     };
     cfg.train.threads = 2;
     cfg
