@@ -1035,15 +1035,7 @@ fn infer_view(
         crate::io::write_rgb(&names.conf_preview(id), &img)?;
     }
     if cfg.colmap {
-        crate::io::write_colmap_array(
-            &names.colmap(id),
-            &ColmapArray {
-                width: depth.width,
-                height: depth.height,
-                channels: 1,
-                data: depth.data.clone(),
-            },
-        )?;
+        crate::io::write_colmap_array(&names.colmap(id), &ColmapArray::from_map(&depth))?;
     }
     crate::io::write_pfm_map(&names.depth(id), &depth)?;
     Ok(ViewResult {

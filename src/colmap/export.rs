@@ -243,12 +243,7 @@ pub fn export_workspace(
             let stereo = out.join("stereo");
             write_colmap_array(
                 &stereo.join(format!("depth_maps/{name}.geometric.bin")),
-                &ColmapArray {
-                    width: depth.width,
-                    height: depth.height,
-                    channels: 1,
-                    data: depth.data.clone(),
-                },
+                &ColmapArray::from_map(depth),
             )?;
             write_colmap_array(
                 &stereo.join(format!("normal_maps/{name}.geometric.bin")),

@@ -19,6 +19,18 @@ pub struct ColmapArray {
     pub data: Vec<f32>,
 }
 
+impl ColmapArray {
+    /// A single-channel array holding `map` (a depth map as COLMAP's dense workspace stores it).
+    pub fn from_map(map: &crate::io::Map) -> Self {
+        ColmapArray {
+            width: map.width,
+            height: map.height,
+            channels: 1,
+            data: map.data.clone(),
+        }
+    }
+}
+
 /// Reads a COLMAP `.bin` array.
 pub fn read_colmap_array(path: &Path) -> Result<ColmapArray> {
     parse_colmap_array_bytes(&read_bytes(path)?, path)
@@ -56,17 +68,7 @@ pub fn parse_colmap_array_bytes(bytes: &[u8], origin: &Path) -> Result<ColmapArr
             format!("empty COLMAP array {width}x{height}x{channels}"),
         ));
     }
-    let count = width
-        .checked_mul(height)
-        .and_then(|n| n.checked_mul(channels))
-        .filter(|n| n.checked_mul(4).is_some())
-        .ok_or_else(|| {
-            Error::format(
-                origin,
-                0,
-                format!("the size {width}x{height}x{channels} is too large"),
-            )
-        })?;
+    let count = crate::io::f32_grid_len(width, height, channels, origin, 0)?;
     let available = bytes.len() - pos;
     if available < count * 4 {
         return Err(Error::format(

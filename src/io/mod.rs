@@ -86,3 +86,25 @@ pub fn read_bytes(path: &Path) -> Result<Vec<u8>> {
 pub fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
 }
+
+/// The number of float32 values of a `width x height x channels` grid, or a format error at
+/// `offset` of `origin` when that many values (4 bytes each) cannot even be addressed.
+pub(crate) fn f32_grid_len(
+    width: usize,
+    height: usize,
+    channels: usize,
+    origin: &Path,
+    offset: u64,
+) -> Result<usize> {
+    width
+        .checked_mul(height)
+        .and_then(|n| n.checked_mul(channels))
+        .filter(|n| n.checked_mul(4).is_some())
+        .ok_or_else(|| {
+            Error::format(
+                origin,
+                offset,
+                format!("the size {width}x{height}x{channels} is too large"),
+            )
+        })
+}

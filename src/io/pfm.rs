@@ -191,17 +191,7 @@ pub fn parse_pfm_bytes(bytes: &[u8], origin: &Path) -> Result<Pfm> {
         _ if data_at < bytes.len() => data_at += 1,
         _ => {}
     }
-    let count = width
-        .checked_mul(height)
-        .and_then(|n| n.checked_mul(channels))
-        .filter(|n| n.checked_mul(4).is_some())
-        .ok_or_else(|| {
-            Error::format(
-                origin,
-                2,
-                format!("the size {width}x{height}x{channels} is too large"),
-            )
-        })?;
+    let count = crate::io::f32_grid_len(width, height, channels, origin, 2)?;
     let available = bytes.len().saturating_sub(data_at);
     if available < count * 4 {
         return Err(Error::format(
