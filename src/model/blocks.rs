@@ -3,8 +3,39 @@
 //!
 //! Every block works for 2D (NCHW) and 3D (NCDHW) inputs alike: [`Dim`] only decides the kernel
 //! rank, libtorch's `convolution` and `batch_norm` handle both.
+//!
+//! Layout: in eval mode the network keeps its activations channels-last (NHWC / NDHWC strides,
+//! see [`channels_last`]); every op here preserves its input's layout. oneDNN runs the 8- and
+//! 16-channel 3D convolutions 1.7-2x faster on channels-last input (it needs no reorder to its
+//! blocked format), and the 2D feature net about 1.2x. Training stays NCDHW: libtorch's
+//! channels-last batch-statistics BatchNorm is less accurate in float32 (its weight gradient
+//! 45x further from float64 on a low-variance volume).
 use tch::nn::{self, Init};
 use tch::Tensor;
+
+/// `x` (`[N, C, H, W]` or `[N, C, D, H, W]`) with channels-last strides: the same shape and
+/// values, channels contiguous in memory. Free when `x` already is.
+pub fn channels_last(x: &Tensor) -> Tensor {
+    match x.dim() {
+        4 => x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2]),
+        5 => x
+            .permute([0, 2, 3, 4, 1])
+            .contiguous()
+            .permute([0, 4, 1, 2, 3]),
+        _ => x.shallow_clone(),
+    }
+}
+
+/// ReLU, in place when `x` is a temporary that autograd does not need (eval mode, no gradient).
+fn relu(x: Tensor) -> Tensor {
+    if x.requires_grad() {
+        x.relu()
+    } else {
+        let mut x = x;
+        let _ = x.relu_();
+        x
+    }
+}
 
 /// Spatial rank of a block: 2 (images) or 3 (cost volumes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -251,13 +282,19 @@ impl BasicBlock {
 
     /// `[N, cin, ...] -> [N, cout, .../stride]`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let out = self.bn1.forward_t(&self.conv1.forward(x), train).relu();
+        let out = relu(self.bn1.forward_t(&self.conv1.forward(x), train));
         let out = self.bn2.forward_t(&self.conv2.forward(&out), train);
         let residual = match &self.downsample {
             Some((conv, bn)) => bn.forward_t(&conv.forward(x), train),
             None => x.shallow_clone(),
         };
-        (out + residual).relu()
+        if out.requires_grad() || residual.requires_grad() {
+            (out + residual).relu()
+        } else {
+            let mut out = out;
+            let _ = out.g_add_(&residual);
+            relu(out)
+        }
     }
 }
 

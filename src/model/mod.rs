@@ -18,6 +18,7 @@ use tch::Tensor;
 
 use crate::geometry;
 use crate::{Error, Result};
+use blocks::channels_last;
 use feature::FeatExt;
 use refine::SobelFilters;
 use stage::{Hypotheses, Stage, StageCameras};
@@ -274,31 +275,38 @@ impl VisMvsNet {
         self.run(images, cams, stages, train, true)
     }
 
-    /// Features per view: `[view][scale index]` of `[B, 32, h, w]`.
-    fn features(&self, images: &Tensor, train: bool) -> Vec<[Tensor; 3]> {
+    /// The features of all views, one block per scale: `[(V+1)*B, 32, H/s, W/s]` for s = 8, 4, 2,
+    /// rows ref batch, then src0 batch, ... (channels-last).
+    fn features(&self, images: &Tensor, train: bool) -> [Tensor; 3] {
         let s = images.size();
         let (b, n) = (s[0], s[1]);
         if train {
-            // One batch (ref batch, then src0 batch, ...), so that BatchNorm's statistics cover
-            // every image as in the official code.
+            // One batch, so that BatchNorm's statistics cover every image as in the official code.
             let all = images.transpose(0, 1).reshape([n * b, s[2], s[3], s[4]]);
-            let f = self.feat_ext.forward_t(&all, true);
-            (0..n)
-                .map(|v| {
-                    [
-                        f[0].narrow(0, v * b, b),
-                        f[1].narrow(0, v * b, b),
-                        f[2].narrow(0, v * b, b),
-                    ]
-                })
-                .collect()
-        } else {
-            // In eval mode BatchNorm uses running statistics, so one view at a time gives the
-            // same result with memory independent of the number of views.
-            (0..n)
-                .map(|v| self.feat_ext.forward_t(&images.select(1, v), false))
-                .collect()
+            return self.feat_ext.forward_t(&all, true);
         }
+        // In eval mode BatchNorm uses running statistics, so one view at a time gives the same
+        // result with the feature net's memory independent of the number of views. Each view's
+        // maps are copied into one block per scale: a few long-lived allocations instead of three
+        // per view scattered between the feature net's temporaries, which would fragment the heap
+        // that the cost volumes reuse.
+        let mut blocks: Option<[Tensor; 3]> = None;
+        for v in 0..n {
+            let f = self.feat_ext.forward_t(&images.select(1, v), false);
+            let blocks = blocks.get_or_insert_with(|| {
+                f.each_ref().map(|t| {
+                    let z = t.size();
+                    channels_last(&Tensor::empty(
+                        [n * b, z[1], z[2], z[3]],
+                        (t.kind(), t.device()),
+                    ))
+                })
+            });
+            for (block, t) in blocks.iter_mut().zip(&f) {
+                block.narrow(0, v * b, b).copy_(t);
+            }
+        }
+        blocks.expect("at least one view")
     }
 
     fn run(
@@ -314,14 +322,19 @@ impl VisMvsNet {
         }
         let n_views = images.size()[1];
         let feats = self.features(images, train);
-        let features = keep_features.then(|| {
-            let cat = |i: usize| Tensor::cat(&feats.iter().map(|f| &f[i]).collect::<Vec<_>>(), 0);
-            [cat(0), cat(1), cat(2)]
-        });
+        let b = images.size()[0];
+        let features = keep_features.then(|| feats.each_ref().map(|f| f.contiguous()));
+        // Each scale's block is dropped after the last stage that uses it.
+        let last_use = |i: usize| {
+            stages
+                .iter()
+                .rposition(|s| feature_index(s.feature_scale) == Some(i))
+        };
+        let mut feats = feats.map(Some);
         let ref_cam = cams.select(1, 0);
         let (d0, base_interval) = geometry::depth_start_interval(&ref_cam);
         let mut outputs: Vec<StageOutput> = Vec::with_capacity(stages.len());
-        for (stage, spec) in self.stages.iter().zip(stages) {
+        for (k, (stage, spec)) in self.stages.iter().zip(stages).enumerate() {
             let fi = feature_index(spec.feature_scale).expect("validated");
             let scale = spec.feature_scale as f64;
             let stage_cams = StageCameras {
@@ -334,7 +347,8 @@ impl VisMvsNet {
                     })
                     .collect(),
             };
-            let ref_feat = &feats[0][fi];
+            let block = feats[fi].as_ref().expect("kept until its last stage");
+            let ref_feat = &block.narrow(0, 0, b);
             let size = ref_feat.size();
             let interval = &base_interval * spec.interval_scale;
             let start = match outputs.last() {
@@ -352,7 +366,7 @@ impl VisMvsNet {
                 interval,
                 num: spec.depth_num,
             };
-            let srcs: Vec<Tensor> = feats[1..].iter().map(|f| f[fi].shallow_clone()).collect();
+            let srcs: Vec<Tensor> = (1..n_views).map(|v| block.narrow(0, v * b, b)).collect();
             outputs.push(stage.forward_t(
                 ref_feat,
                 &srcs,
@@ -361,8 +375,11 @@ impl VisMvsNet {
                 self.cfg.fusion,
                 train,
             ));
+            drop(srcs);
+            if last_use(fi) == Some(k) {
+                feats[fi] = None;
+            }
         }
-        drop(feats);
         let last = outputs.last().expect("at least one stage");
         let size = last.depth.size();
         let probs = outputs

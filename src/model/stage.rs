@@ -5,6 +5,7 @@
 use tch::nn;
 use tch::Tensor;
 
+use super::blocks::channels_last;
 use super::feature::FEATURE_CHANNELS;
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
 use super::uncertainty::UncertNet;
@@ -14,11 +15,10 @@ use crate::geometry;
 /// Half-width, in bins, of the window of the probability map.
 pub const PROB_WINDOW: f64 = 2.0;
 
-/// Source views whose pair volumes go through `reg` together in eval mode. Batching two lifts the
-/// 16-channel 3D convolutions over libtorch's oneDNN threshold (perf-anchors.md) while keeping
-/// memory independent of the number of views. Training keeps one view per call: BatchNorm's batch
-/// statistics are per pair there, as in the official code.
-const EVAL_PAIR_BATCH: usize = 2;
+/// Bytes of warped 32-channel features that one `grid_sampler` call produces at most in
+/// [`warp_correlate`]: the product with the reference and the group sums then run on data still
+/// in cache, and the full `[B, 32, D, h, w]` volume never exists (4x the correlation's size).
+const WARP_CHUNK_BYTES: i64 = 16 << 20;
 
 /// The cameras of one stage at its feature resolution.
 pub struct StageCameras {
@@ -83,14 +83,70 @@ fn entropy(prob: &Tensor) -> Tensor {
     -(prob * prob.clamp(1e-9, 1.0).log()).sum_dim_intlist(1, true, prob.kind())
 }
 
-/// Group-wise correlation: `[B, 32, 1|D, h, w]` x `[B, 32, D, h, w]` -> `[B, 8, D, h, w]`, the
-/// products summed (not averaged) within each group of 4 channels.
-fn group_correlation(reference: &Tensor, warped: &Tensor) -> Tensor {
-    let s = warped.size();
-    let per_group = FEATURE_CHANNELS / VOLUME_CHANNELS;
-    (reference * warped)
-        .view([s[0], VOLUME_CHANNELS, per_group, s[2], s[3], s[4]])
-        .sum_dim_intlist(2, false, warped.kind())
+/// The source features warped to every hypothesis and correlated with the reference in groups.
+///
+/// `reference`, `src`: `[B, 32, h, w]` (channels-last saves a copy); `grid`: `[B, D*h, w, 2]` from
+/// [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]`, channels-last when `channels_last_out`: per group
+/// of 4 channels the sum (not the mean) of reference x warped source. The hypotheses are warped
+/// a few at a time ([`WARP_CHUNK_BYTES`]); without gradient the group sums are written straight
+/// into the output, with gradient the chunks are concatenated.
+fn warp_correlate(
+    reference: &Tensor,
+    src: &Tensor,
+    grid: &Tensor,
+    channels_last_out: bool,
+) -> Tensor {
+    let s = src.size();
+    let (b, c, h, w) = (s[0], s[1], s[2], s[3]);
+    let d = grid.size()[1] / h;
+    let groups = VOLUME_CHANNELS;
+    let per_group = c / groups;
+    let kind = src.kind();
+    // grid_sampler gathers all channels of a source pixel at once from channels-last input; its
+    // output is NCHW, so the group sums reduce over an outer axis (vectorised along pixels).
+    let src = channels_last(src);
+    let reference = reference.reshape([b, groups, per_group, 1, h, w]);
+    let slice_bytes = b * c * h * w * kind.elt_size_in_bytes() as i64;
+    let chunk = (WARP_CHUNK_BYTES / slice_bytes.max(1)).clamp(1, d);
+    let correlate = |d0: i64, out: Option<&Tensor>| {
+        let k = chunk.min(d - d0);
+        // interpolation 0 = bilinear, padding 0 = zeros, align_corners = false.
+        let warped = src
+            .grid_sampler(&grid.narrow(1, d0 * h, k * h), 0, 0, false) // [B, 32, k*h, w]
+            .view([b, groups, per_group, k, h, w]);
+        let product = warped * &reference;
+        match out {
+            Some(out) => product.sum_intlist_out(&out.narrow(2, d0, k), 2, false, kind),
+            None => product.sum_dim_intlist(2, false, kind),
+        } // [B, 8, k, h, w]
+    };
+    let starts = (0..d).step_by(chunk as usize);
+    let volume = if src.requires_grad() || reference.requires_grad() {
+        Tensor::cat(&starts.map(|d0| correlate(d0, None)).collect::<Vec<_>>(), 2)
+    } else {
+        let out = Tensor::empty([b, groups, d, h, w], (kind, src.device()));
+        for d0 in starts {
+            let _ = correlate(d0, Some(&out));
+        }
+        out
+    };
+    if channels_last_out {
+        channels_last(&volume)
+    } else {
+        volume
+    }
+}
+
+/// Adds `x` to the running sum `acc` (in place when autograd does not need the old sum).
+fn accumulate(acc: Option<Tensor>, x: Tensor) -> Option<Tensor> {
+    Some(match acc {
+        Some(mut a) if !a.requires_grad() && !x.requires_grad() => {
+            let _ = a.g_add_(&x);
+            a
+        }
+        Some(a) => a + x,
+        None => x,
+    })
 }
 
 /// The running fusion of latent volumes.
@@ -101,13 +157,6 @@ enum Accumulator {
     Max(Option<Tensor>),
     /// Σ x and Σ x² over views of the warped 32-channel features.
     Moments(Tensor, Tensor, i64),
-}
-
-fn add(acc: Option<Tensor>, x: Tensor) -> Option<Tensor> {
-    Some(match acc {
-        Some(a) => a + x,
-        None => x,
-    })
 }
 
 impl Stage {
@@ -144,63 +193,53 @@ impl Stage {
                 Accumulator::Moments(reference.shallow_clone(), reference.square(), 1)
             }
         };
-        let warp_view = |v: usize| {
+        let grid = |v: usize| {
             let (k, e) = &cams.src[v];
-            let grid = geometry::homography_grid(&cams.ref_k, &cams.ref_e, k, e, &depths);
-            geometry::warp(&src_feats[v], &grid) // [B, 32, D, h, w]
+            geometry::homography_grid(&cams.ref_k, &cams.ref_e, k, e, &depths)
         };
         let mut pairs = Vec::new();
         if let Accumulator::Moments(sum, sq, count) = &mut acc {
-            for v in 0..src_feats.len() {
-                let warped = warp_view(v);
+            for (v, src) in src_feats.iter().enumerate() {
+                let warped = geometry::warp(src, &grid(v)); // [B, 32, D, h, w]
                 *sq = &*sq + warped.square();
                 *sum = &*sum + warped;
                 *count += 1;
             }
         } else {
-            let chunk = if train { 1 } else { EVAL_PAIR_BATCH };
-            let views: Vec<usize> = (0..src_feats.len()).collect();
-            for group in views.chunks(chunk) {
-                let c = group.len() as i64;
-                let corr: Vec<Tensor> = group
-                    .iter()
-                    .map(|&v| group_correlation(&reference, &warp_view(v)))
-                    .collect();
-                let corr = Tensor::cat(&corr, 0); // [cB, 8, D, h, w]
-                let latent = self.reg.forward_t(&corr, train);
-                drop(corr);
+            // One source view at a time: memory stays flat in the number of views, and in
+            // training BatchNorm's batch statistics are per pair, as in the official code.
+            for (v, src) in src_feats.iter().enumerate() {
+                let latent = self
+                    .reg
+                    .forward_t(&warp_correlate(ref_feat, src, &grid(v), !train), train);
                 let (prob, expectation) = soft_argmax(&self.reg_pair.forward(&latent));
-                let start = hyp.start.repeat([c, 1, 1, 1]);
-                let interval = hyp.interval.repeat([c, 1, 1, 1]);
-                let pair_depth = expectation * interval + start; // [cB, 1, h, w]
+                let depth = expectation * &hyp.interval + &hyp.start; // [B, 1, h, w]
                 let log_uncertainty = self.uncert_net.forward_t(&entropy(&prob), train);
                 drop(prob);
-                let latent = latent.chunk(c, 0);
-                let pair_depth = pair_depth.chunk(c, 0);
-                let log_uncertainty = log_uncertainty.chunk(c, 0);
-                for ((latent, depth), s) in latent.into_iter().zip(pair_depth).zip(log_uncertainty)
-                {
-                    acc = match acc {
-                        Accumulator::Weighted(sums) => {
-                            let weight = (-&s).exp().unsqueeze(2); // [B, 1, 1, h, w]
-                            let weighted = latent * &weight;
-                            Accumulator::Weighted(Some(match sums {
-                                Some((a, ws)) => (a + weighted, ws + weight),
-                                None => (weighted, weight),
-                            }))
-                        }
-                        Accumulator::Sum(sum, n) => Accumulator::Sum(add(sum, latent), n),
-                        Accumulator::Max(m) => Accumulator::Max(Some(match m {
-                            Some(m) => m.maximum(&latent),
-                            None => latent,
-                        })),
-                        moments @ Accumulator::Moments(..) => moments,
-                    };
-                    pairs.push(PairOutput {
-                        depth,
-                        log_uncertainty: s,
-                    });
-                }
+                acc = match acc {
+                    Accumulator::Weighted(sums) => {
+                        let weight = (-&log_uncertainty).exp().unsqueeze(2); // [B, 1, 1, h, w]
+                        Accumulator::Weighted(Some(match sums {
+                            Some((a, ws)) if !a.requires_grad() && !latent.requires_grad() => {
+                                let mut a = a;
+                                let _ = a.addcmul_(&latent, &weight);
+                                (a, ws + weight)
+                            }
+                            Some((a, ws)) => (a + latent * &weight, ws + weight),
+                            None => (latent * &weight, weight),
+                        }))
+                    }
+                    Accumulator::Sum(sum, n) => Accumulator::Sum(accumulate(sum, latent), n),
+                    Accumulator::Max(m) => Accumulator::Max(Some(match m {
+                        Some(m) => m.maximum(&latent),
+                        None => latent,
+                    })),
+                    moments @ Accumulator::Moments(..) => moments,
+                };
+                pairs.push(PairOutput {
+                    depth,
+                    log_uncertainty,
+                });
             }
         }
         drop(depths);
@@ -234,6 +273,59 @@ impl Stage {
             depth: expectation * &hyp.interval + &hyp.start,
             prob,
             pairs,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    /// The chunked warp-and-correlate equals warping the whole volume, multiplying and summing
+    /// each group of 4 channels, for a batch of 2, with and without gradient, in both layouts,
+    /// and so are its gradients with respect to both feature maps.
+    #[test]
+    fn warp_correlate_equals_the_plain_formula() {
+        tch::manual_seed(11);
+        let (b, c, h, w, d) = (2, FEATURE_CHANNELS, 6, 10, 5);
+        let opts = (Kind::Float, Device::Cpu);
+        let reference = Tensor::randn([b, c, h, w], opts);
+        let src = Tensor::randn([b, c, h, w], opts);
+        let grid = Tensor::rand([b, d * h, w, 2], opts) * 2.2 - 1.1;
+        let plain = {
+            let warped = geometry::warp(&src, &grid); // [B, 32, D, h, w]
+            (reference.unsqueeze(2) * warped)
+                .view([b, VOLUME_CHANNELS, c / VOLUME_CHANNELS, d, h, w])
+                .sum_dim_intlist(2, false, Kind::Float)
+        };
+        for cl in [false, true] {
+            let got = tch::no_grad(|| warp_correlate(&reference, &src, &grid, cl));
+            assert_eq!(got.size(), [b, VOLUME_CHANNELS, d, h, w]);
+            let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
+            assert!(diff < 1e-5, "no grad, channels-last {cl}: {diff}");
+        }
+        let r = reference.set_requires_grad(true);
+        let s = src.set_requires_grad(true);
+        let got = warp_correlate(&r, &s, &grid, false);
+        let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
+        assert!(diff < 1e-5, "with grad: {diff}");
+        let weights = Tensor::randn([b, VOLUME_CHANNELS, d, h, w], opts);
+        (&got * &weights).sum(Kind::Float).backward();
+        // The same gradient through the plain formula, from fresh leaves.
+        let r0 = reference.detach().set_requires_grad(true);
+        let s0 = src.detach().set_requires_grad(true);
+        let plain = (r0.unsqueeze(2) * geometry::warp(&s0, &grid))
+            .view([b, VOLUME_CHANNELS, c / VOLUME_CHANNELS, d, h, w])
+            .sum_dim_intlist(2, false, Kind::Float);
+        (plain * &weights).sum(Kind::Float).backward();
+        for (name, t, t0) in [("reference", &r, &r0), ("src", &s, &s0)] {
+            let scale = f64::try_from(t0.grad().abs().max()).unwrap();
+            let diff = f64::try_from((t.grad() - t0.grad()).abs().max()).unwrap();
+            assert!(
+                scale > 0.0 && diff < 1e-5 * scale.max(1.0),
+                "{name}: {diff} of {scale}"
+            );
         }
     }
 }
