@@ -243,3 +243,24 @@ pub fn angle_deg(a: Vec3, b: Vec3) -> f64 {
     let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
     (dot / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees()
 }
+
+/// Rotation matrix of the unit quaternion `(w, x, y, z)` (not normalised here).
+pub fn unit_quaternion_to_rotation([w, x, y, z]: [f64; 4]) -> Mat3 {
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}

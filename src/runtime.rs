@@ -4,9 +4,11 @@
 //! one is a fresh `mmap` whose pages fault in again, which halves CPU throughput
 //! (perf-anchors.md); keeping freed memory in glibc's heap fixes that but fragments it (peak RSS
 //! grew 1.27x from 2 to 10 source views at 640x512). With the default `jemalloc` feature the whole
-//! process, libtorch included, allocates from jemalloc (unprefixed `malloc`), configured in
-//! `.cargo/config.toml` never to purge freed pages: the same speed, 10-20 % less peak memory,
-//! and 1.16x from 2 to 10 views (`scripts/bench_model.sh`).
+//! process, libtorch included, allocates from jemalloc (unprefixed `malloc`; large blocks from the
+//! ordinary arenas, `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for
+//! the network binaries: the same speed, 10-20 % less peak memory, 1.17x from 2 to 10 views
+//! (`scripts/bench_model.sh`). Other binaries (fusion) keep jemalloc's decay, which returns idle
+//! pages after about 10 s.
 
 #[cfg(feature = "jemalloc")]
 #[global_allocator]
@@ -15,9 +17,31 @@ static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 /// Keeps freed memory for reuse instead of returning it to the kernel. Call once at start-up,
 /// before the first tensor.
 ///
-/// With the `jemalloc` feature this is jemalloc's build-time configuration and the call does
-/// nothing; without it, glibc's heap keeps freed memory (no `mmap` for large blocks, no trim).
+/// With the `jemalloc` feature: no dirty or muzzy page decay, for every arena (existing and
+/// future); without it: glibc's heap keeps freed memory (no `mmap` for large blocks, no trim).
 pub fn keep_freed_memory() {
+    #[cfg(feature = "jemalloc")]
+    {
+        use tikv_jemalloc_ctl::raw;
+        let set = |name: String| {
+            let c = format!("{name}\0");
+            // SAFETY: a NUL-terminated name of a jemalloc control of type ssize_t.
+            unsafe { raw::write(c.as_bytes(), -1isize) }
+        };
+        // `arenas.*` is the default of arenas created later; the arenas already initialised
+        // (the main thread's) are set one by one (the all-arenas index does not take decay
+        // times; indices of arenas not yet created fail and are skipped).
+        for kind in ["dirty", "muzzy"] {
+            if let Err(e) = set(format!("arenas.{kind}_decay_ms")) {
+                eprintln!("warning: jemalloc arenas.{kind}_decay_ms: {e}; freed memory may be returned early");
+            }
+            // SAFETY: a NUL-terminated name of a jemalloc control of type unsigned.
+            let n: u32 = unsafe { raw::read(b"arenas.narenas\0") }.unwrap_or(0);
+            for i in 0..n {
+                let _ = set(format!("arena.{i}.{kind}_decay_ms"));
+            }
+        }
+    }
     #[cfg(not(feature = "jemalloc"))]
     // SAFETY: mallopt only changes allocator tunables; it is safe to call at any time.
     unsafe {
@@ -45,4 +69,37 @@ pub fn peak_rss_bytes() -> u64 {
             })
         })
         .map_or(0, |kb| kb * 1024)
+}
+
+#[cfg(all(test, feature = "jemalloc"))]
+mod tests {
+    use tikv_jemalloc_ctl::raw;
+
+    /// After the call, the main thread's arena and the default of new arenas keep freed pages.
+    #[test]
+    fn keep_freed_memory_turns_off_jemalloc_decay() {
+        super::keep_freed_memory();
+        for name in [
+            &b"arenas.dirty_decay_ms\0"[..],
+            b"arenas.muzzy_decay_ms\0",
+            b"arena.0.dirty_decay_ms\0",
+            b"arena.0.muzzy_decay_ms\0",
+        ] {
+            // SAFETY: NUL-terminated names of jemalloc controls of type ssize_t.
+            let v: isize = unsafe { raw::read(name) }.unwrap();
+            assert_eq!(v, -1, "{}", String::from_utf8_lossy(name));
+        }
+        // A thread started afterwards allocates from an arena that keeps its pages too.
+        std::thread::spawn(|| {
+            let v = vec![1u8; 1 << 20];
+            // SAFETY: as above; `thread.arena` is an unsigned.
+            let i: u32 = unsafe { raw::read(b"thread.arena\0") }.unwrap();
+            let name = format!("arena.{i}.dirty_decay_ms\0");
+            let d: isize = unsafe { raw::read(name.as_bytes()) }.unwrap();
+            assert_eq!(d, -1, "arena {i}");
+            drop(v);
+        })
+        .join()
+        .unwrap();
+    }
 }

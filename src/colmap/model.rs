@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use crate::camera::{Camera, Mat3, Vec3};
+use crate::camera::{unit_quaternion_to_rotation, Camera, Mat3, Vec3};
 use crate::{Error, Result};
 
 /// COLMAP's camera models (`colmap/base/camera_models.h`), with their ids in the binary format.
@@ -296,24 +296,7 @@ impl SparseModel {
 /// Rotation matrix of the quaternion `(w, x, y, z)`, normalized first (COLMAP's `QuaternionToRotationMatrix`).
 pub fn quaternion_to_rotation(q: [f64; 4]) -> Mat3 {
     let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    let [w, x, y, z] = q.map(|v| v / n);
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
+    unit_quaternion_to_rotation(q.map(|v| v / n))
 }
 
 /// Unit quaternion `(w, x, y, z)` with `w >= 0` of a rotation matrix (Shepperd's method: the

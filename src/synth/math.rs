@@ -4,7 +4,7 @@
 //! so a seed gives the same bytes on every machine; `+ - * / sqrt floor` are exact IEEE ops.
 use rand::Rng;
 
-use crate::camera::{Mat3, Vec3};
+use crate::camera::{unit_quaternion_to_rotation, Mat3, Vec3};
 
 #[inline]
 pub fn add(a: Vec3, b: Vec3) -> Vec3 {
@@ -63,23 +63,7 @@ pub fn random_rotation(rng: &mut impl Rng) -> Mat3 {
     let b = u1.sqrt();
     let (x, y) = (a * libm::sin(tau * u2), a * libm::cos(tau * u2));
     let (z, w) = (b * libm::sin(tau * u3), b * libm::cos(tau * u3));
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - z * w),
-            2.0 * (x * z + y * w),
-        ],
-        [
-            2.0 * (x * y + z * w),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - x * w),
-        ],
-        [
-            2.0 * (x * z - y * w),
-            2.0 * (y * z + x * w),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
+    unit_quaternion_to_rotation([w, x, y, z])
 }
 
 /// Rotation about the world z axis by `angle` radians, then about x by `tilt`.
