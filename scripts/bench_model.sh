@@ -4,7 +4,8 @@
 #   eval (model.eval + no_grad) with 2, 4, 7, 10 source views and 64/32/16 hypotheses: time and peak RSS;
 #   a training step (forward + loss + backward) with 3 sources and 32/16/8.
 # Each measurement is a fresh process (peak RSS includes one warm-up run), median of $REPEATS runs.
-# Both sides keep freed memory in the heap (GLIBC_TUNABLES below; the Rust binary also calls mallopt),
+# Both sides keep freed memory (GLIBC_TUNABLES below for Python's glibc malloc; the Rust binary uses jemalloc
+# with page decay off, src/runtime.rs),
 # which perf-anchors.md measured to be worth ~2x to either. Takes several minutes.
 #   usage: scripts/bench_model.sh [OUT.md]
 #   env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10"), PROFILE (release; "dev" reuses the test build: all the
@@ -73,7 +74,7 @@ run_case train 3 32,16,8
 "$py" - "$results" "$THREADS" "$REPEATS" > "$out" <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
-print(f"640x512, {sys.argv[2]} threads, median of {sys.argv[3]} runs, GLIBC_TUNABLES keeps freed memory on both sides\n")
+print(f"640x512, {sys.argv[2]} threads, median of {sys.argv[3]} runs, both sides keep freed memory (reference: GLIBC_TUNABLES, Rust: jemalloc)\n")
 print("| mode | sources | D | Rust s | ref s | time ratio | Rust peak RSS GiB | ref peak RSS GiB | RSS ratio |")
 print("|---|---|---|---|---|---|---|---|---|")
 for r in rows:
