@@ -138,17 +138,44 @@ impl Conv {
 
     /// Applies the convolution to `[N, C, (D,) H, W]`.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        if self.should_split(x) {
-            return self.forward_split(x);
-        }
-        self.convolve(x, &self.padding)
+        self.apply(x, &self.weight, None)
     }
 
-    fn convolve(&self, x: &Tensor, padding: &[i64]) -> Tensor {
+    /// The convolution followed by `bn`: with batch statistics when `train`; in eval mode BN is
+    /// an affine map per output channel, folded into the weights and a bias (one pass over the
+    /// output instead of two).
+    pub fn forward_bn(&self, x: &Tensor, bn: &BatchNorm, train: bool) -> Tensor {
+        if train || self.transposed {
+            return bn.forward_t(&self.forward(x), train);
+        }
+        let (scale, shift) = bn.eval_affine();
+        let mut shape = vec![1i64; self.weight.dim()];
+        shape[0] = -1;
+        self.apply(
+            x,
+            &(&self.weight * scale.view(shape.as_slice())),
+            Some(&shift),
+        )
+    }
+
+    fn apply(&self, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
+        if self.should_split(x) {
+            return self.forward_split(x, weight, bias);
+        }
+        self.convolve(x, weight, bias, &self.padding)
+    }
+
+    fn convolve(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        padding: &[i64],
+    ) -> Tensor {
         let dilation = vec![1i64; self.stride.len()];
         x.convolution(
-            &self.weight,
-            None::<&Tensor>,
+            weight,
+            bias,
             self.stride.as_slice(),
             padding,
             dilation.as_slice(),
@@ -183,7 +210,7 @@ impl Conv {
         }
     }
 
-    fn forward_split(&self, x: &Tensor) -> Tensor {
+    fn forward_split(&self, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
         let h = x.size()[3];
         let mut padding = self.padding.clone();
         if self.transposed {
@@ -192,7 +219,7 @@ impl Conv {
             let half = h / 2;
             let top = x.narrow(3, 0, half + 1);
             let bottom = x.narrow(3, half, half).constant_pad_nd([0, 0, 0, 1]);
-            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), &padding); // [2, C, D', h + 2, W']
+            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), weight, bias, &padding); // [2, C, D', h + 2, W']
             let out = out.narrow(3, 0, h);
             Tensor::cat(&[out.narrow(0, 0, 1), out.narrow(0, 1, 1)], 3)
         } else {
@@ -205,11 +232,14 @@ impl Conv {
             let top = xp.narrow(3, 0, rows);
             let bottom = xp.narrow(3, half * stride, rows);
             padding[1] = 0;
-            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), &padding); // [2, C, D', half, W']
+            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), weight, bias, &padding); // [2, C, D', half, W']
             Tensor::cat(&[out.narrow(0, 0, 1), out.narrow(0, 1, 1)], 3)
         }
     }
 }
+
+/// PyTorch's BatchNorm ε.
+const BN_EPS: f64 = 1e-5;
 
 /// `nn.BatchNorm2d/3d` with PyTorch's defaults (eps 1e-5, momentum 0.1, affine, running stats).
 ///
@@ -234,6 +264,14 @@ impl BatchNorm {
         }
     }
 
+    /// The eval-mode map `x * scale + shift` per channel: scale = γ / sqrt(var + ε),
+    /// shift = β − mean · scale, each `[C]`.
+    pub fn eval_affine(&self) -> (Tensor, Tensor) {
+        let scale = &self.weight * (&self.running_var + BN_EPS).rsqrt();
+        let shift = &self.bias - &self.running_mean * &scale;
+        (scale, shift)
+    }
+
     /// Normalises `[N, C, ...]`: with batch statistics (and a running-stat update) when `train`,
     /// with the running statistics otherwise.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
@@ -244,7 +282,7 @@ impl BatchNorm {
             Some(&self.running_var),
             train,
             0.1,
-            1e-5,
+            BN_EPS,
             false,
         )
     }
@@ -282,10 +320,10 @@ impl BasicBlock {
 
     /// `[N, cin, ...] -> [N, cout, .../stride]`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let out = relu(self.bn1.forward_t(&self.conv1.forward(x), train));
-        let out = self.bn2.forward_t(&self.conv2.forward(&out), train);
+        let out = relu(self.conv1.forward_bn(x, &self.bn1, train));
+        let out = self.conv2.forward_bn(&out, &self.bn2, train);
         let residual = match &self.downsample {
-            Some((conv, bn)) => bn.forward_t(&conv.forward(x), train),
+            Some((conv, bn)) => conv.forward_bn(x, bn, train),
             None => x.shallow_clone(),
         };
         if out.requires_grad() || residual.requires_grad() {
@@ -440,6 +478,56 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
+    /// In eval mode the BN-folded convolution equals convolution then BatchNorm with random
+    /// running statistics, in 2D and 3D, on the plain and on the H-split path.
+    #[test]
+    fn folded_batch_norm_equals_conv_then_bn() {
+        tch::manual_seed(5);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cases = [
+            (Dim::Two, 3, 16, ConvSpec::new(5, 2, 2), vec![2, 3, 20, 24]),
+            (
+                Dim::Three,
+                8,
+                16,
+                ConvSpec::new(3, 2, 1),
+                vec![1, 8, 8, 16, 20],
+            ),
+            (
+                Dim::Three,
+                8,
+                8,
+                ConvSpec::new(3, 1, 1),
+                vec![1, 8, 8, 64, 48],
+            ),
+        ];
+        for (i, (dim, cin, cout, spec, shape)) in cases.into_iter().enumerate() {
+            let p = vs.root() / i;
+            let conv = Conv::new(&(&p / "conv"), dim, cin, cout, spec);
+            let bn = BatchNorm::new(&(&p / "bn"), cout);
+            tch::no_grad(|| {
+                let r = |lo: f64, hi: f64| {
+                    Tensor::rand([cout], (Kind::Float, Device::Cpu)) * (hi - lo) + lo
+                };
+                for (t, v) in [
+                    (&bn.weight, r(0.5, 1.5)),
+                    (&bn.bias, r(-0.5, 0.5)),
+                    (&bn.running_mean, r(-0.2, 0.2)),
+                    (&bn.running_var, r(0.5, 2.0)),
+                ] {
+                    let mut t = t.shallow_clone();
+                    t.copy_(&v);
+                }
+            });
+            let x = Tensor::randn(shape.as_slice(), (Kind::Float, Device::Cpu));
+            assert_eq!(conv.should_split(&x), i == 1, "case {i}");
+            let folded = conv.forward_bn(&x, &bn, false);
+            let plain = bn.forward_t(&conv.forward(&x), false);
+            let d = f64::try_from((folded - plain).abs().max()).unwrap();
+            assert!(d < 1e-5, "case {i}: {d}");
+        }
+    }
+
     /// The H-split of small batch-1 3D convolutions gives the unsplit result.
     #[test]
     fn split_convolutions_equal_the_plain_ones() {
@@ -456,7 +544,7 @@ mod tests {
             let x = Tensor::randn(shape, (Kind::Float, Device::Cpu));
             assert!(conv.should_split(&x), "case {i}");
             let split = conv.forward(&x);
-            let plain = conv.convolve(&x, &conv.padding);
+            let plain = conv.convolve(&x, &conv.weight, None, &conv.padding);
             assert_eq!(split.size(), plain.size(), "case {i}");
             let d = f64::try_from((split - plain).abs().max()).unwrap();
             assert!(d < 1e-5, "case {i}: {d}");

@@ -60,8 +60,8 @@ impl FeatExt {
             channels_last(images)
         };
         let x = self
-            .init_bn
-            .forward_t(&self.init_conv.forward(&images), train)
+            .init_conv
+            .forward_bn(&images, &self.init_bn, train)
             .relu(); // [N, 16, H/2, W/2]
         let outs = self.unet.forward_t(&x, train); // bottom H/8, dec H/4, dec H/2
         [

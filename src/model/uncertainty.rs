@@ -38,11 +38,8 @@ impl UncertNet {
 
     /// `[N, 1, h, w]` entropy -> `[N, 1, h, w]` S.
     pub fn forward_t(&self, entropy: &Tensor, train: bool) -> Tensor {
-        let x = self
-            .bn1
-            .forward_t(&self.conv1.forward(entropy), train)
-            .relu();
-        let x = self.bn2.forward_t(&self.conv2.forward(&x), train).relu();
+        let x = self.conv1.forward_bn(entropy, &self.bn1, train).relu();
+        let x = self.conv2.forward_bn(&x, &self.bn2, train).relu();
         // The official `out += x` (in place on a ReLU output) written out of place; the
         // entropy is broadcast onto all 8 channels.
         self.log_uncertainty_head.forward(&(x + entropy))
