@@ -498,7 +498,7 @@ mod tests {
                 8,
                 8,
                 ConvSpec::new(3, 1, 1),
-                vec![1, 8, 8, 64, 48],
+                vec![1, 8, 8, 400, 8],
             ),
         ];
         for (i, (dim, cin, cout, spec, shape)) in cases.into_iter().enumerate() {
