@@ -1,9 +1,24 @@
 #!/usr/bin/env bash
 # Idempotent set-up: PyTorch 2.13.0 (+ numpy) in the project-local .venv. Its libtorch is the one
 # tch builds against (.cargo/config.toml points LIBTORCH there) and the one the Python parity tests use.
+# Also makes sure of the build tools the Rust build needs (a C/C++ compiler for tch's shim, `make` for
+# jemalloc), installing Debian's build-essential when one is missing.
 # A re-run with everything in place returns at once.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+if ! command -v make >/dev/null 2>&1 || ! command -v cc >/dev/null 2>&1 || ! command -v c++ >/dev/null 2>&1; then
+  SUDO=""
+  if [ "$(id -u)" -ne 0 ]; then
+    if command -v sudo >/dev/null 2>&1; then SUDO="sudo"; else
+      echo "error: make, cc or c++ is missing and installing them needs root (apt-get install build-essential)" >&2
+      exit 1
+    fi
+  fi
+  echo "setup: installing build-essential (make, gcc, g++)" >&2
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends build-essential >/dev/null
+fi
 
 TORCH_VERSION=2.13.0
 VENV=.venv
