@@ -6,7 +6,7 @@
 //! grew 1.27x from 2 to 10 source views at 640x512). With the default `jemalloc` feature the whole
 //! process, libtorch included, allocates from jemalloc (unprefixed `malloc`; large blocks from the
 //! ordinary arenas, `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for
-//! the network binaries: the same speed, 10-20 % less peak memory, 1.17x from 2 to 10 views
+//! the network binaries: the same speed, 10-20 % less peak memory, 1.09x from 2 to 10 views
 //! (`scripts/bench_model.sh`). Other binaries (fusion) keep jemalloc's decay, which returns idle
 //! pages after about 10 s.
 
@@ -31,12 +31,12 @@ pub fn keep_freed_memory() {
         // `arenas.*` is the default of arenas created later; the arenas already initialised
         // (the main thread's) are set one by one (the all-arenas index does not take decay
         // times; indices of arenas not yet created fail and are skipped).
+        // SAFETY: a NUL-terminated name of a jemalloc control of type unsigned.
+        let n: u32 = unsafe { raw::read(b"arenas.narenas\0") }.unwrap_or(0);
         for kind in ["dirty", "muzzy"] {
             if let Err(e) = set(format!("arenas.{kind}_decay_ms")) {
                 eprintln!("warning: jemalloc arenas.{kind}_decay_ms: {e}; freed memory may be returned early");
             }
-            // SAFETY: a NUL-terminated name of a jemalloc control of type unsigned.
-            let n: u32 = unsafe { raw::read(b"arenas.narenas\0") }.unwrap_or(0);
             for i in 0..n {
                 let _ = set(format!("arena.{i}.{kind}_decay_ms"));
             }

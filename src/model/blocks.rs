@@ -27,7 +27,7 @@ pub fn channels_last(x: &Tensor) -> Tensor {
 }
 
 /// ReLU, in place when `x` is a temporary that autograd does not need (eval mode, no gradient).
-fn relu(x: Tensor) -> Tensor {
+pub(super) fn relu(x: Tensor) -> Tensor {
     if x.requires_grad() {
         x.relu()
     } else {

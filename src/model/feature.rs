@@ -3,7 +3,7 @@
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::{channels_last, BatchNorm, Conv, ConvSpec, Dim, UNet, UNetSpec};
+use super::blocks::{channels_last, relu, BatchNorm, Conv, ConvSpec, Dim, UNet, UNetSpec};
 
 /// Channels of every output feature map.
 pub const FEATURE_CHANNELS: i64 = 32;
@@ -59,10 +59,7 @@ impl FeatExt {
         } else {
             channels_last(images)
         };
-        let x = self
-            .init_conv
-            .forward_bn(&images, &self.init_bn, train)
-            .relu(); // [N, 16, H/2, W/2]
+        let x = relu(self.init_conv.forward_bn(&images, &self.init_bn, train)); // [N, 16, H/2, W/2]
         let outs = self.unet.forward_t(&x, train); // bottom H/8, dec H/4, dec H/2
         [
             self.final_conv_1.forward(&outs[0]),

@@ -18,7 +18,6 @@ use tch::Tensor;
 
 use crate::geometry;
 use crate::{Error, Result};
-use blocks::channels_last;
 use feature::FeatExt;
 use refine::SobelFilters;
 use stage::{Hypotheses, Stage, StageCameras};
@@ -294,12 +293,11 @@ impl VisMvsNet {
         for v in 0..n {
             let f = self.feat_ext.forward_t(&images.select(1, v), false);
             let blocks = blocks.get_or_insert_with(|| {
+                // Allocated NHWC and viewed as NCHW: channels-last, like the maps copied in.
                 f.each_ref().map(|t| {
                     let z = t.size();
-                    channels_last(&Tensor::empty(
-                        [n * b, z[1], z[2], z[3]],
-                        (t.kind(), t.device()),
-                    ))
+                    Tensor::empty([n * b, z[2], z[3], z[1]], (t.kind(), t.device()))
+                        .permute([0, 3, 1, 2])
                 })
             });
             for (block, t) in blocks.iter_mut().zip(&f) {

@@ -83,13 +83,22 @@ fn entropy(prob: &Tensor) -> Tensor {
     -(prob * prob.clamp(1e-9, 1.0).log()).sum_dim_intlist(1, true, prob.kind())
 }
 
+/// The reference features `[B, 32, h, w]` as `[B, 8, 4, 1, h, w]`: the 8 correlation groups of
+/// 4 channels, broadcast over hypotheses. Made once per stage for all source views.
+fn reference_groups(reference: &Tensor) -> Tensor {
+    let s = reference.size();
+    let groups = VOLUME_CHANNELS;
+    reference.reshape([s[0], groups, s[1] / groups, 1, s[2], s[3]])
+}
+
 /// The source features warped to every hypothesis and correlated with the reference in groups.
 ///
-/// `reference`, `src`: `[B, 32, h, w]` (channels-last saves a copy); `grid`: `[B, D*h, w, 2]` from
-/// [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]`, channels-last when `channels_last_out`: per group
-/// of 4 channels the sum (not the mean) of reference x warped source. The hypotheses are warped
-/// a few at a time ([`WARP_CHUNK_BYTES`]); without gradient the group sums are written straight
-/// into the output, with gradient the chunks are concatenated.
+/// `reference`: `[B, 8, 4, 1, h, w]` from [`reference_groups`]; `src`: `[B, 32, h, w]`
+/// (channels-last in eval: grid_sampler then gathers a source pixel's channels at once); `grid`:
+/// `[B, D*h, w, 2]` from [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]`, channels-last
+/// when `channels_last_out`: per group of 4 channels the sum (not the mean) of reference x warped
+/// source. The hypotheses are warped a few at a time ([`WARP_CHUNK_BYTES`]); without gradient the
+/// group sums are written straight into the output, with gradient the chunks are concatenated.
 fn warp_correlate(
     reference: &Tensor,
     src: &Tensor,
@@ -102,10 +111,8 @@ fn warp_correlate(
     let groups = VOLUME_CHANNELS;
     let per_group = c / groups;
     let kind = src.kind();
-    // grid_sampler gathers all channels of a source pixel at once from channels-last input; its
-    // output is NCHW, so the group sums reduce over an outer axis (vectorised along pixels).
-    let src = channels_last(src);
-    let reference = reference.reshape([b, groups, per_group, 1, h, w]);
+    // grid_sampler's output is NCHW, so the group sums reduce over an outer axis (vectorised
+    // along pixels).
     let slice_bytes = b * c * h * w * kind.elt_size_in_bytes() as i64;
     let chunk = (WARP_CHUNK_BYTES / slice_bytes.max(1)).clamp(1, d);
     let correlate = |d0: i64, out: Option<&Tensor>| {
@@ -114,7 +121,7 @@ fn warp_correlate(
         let warped = src
             .grid_sampler(&grid.narrow(1, d0 * h, k * h), 0, 0, false) // [B, 32, k*h, w]
             .view([b, groups, per_group, k, h, w]);
-        let product = warped * &reference;
+        let product = warped * reference;
         match out {
             Some(out) => product.sum_intlist_out(&out.narrow(2, d0, k), 2, false, kind),
             None => product.sum_dim_intlist(2, false, kind),
@@ -208,10 +215,11 @@ impl Stage {
         } else {
             // One source view at a time: memory stays flat in the number of views, and in
             // training BatchNorm's batch statistics are per pair, as in the official code.
+            let ref_groups = reference_groups(ref_feat);
             for (v, src) in src_feats.iter().enumerate() {
                 let latent = self
                     .reg
-                    .forward_t(&warp_correlate(ref_feat, src, &grid(v), !train), train);
+                    .forward_t(&warp_correlate(&ref_groups, src, &grid(v), !train), train);
                 let (prob, expectation) = soft_argmax(&self.reg_pair.forward(&latent));
                 let depth = expectation * &hyp.interval + &hyp.start; // [B, 1, h, w]
                 let log_uncertainty = self.uncert_net.forward_t(&entropy(&prob), train);
@@ -300,14 +308,21 @@ mod tests {
                 .sum_dim_intlist(2, false, Kind::Float)
         };
         for cl in [false, true] {
-            let got = tch::no_grad(|| warp_correlate(&reference, &src, &grid, cl));
+            let got = tch::no_grad(|| {
+                warp_correlate(
+                    &reference_groups(&reference),
+                    &channels_last(&src),
+                    &grid,
+                    cl,
+                )
+            });
             assert_eq!(got.size(), [b, VOLUME_CHANNELS, d, h, w]);
             let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
             assert!(diff < 1e-5, "no grad, channels-last {cl}: {diff}");
         }
         let r = reference.set_requires_grad(true);
         let s = src.set_requires_grad(true);
-        let got = warp_correlate(&r, &s, &grid, false);
+        let got = warp_correlate(&reference_groups(&r), &s, &grid, false);
         let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
         assert!(diff < 1e-5, "with grad: {diff}");
         let weights = Tensor::randn([b, VOLUME_CHANNELS, d, h, w], opts);

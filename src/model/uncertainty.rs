@@ -3,7 +3,7 @@
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::{BatchNorm, Conv, ConvSpec, Dim};
+use super::blocks::{relu, BatchNorm, Conv, ConvSpec, Dim};
 
 const CHANNELS: i64 = 8;
 
@@ -38,8 +38,8 @@ impl UncertNet {
 
     /// `[N, 1, h, w]` entropy -> `[N, 1, h, w]` S.
     pub fn forward_t(&self, entropy: &Tensor, train: bool) -> Tensor {
-        let x = self.conv1.forward_bn(entropy, &self.bn1, train).relu();
-        let x = self.conv2.forward_bn(&x, &self.bn2, train).relu();
+        let x = relu(self.conv1.forward_bn(entropy, &self.bn1, train));
+        let x = relu(self.conv2.forward_bn(&x, &self.bn2, train));
         // The official `out += x` (in place on a ReLU output) written out of place; the
         // entropy is broadcast onto all 8 channels.
         self.log_uncertainty_head.forward(&(x + entropy))
