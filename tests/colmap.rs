@@ -447,6 +447,11 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
     let size = scene_size(&scene);
     let max_center = cmp.center_errors.iter().cloned().fold(0.0, f64::max);
     let max_rot = cmp.rotation_errors_deg.iter().cloned().fold(0.0, f64::max);
+    let max_rel_rot = cmp
+        .relative_rotation_errors_deg
+        .iter()
+        .cloned()
+        .fold(0.0, f64::max);
 
     // Depth-range coverage: share of valid ground-truth pixels inside [s d_min, s d_max].
     let (mut inside, mut total) = (0usize, 0usize);
@@ -462,13 +467,14 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
     let coverage = inside as f64 / total as f64;
     eprintln!(
         "colmap sfm: {} of 10 images registered, {} points; max centre error {:.5} ({:.4}% of the scene size {:.3}), \
-         max rotation error {:.4} deg; depth-range coverage {:.4}; time: render {:.1} s, sfm {:.1} s, total {:.1} s",
+         max rotation error {:.4} deg after the alignment, {:.4} deg between pairs; depth-range coverage {:.4}; time: render {:.1} s, sfm {:.1} s, total {:.1} s",
         binary_model.images.len(),
         binary_model.points.len(),
         max_center,
         100.0 * max_center / size,
         size,
         max_rot,
+        max_rel_rot,
         coverage,
         t_render,
         t_sfm - t_render,
@@ -478,7 +484,17 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
         max_center < 0.01 * size,
         "camera centres off by up to {max_center} (scene size {size})"
     );
-    assert!(max_rot < 1.0, "rotations off by up to {max_rot} degrees");
+    // Relative rotations are gauge-free: measured 0.32-0.34 deg. The absolute errors also carry the
+    // centre-only alignment's rotation error (centres off by ~0.01 over a cap a few units wide: about
+    // 0.5 deg, the same for every camera; 0.73-1.06 deg in all over 10 runs), hence the looser bound.
+    assert!(
+        max_rel_rot < 1.0,
+        "relative rotations off by up to {max_rel_rot} degrees"
+    );
+    assert!(
+        max_rot < 2.0,
+        "rotations after the alignment off by up to {max_rot} degrees"
+    );
     assert!(
         coverage > 0.8,
         "the depth ranges contain only {:.1}% of the true depths",

@@ -102,8 +102,14 @@ pub struct CameraComparison {
     pub similarity: Similarity,
     /// Per camera: distance between the aligned estimated centre and the true centre (true units).
     pub center_errors: Vec<f64>,
-    /// Per camera: angle in degrees between the aligned estimated rotation and the true one.
+    /// Per camera: angle in degrees between the aligned estimated rotation and the true one. It
+    /// includes the alignment's own rotation error, which centres alone pin down poorly when they
+    /// span little (a small cap of views): then read `relative_rotation_errors_deg`.
     pub rotation_errors_deg: Vec<f64>,
+    /// Per pair `(i, j)`, `i < j`, in the order (0, 1), (0, 2), ..., (1, 2), ...: the angle in
+    /// degrees between the estimated relative rotation `R_i R_jᵀ` and the true one. Independent of
+    /// any alignment (the gauge cancels).
+    pub relative_rotation_errors_deg: Vec<f64>,
 }
 
 /// Aligns `estimated` to `truth` (pairs by index) with [`umeyama`] on the camera centres and
@@ -132,10 +138,28 @@ pub fn compare_cameras(estimated: &[Camera], truth: &[Camera]) -> Result<CameraC
         }
         rotation_errors_deg.push(rotation_angle_deg(&aligned, &t.rotation()));
     }
+    let relative = |a: &Mat3, b: &Mat3| -> Mat3 {
+        let mut m = [[0.0; 3]; 3];
+        for (i, row) in m.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = (0..3).map(|k| a[i][k] * b[j][k]).sum();
+            }
+        }
+        m
+    };
+    let mut relative_rotation_errors_deg = Vec::new();
+    for i in 0..estimated.len() {
+        for j in i + 1..estimated.len() {
+            let e = relative(&estimated[i].rotation(), &estimated[j].rotation());
+            let t = relative(&truth[i].rotation(), &truth[j].rotation());
+            relative_rotation_errors_deg.push(rotation_angle_deg(&e, &t));
+        }
+    }
     Ok(CameraComparison {
         similarity,
         center_errors,
         rotation_errors_deg,
+        relative_rotation_errors_deg,
     })
 }
 
@@ -227,6 +251,46 @@ mod tests {
             "{:?}",
             cmp.rotation_errors_deg
         );
+        assert_eq!(cmp.relative_rotation_errors_deg.len(), 10);
+        assert!(
+            cmp.relative_rotation_errors_deg.iter().all(|e| *e < 1e-5),
+            "{:?}",
+            cmp.relative_rotation_errors_deg
+        );
+
+        // One estimated camera turned by 2 degrees about its optical axis: every pair with it has a
+        // relative error of 2 degrees, the others none.
+        let mut turned = est.clone();
+        let a = 2f64.to_radians();
+        let roll = [
+            [a.cos(), -a.sin(), 0.0],
+            [a.sin(), a.cos(), 0.0],
+            [0.0, 0.0, 1.0],
+        ];
+        let r = turned[3].rotation();
+        let mut rr = [[0.0; 3]; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                rr[i][j] = (0..3).map(|m| roll[i][m] * r[m][j]).sum();
+            }
+        }
+        // Keep its centre: t = -R c.
+        let c = turned[3].center();
+        let t: Vec<f64> = (0..3)
+            .map(|i| -(0..3).map(|m| rr[i][m] * c[m]).sum::<f64>())
+            .collect();
+        turned[3] = Camera::from_rt(rr, [t[0], t[1], t[2]], k);
+        let cmp = compare_cameras(&turned, &truth_cams).unwrap();
+        let mut pair = 0;
+        for i in 0..5 {
+            for j in i + 1..5 {
+                let want = if i == 3 || j == 3 { 2.0 } else { 0.0 };
+                let got = cmp.relative_rotation_errors_deg[pair];
+                assert!((got - want).abs() < 1e-5, "pair ({i}, {j}): {got}");
+                pair += 1;
+            }
+        }
+        assert!(cmp.center_errors.iter().all(|e| *e < 1e-9));
         let line: Vec<Vec3> = (0..5).map(|i| [i as f64, 0.0, 0.0]).collect();
         assert!(umeyama(&line, &line).is_err());
     }
