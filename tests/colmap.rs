@@ -484,9 +484,10 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
         max_center < 0.01 * size,
         "camera centres off by up to {max_center} (scene size {size})"
     );
-    // Relative rotations are gauge-free: 0.23-0.52 deg over 13 runs. The absolute errors also carry the
-    // centre-only alignment's rotation error (centres off by ~0.01 over a cap a few units wide: about
-    // 0.5 deg, the same for every camera; 0.73-1.06 deg in all), hence the looser bound.
+    // Relative rotations are gauge-free: 0.23-0.52 deg over 13 runs. The absolute errors also
+    // carry the centre-only alignment's rotation error (centres off by ~0.01 over a cap a few
+    // units wide: about 0.5 deg, the same for every camera; 0.73-1.06 deg in all), hence the
+    // looser bound.
     assert!(
         max_rel_rot < 1.0,
         "relative rotations off by up to {max_rel_rot} degrees"
