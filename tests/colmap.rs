@@ -466,8 +466,10 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
     }
     let coverage = inside as f64 / total as f64;
     eprintln!(
-        "colmap sfm: {} of 10 images registered, {} points; max centre error {:.5} ({:.4}% of the scene size {:.3}), \
-         max rotation error {:.4} deg after the alignment, {:.4} deg between pairs; depth-range coverage {:.4}; time: render {:.1} s, sfm {:.1} s, total {:.1} s",
+        "colmap sfm: {} of 10 images registered, {} points; max centre error {:.5} ({:.4}% of \
+         the scene size {:.3}), max rotation error {:.4} deg after the alignment, {:.4} deg \
+         between pairs; depth-range coverage {:.4}; time: render {:.1} s, sfm {:.1} s, total \
+         {:.1} s",
         binary_model.images.len(),
         binary_model.points.len(),
         max_center,
