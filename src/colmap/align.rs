@@ -129,29 +129,14 @@ pub fn compare_cameras(estimated: &[Camera], truth: &[Camera]) -> Result<CameraC
             ((moved[0] - d[0]).powi(2) + (moved[1] - d[1]).powi(2) + (moved[2] - d[2]).powi(2))
                 .sqrt(),
         );
-        let r = e.rotation();
-        let mut aligned = [[0.0; 3]; 3];
-        for (i, row) in aligned.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = (0..3).map(|k| r[i][k] * s[j][k]).sum();
-            }
-        }
+        let aligned = mul_transposed(&e.rotation(), s);
         rotation_errors_deg.push(rotation_angle_deg(&aligned, &t.rotation()));
     }
-    let relative = |a: &Mat3, b: &Mat3| -> Mat3 {
-        let mut m = [[0.0; 3]; 3];
-        for (i, row) in m.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = (0..3).map(|k| a[i][k] * b[j][k]).sum();
-            }
-        }
-        m
-    };
     let mut relative_rotation_errors_deg = Vec::new();
     for i in 0..estimated.len() {
         for j in i + 1..estimated.len() {
-            let e = relative(&estimated[i].rotation(), &estimated[j].rotation());
-            let t = relative(&truth[i].rotation(), &truth[j].rotation());
+            let e = mul_transposed(&estimated[i].rotation(), &estimated[j].rotation());
+            let t = mul_transposed(&truth[i].rotation(), &truth[j].rotation());
             relative_rotation_errors_deg.push(rotation_angle_deg(&e, &t));
         }
     }
@@ -169,6 +154,17 @@ pub fn rotation_angle_deg(a: &Mat3, b: &Mat3) -> f64 {
         .map(|i| (0..3).map(|k| a[i][k] * b[i][k]).sum::<f64>())
         .sum();
     ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// `a bᵀ`.
+fn mul_transposed(a: &Mat3, b: &Mat3) -> Mat3 {
+    let mut m = [[0.0; 3]; 3];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (0..3).map(|k| a[i][k] * b[j][k]).sum();
+        }
+    }
+    m
 }
 
 fn det(m: &Mat3) -> f64 {
