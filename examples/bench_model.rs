@@ -3,7 +3,7 @@
 //! tests/parity/bench_ref.py: median_s, runs_s, peak_rss_gib and the settings.
 //!
 //!     cargo run --release --example bench_model -- --inputs I.safetensors --weights W.safetensors \
-//!         --depth-nums 64,32,16 [--train] [--threads 2] [--repeats 3]
+//!         --depth-nums 64,32,16 [--train] [--fusion variance] [--threads 2] [--repeats 3]
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -12,7 +12,7 @@ use clap::Parser;
 use tch::{nn, Device, Tensor};
 use vismvsnet::checkpoint::load_weights;
 use vismvsnet::model::loss::{loss, LossConfig};
-use vismvsnet::model::{ModelConfig, StageSpec, VisMvsNet};
+use vismvsnet::model::{Fusion, ModelConfig, StageSpec, VisMvsNet};
 
 #[derive(Parser)]
 struct Args {
@@ -28,10 +28,17 @@ struct Args {
     /// Time forward + loss + backward in training mode.
     #[arg(long)]
     train: bool,
+    /// Fusion mode, as in the model config: visibility, average, max_pool or variance.
+    #[arg(long, default_value = "visibility", value_parser = parse_fusion)]
+    fusion: Fusion,
     #[arg(long, default_value_t = 2)]
     threads: usize,
     #[arg(long, default_value_t = 3)]
     repeats: usize,
+}
+
+fn parse_fusion(s: &str) -> Result<Fusion, String> {
+    serde_json::from_value(serde_json::Value::String(s.into())).map_err(|e| e.to_string())
 }
 
 fn main() -> Result<()> {
@@ -50,7 +57,7 @@ fn main() -> Result<()> {
         .collect();
     let cfg = ModelConfig {
         stages: stages.clone(),
-        ..ModelConfig::default()
+        fusion: args.fusion,
     };
     let mut vs = nn::VarStore::new(Device::Cpu);
     let net = VisMvsNet::new(&vs.root(), &cfg);
@@ -92,6 +99,7 @@ fn main() -> Result<()> {
             "height": s[3], "width": s[4], "num_src": s[1] - 1,
             "stages": stages.iter().map(|s| (s.feature_scale, s.depth_num, s.interval_scale)).collect::<Vec<_>>(),
             "threads": args.threads,
+            "fusion": args.fusion,
         })
     );
     Ok(())

@@ -6,7 +6,6 @@ use tch::nn;
 use tch::Tensor;
 
 use super::blocks::channels_last;
-use super::feature::FEATURE_CHANNELS;
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
 use super::uncertainty::UncertNet;
 use super::{Fusion, PairOutput, StageOutput};
@@ -97,13 +96,15 @@ fn reference_groups(reference: &Tensor) -> Tensor {
 /// (channels-last in eval: grid_sampler then gathers a source pixel's channels at once); `grid`:
 /// `[B, D*h, w, 2]` from [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]`, channels-last
 /// when `channels_last_out`: per group of 4 channels the sum (not the mean) of reference x warped
-/// source. The hypotheses are warped a few at a time ([`WARP_CHUNK_BYTES`]); without gradient the
-/// group sums are written straight into the output, with gradient the chunks are concatenated.
+/// source. The hypotheses are warped a few at a time (at most `chunk_bytes` of warped features,
+/// but one hypothesis at least); without gradient the group sums are written straight into the
+/// output, with gradient the chunks are concatenated.
 fn warp_correlate(
     reference: &Tensor,
     src: &Tensor,
     grid: &Tensor,
     channels_last_out: bool,
+    chunk_bytes: i64,
 ) -> Tensor {
     let s = src.size();
     let (b, c, h, w) = (s[0], s[1], s[2], s[3]);
@@ -113,8 +114,7 @@ fn warp_correlate(
     let kind = src.kind();
     // grid_sampler's output is NCHW, so the group sums reduce over an outer axis (vectorised
     // along pixels).
-    let slice_bytes = b * c * h * w * kind.elt_size_in_bytes() as i64;
-    let chunk = (WARP_CHUNK_BYTES / slice_bytes.max(1)).clamp(1, d);
+    let chunk = hypotheses_per_chunk(src, d, chunk_bytes);
     let correlate = |d0: i64, out: Option<&Tensor>| {
         let k = chunk.min(d - d0);
         // interpolation 0 = bilinear, padding 0 = zeros, align_corners = false.
@@ -144,6 +144,103 @@ fn warp_correlate(
     }
 }
 
+/// How many of `d` hypotheses of warped `[B, C, h, w]` features fit in `chunk_bytes` (at least 1).
+fn hypotheses_per_chunk(features: &Tensor, d: i64, chunk_bytes: i64) -> i64 {
+    let slice_bytes = features.numel() as i64 * features.kind().elt_size_in_bytes() as i64;
+    (chunk_bytes / slice_bytes.max(1)).clamp(1, d)
+}
+
+/// An uninitialised `[B, C, D, h, w]` volume, channels-last when `channels_last`.
+fn empty_volume(size: [i64; 5], channels_last: bool, like: &Tensor) -> Tensor {
+    let opts = (like.kind(), like.device());
+    if channels_last {
+        let [b, c, d, h, w] = size;
+        Tensor::empty([b, d, h, w, c], opts).permute([0, 4, 1, 2, 3])
+    } else {
+        Tensor::empty(size, opts)
+    }
+}
+
+/// MVSNet's variance cost volume: the per-channel variance over the reference and all warped
+/// source features, averaged within the 8 groups of 4 channels.
+///
+/// `reference`: `[B, 32, h, w]`; `src_feats`: per source view `[B, 32, h, w]`; `grid(v, d0, k)`:
+/// view `v`'s sampling grid `[B, k*h, w, 2]` for hypotheses `d0..d0+k` of `d`. Returns
+/// `[B, 8, D, h, w]`, channels-last when `channels_last_out`. The hypotheses go a few at a time
+/// (`chunk_bytes` of warped features per view), so the 32-channel moments exist for one chunk
+/// only; without gradient each chunk's variance is written straight into the output.
+fn variance_volume(
+    reference: &Tensor,
+    src_feats: &[Tensor],
+    grid: impl Fn(usize, i64, i64) -> Tensor,
+    d: i64,
+    channels_last_out: bool,
+    chunk_bytes: i64,
+) -> Tensor {
+    let s = reference.size();
+    let (b, c, h, w) = (s[0], s[1], s[2], s[3]);
+    let groups = VOLUME_CHANNELS;
+    let kind = reference.kind();
+    let n = (src_feats.len() + 1) as f64;
+    let chunk = hypotheses_per_chunk(reference, d, chunk_bytes);
+    let reference = reference.unsqueeze(2); // [B, 32, 1, h, w]
+    let ref_sq = reference.square();
+    let grad = reference.requires_grad() || src_feats.iter().any(Tensor::requires_grad);
+    let chunk_variance = |d0: i64, out: Option<&Tensor>| {
+        let k = chunk.min(d - d0);
+        // Σ x and Σ x² from the reference on, one view after the other (the order of the sums
+        // does not depend on the chunking).
+        let (mut sum, mut sq) = (None::<Tensor>, None::<Tensor>);
+        for (v, src) in src_feats.iter().enumerate() {
+            let warped = geometry::warp(src, &grid(v, d0, k)); // [B, 32, k, h, w]
+            let warped_sq = warped.square();
+            sq = Some(match sq {
+                Some(mut a) if !grad => {
+                    let _ = a.g_add_(&warped_sq);
+                    a
+                }
+                Some(a) => a + warped_sq,
+                None => &ref_sq + warped_sq,
+            });
+            sum = Some(match sum {
+                Some(mut a) if !grad => {
+                    let _ = a.g_add_(&warped);
+                    a
+                }
+                Some(a) => a + warped,
+                None => &reference + warped,
+            });
+        }
+        let (sum, sq) = (sum.expect("a source view"), sq.expect("a source view"));
+        let mean = sum / n;
+        let variance = (sq / n - mean.square()).view([b, groups, c / groups, k, h, w]);
+        match out {
+            Some(out) => variance.mean_out(&out.narrow(2, d0, k), 2, false, kind),
+            None => variance.mean_dim(2, false, kind),
+        } // [B, 8, k, h, w]
+    };
+    let starts = (0..d).step_by(chunk as usize);
+    if grad {
+        let volume = Tensor::cat(
+            &starts
+                .map(|d0| chunk_variance(d0, None))
+                .collect::<Vec<_>>(),
+            2,
+        );
+        if channels_last_out {
+            channels_last(&volume)
+        } else {
+            volume
+        }
+    } else {
+        let out = empty_volume([b, groups, d, h, w], channels_last_out, &reference);
+        for d0 in starts {
+            let _ = chunk_variance(d0, Some(&out));
+        }
+        out
+    }
+}
+
 /// Adds `x` to the running sum `acc` (in place when autograd does not need the old sum).
 fn accumulate(acc: Option<Tensor>, x: Tensor) -> Option<Tensor> {
     Some(match acc {
@@ -162,8 +259,6 @@ enum Accumulator {
     Weighted(Option<(Tensor, Tensor)>),
     Sum(Option<Tensor>, i64),
     Max(Option<Tensor>),
-    /// Σ x and Σ x² over views of the warped 32-channel features.
-    Moments(Tensor, Tensor, i64),
 }
 
 impl Stage {
@@ -190,36 +285,35 @@ impl Stage {
         let s = ref_feat.size();
         let (b, h, w) = (s[0], s[2], s[3]);
         let depths = hyp.depths(b, h, w); // [B, D, h, w]
-        let reference = ref_feat.unsqueeze(2); // [B, 32, 1, h, w]
+        let grid = |v: usize, d0: i64, k: i64| {
+            let (sk, se) = &cams.src[v];
+            geometry::homography_grid(&cams.ref_k, &cams.ref_e, sk, se, &depths.narrow(1, d0, k))
+        };
         let n_src = src_feats.len() as i64;
-        let mut acc = match fusion {
-            Fusion::Visibility => Accumulator::Weighted(None),
-            Fusion::Average => Accumulator::Sum(None, n_src),
-            Fusion::MaxPool => Accumulator::Max(None),
-            Fusion::Variance => {
-                Accumulator::Moments(reference.shallow_clone(), reference.square(), 1)
-            }
-        };
-        let grid = |v: usize| {
-            let (k, e) = &cams.src[v];
-            geometry::homography_grid(&cams.ref_k, &cams.ref_e, k, e, &depths)
-        };
         let mut pairs = Vec::new();
-        if let Accumulator::Moments(sum, sq, count) = &mut acc {
-            for (v, src) in src_feats.iter().enumerate() {
-                let warped = geometry::warp(src, &grid(v)); // [B, 32, D, h, w]
-                *sq = &*sq + warped.square();
-                *sum = &*sum + warped;
-                *count += 1;
-            }
+        let fused = if fusion == Fusion::Variance {
+            variance_volume(ref_feat, src_feats, grid, hyp.num, !train, WARP_CHUNK_BYTES)
         } else {
+            let mut acc = match fusion {
+                Fusion::Visibility => Accumulator::Weighted(None),
+                Fusion::Average => Accumulator::Sum(None, n_src),
+                Fusion::MaxPool => Accumulator::Max(None),
+                Fusion::Variance => unreachable!("the variance volume is built above"),
+            };
             // One source view at a time: memory stays flat in the number of views, and in
             // training BatchNorm's batch statistics are per pair, as in the official code.
             let ref_groups = reference_groups(ref_feat);
             for (v, src) in src_feats.iter().enumerate() {
-                let latent = self
-                    .reg
-                    .forward_t(&warp_correlate(&ref_groups, src, &grid(v), !train), train);
+                let latent = self.reg.forward_t(
+                    &warp_correlate(
+                        &ref_groups,
+                        src,
+                        &grid(v, 0, hyp.num),
+                        !train,
+                        WARP_CHUNK_BYTES,
+                    ),
+                    train,
+                );
                 let (prob, expectation) = soft_argmax(&self.reg_pair.forward(&latent));
                 let depth = expectation * &hyp.interval + &hyp.start; // [B, 1, h, w]
                 let log_uncertainty = self.uncert_net.forward_t(&entropy(&prob), train);
@@ -242,37 +336,29 @@ impl Stage {
                         Some(m) => m.maximum(&latent),
                         None => latent,
                     })),
-                    moments @ Accumulator::Moments(..) => moments,
                 };
                 pairs.push(PairOutput {
                     depth,
                     log_uncertainty,
                 });
             }
-        }
-        drop(depths);
-        let fused = match acc {
-            Accumulator::Weighted(Some((sum, weights))) => sum / weights,
-            Accumulator::Sum(Some(sum), n) => sum / n as f64,
-            Accumulator::Max(Some(m)) => m,
-            Accumulator::Moments(sum, sq, n) => {
-                let n = n as f64;
-                let mean = sum / n;
-                let variance = sq / n - mean.square(); // [B, 32, D, h, w]
-                let vs = variance.size();
-                variance
-                    .view([
-                        b,
-                        VOLUME_CHANNELS,
-                        FEATURE_CHANNELS / VOLUME_CHANNELS,
-                        vs[2],
-                        h,
-                        w,
-                    ])
-                    .mean_dim(2, false, variance.kind())
+            // In place when autograd does not need the sum: one volume less at the peak.
+            match acc {
+                Accumulator::Weighted(Some((mut sum, weights))) if !sum.requires_grad() => {
+                    let _ = sum.g_div_(&weights);
+                    sum
+                }
+                Accumulator::Weighted(Some((sum, weights))) => sum / weights,
+                Accumulator::Sum(Some(mut sum), n) if !sum.requires_grad() => {
+                    let _ = sum.g_div_scalar_(n as f64);
+                    sum
+                }
+                Accumulator::Sum(Some(sum), n) => sum / n as f64,
+                Accumulator::Max(Some(m)) => m,
+                _ => panic!("a stage needs at least one source view"),
             }
-            _ => panic!("a stage needs at least one source view"),
         }; // [B, 8, D, h, w]
+        drop(depths);
         let score = self.reg_fuse.forward_t(&fused, train);
         drop(fused);
         let (prob, expectation) = soft_argmax(&score);
@@ -287,12 +373,19 @@ impl Stage {
 
 #[cfg(test)]
 mod tests {
+    use super::super::feature::FEATURE_CHANNELS;
     use super::*;
     use tch::{Device, Kind};
 
+    /// Chunk sizes for the tests: one chunk, and 2 hypotheses per chunk (5 = 2 + 2 + 1).
+    fn chunkings(features: &Tensor) -> [i64; 2] {
+        let slice = features.numel() as i64 * 4;
+        [WARP_CHUNK_BYTES, 2 * slice + 1]
+    }
+
     /// The chunked warp-and-correlate equals warping the whole volume, multiplying and summing
     /// each group of 4 channels, for a batch of 2, with and without gradient, in both layouts,
-    /// and so are its gradients with respect to both feature maps.
+    /// in one chunk and in three, and so are its gradients with respect to both feature maps.
     #[test]
     fn warp_correlate_equals_the_plain_formula() {
         tch::manual_seed(11);
@@ -307,22 +400,31 @@ mod tests {
                 .view([b, VOLUME_CHANNELS, c / VOLUME_CHANNELS, d, h, w])
                 .sum_dim_intlist(2, false, Kind::Float)
         };
-        for cl in [false, true] {
-            let got = tch::no_grad(|| {
-                warp_correlate(
-                    &reference_groups(&reference),
-                    &channels_last(&src),
-                    &grid,
-                    cl,
-                )
-            });
-            assert_eq!(got.size(), [b, VOLUME_CHANNELS, d, h, w]);
-            let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
-            assert!(diff < 1e-5, "no grad, channels-last {cl}: {diff}");
+        let chunks = chunkings(&src);
+        assert_eq!(hypotheses_per_chunk(&src, d, chunks[1]), 2);
+        for chunk_bytes in chunks {
+            for cl in [false, true] {
+                let got = tch::no_grad(|| {
+                    warp_correlate(
+                        &reference_groups(&reference),
+                        &channels_last(&src),
+                        &grid,
+                        cl,
+                        chunk_bytes,
+                    )
+                });
+                assert_eq!(got.size(), [b, VOLUME_CHANNELS, d, h, w]);
+                assert_eq!(got.is_contiguous(), !cl);
+                let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
+                assert!(
+                    diff < 1e-5,
+                    "no grad, channels-last {cl}, {chunk_bytes} B: {diff}"
+                );
+            }
         }
         let r = reference.set_requires_grad(true);
         let s = src.set_requires_grad(true);
-        let got = warp_correlate(&reference_groups(&r), &s, &grid, false);
+        let got = warp_correlate(&reference_groups(&r), &s, &grid, false, chunks[1]);
         let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
         assert!(diff < 1e-5, "with grad: {diff}");
         let weights = Tensor::randn([b, VOLUME_CHANNELS, d, h, w], opts);
@@ -340,6 +442,80 @@ mod tests {
             assert!(
                 scale > 0.0 && diff < 1e-5 * scale.max(1.0),
                 "{name}: {diff} of {scale}"
+            );
+        }
+    }
+
+    /// The chunked variance volume equals MVSNet's formula on whole volumes (biased variance
+    /// over the reference and the warped sources, then the mean within each group of 4 channels),
+    /// with and without gradient, in both layouts, in one chunk and in three, and so are its
+    /// gradients with respect to every feature map.
+    #[test]
+    fn variance_volume_equals_the_plain_formula() {
+        tch::manual_seed(12);
+        let (b, c, h, w, d, views) = (2, FEATURE_CHANNELS, 6, 10, 5, 3);
+        let opts = (Kind::Float, Device::Cpu);
+        let reference = Tensor::randn([b, c, h, w], opts);
+        let srcs: Vec<Tensor> = (0..views)
+            .map(|_| Tensor::randn([b, c, h, w], opts))
+            .collect();
+        let grids: Vec<Tensor> = (0..views)
+            .map(|_| Tensor::rand([b, d * h, w, 2], opts) * 2.2 - 1.1)
+            .collect();
+        let grid = |v: usize, d0: i64, k: i64| grids[v].narrow(1, d0 * h, k * h);
+        let plain = |reference: &Tensor, srcs: &[Tensor]| {
+            let mut all = vec![reference.unsqueeze(2).expand([b, c, d, h, w], false)];
+            all.extend(srcs.iter().zip(&grids).map(|(s, g)| geometry::warp(s, g)));
+            Tensor::stack(&all, 0)
+                .var_correction(Some([0].as_slice()), 0, false) // [B, 32, D, h, w]
+                .view([b, VOLUME_CHANNELS, c / VOLUME_CHANNELS, d, h, w])
+                .mean_dim(2, false, Kind::Float)
+        };
+        let want = plain(&reference, &srcs);
+        let scale = f64::try_from(want.abs().max()).unwrap();
+        let chunks = chunkings(&reference);
+        for chunk_bytes in chunks {
+            for cl in [false, true] {
+                let srcs_cl: Vec<Tensor> = srcs.iter().map(channels_last).collect();
+                let got = tch::no_grad(|| {
+                    variance_volume(
+                        &channels_last(&reference),
+                        &srcs_cl,
+                        grid,
+                        d,
+                        cl,
+                        chunk_bytes,
+                    )
+                });
+                assert_eq!(got.size(), [b, VOLUME_CHANNELS, d, h, w]);
+                assert_eq!(got.is_contiguous(), !cl);
+                let diff = f64::try_from((&got - &want).abs().max()).unwrap();
+                assert!(
+                    diff < 1e-5 * scale,
+                    "no grad, channels-last {cl}, {chunk_bytes} B: {diff} of {scale}"
+                );
+            }
+        }
+        let leaves = |t: &Tensor| t.detach().set_requires_grad(true);
+        let (r, ss): (Tensor, Vec<Tensor>) =
+            (leaves(&reference), srcs.iter().map(leaves).collect());
+        let got = variance_volume(&r, &ss, grid, d, false, chunks[1]);
+        let diff = f64::try_from((&got - &want).abs().max()).unwrap();
+        assert!(diff < 1e-5 * scale, "with grad: {diff} of {scale}");
+        let weights = Tensor::randn([b, VOLUME_CHANNELS, d, h, w], opts);
+        (&got * &weights).sum(Kind::Float).backward();
+        let (r0, ss0): (Tensor, Vec<Tensor>) =
+            (leaves(&reference), srcs.iter().map(leaves).collect());
+        (plain(&r0, &ss0) * &weights).sum(Kind::Float).backward();
+        for (i, (t, t0)) in std::iter::once((&r, &r0))
+            .chain(ss.iter().zip(&ss0))
+            .enumerate()
+        {
+            let scale = f64::try_from(t0.grad().abs().max()).unwrap();
+            let diff = f64::try_from((t.grad() - t0.grad()).abs().max()).unwrap();
+            assert!(
+                scale > 0.0 && diff < 1e-5 * scale.max(1.0),
+                "feature map {i}: {diff} of {scale}"
             );
         }
     }
