@@ -50,7 +50,7 @@ enum What {
         /// Outlier cutoff of accuracy and completeness [default: 10 tau].
         #[arg(long)]
         max_dist: Option<f64>,
-        /// The prediction coloured by error [default: <pred>_error.ply].
+        /// The prediction coloured by error [default: STEM_error.ply next to --pred STEM.ply].
         #[arg(long)]
         error_ply: Option<PathBuf>,
         #[arg(long)]

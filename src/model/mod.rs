@@ -1,5 +1,5 @@
-//! The Vis-MVSNet network (reference §1): [`FeatExt`](feature::FeatExt) features, then a cascade
-//! of [`Stage`](stage::Stage)s, each refining the previous depth around its upsampled estimate.
+//! The Vis-MVSNet network (reference §1): [`FeatExt`] features, then a cascade
+//! of [`Stage`]s, each refining the previous depth around its upsampled estimate.
 //!
 //! VarStore paths are the official state_dict keys without `module.` (`feat_ext.unet.enc_blocks.2d2_0.0.conv1.weight`,
 //! `stage1.reg.unet...`, `refine.sobel_conv.weight`); BatchNorm has no `num_batches_tracked`.
