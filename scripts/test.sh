@@ -13,6 +13,7 @@ echo "== python reference self-test" >&2
 echo "== format and lints" >&2
 cargo fmt --check
 cargo clippy --all-targets -- -D warnings
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --quiet
 echo "== tests" >&2
 cargo test --all-targets -- --test-threads=2
 echo "tests: passed in $(( $(date +%s) - t0 )) s" >&2
