@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use tch::{nn, Device, Kind, Tensor};
 use vismvsnet::checkpoint::{load_weights, save_weights};
 use vismvsnet::model::loss::{loss, LossConfig};
-use vismvsnet::model::{Fusion, ModelConfig, StageSpec, VisMvsNet};
+use vismvsnet::model::{EvalLayout, Fusion, ModelConfig, StageSpec, VisMvsNet};
 use vismvsnet::{Camera, DepthRange, Error};
 
 /// Official keys without `module.` and without `num_batches_tracked` -> shape.
@@ -164,6 +164,77 @@ fn forward_shapes_for_every_fusion_and_the_single_stage() {
                     assert!(f64::try_from(g.abs().sum(Kind::Float)).unwrap() > 0.0);
                 }
             }
+        }
+    }
+}
+
+/// Eval mode in the official contiguous layout and channels-last (the CPU default) agree to float
+/// rounding in every output, for the pair fusions and the variance volume; `Auto` is channels-last
+/// on the CPU, bit for bit.
+#[test]
+fn eval_layouts_agree() {
+    tch::manual_seed(3);
+    let (h, w, n_src) = (64i64, 80i64, 2usize);
+    let images = Tensor::randn([1, n_src as i64 + 1, 3, h, w], (Kind::Float, Device::Cpu));
+    let cams = test_cams(n_src + 1, h, w);
+    assert!(EvalLayout::Auto.channels_last_on(Device::Cpu));
+    assert!(!EvalLayout::Auto.channels_last_on(Device::Cuda(0)));
+    for fusion in [Fusion::Visibility, Fusion::Variance] {
+        let stages = small_stages(false);
+        let cfg = ModelConfig {
+            stages: stages.clone(),
+            fusion,
+        };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = VisMvsNet::new(&vs.root(), &cfg);
+        // Non-trivial BatchNorm parameters and statistics, so the folded eval BatchNorm matters.
+        let vars = vs.variables();
+        let bn: Vec<String> = vars
+            .keys()
+            .filter_map(|k| k.strip_suffix("running_var").map(str::to_string))
+            .collect();
+        tch::no_grad(|| {
+            for prefix in &bn {
+                for (field, shift, spread) in [
+                    ("running_var", 0.5, 1.0),
+                    ("weight", 0.5, 1.0),
+                    ("running_mean", -0.1, 0.2),
+                    ("bias", -0.1, 0.2),
+                ] {
+                    let mut t = vars[&format!("{prefix}{field}")].shallow_clone();
+                    t.copy_(&(t.rand_like() * spread + shift));
+                }
+            }
+        });
+        let mut run = |layout: EvalLayout| {
+            net.set_eval_layout(layout);
+            tch::no_grad(|| net.forward_t(&images, &cams, &stages, false))
+        };
+        let outputs = |o: &vismvsnet::model::ModelOutput| {
+            let mut all = vec![o.depth.shallow_clone()];
+            all.extend(o.probs.iter().map(Tensor::shallow_clone));
+            for st in &o.stages {
+                for p in &st.pairs {
+                    all.push(p.depth.shallow_clone());
+                    all.push(p.log_uncertainty.shallow_clone());
+                }
+            }
+            all
+        };
+        let (plain, cl, auto) = (
+            outputs(&run(EvalLayout::Contiguous)),
+            outputs(&run(EvalLayout::ChannelsLast)),
+            outputs(&run(EvalLayout::Auto)),
+        );
+        assert_eq!(plain.len(), cl.len());
+        for (i, ((a, b), c)) in plain.iter().zip(&cl).zip(&auto).enumerate() {
+            let scale = f64::try_from(a.abs().max()).unwrap().max(1.0);
+            let d = f64::try_from((a - b).abs().max()).unwrap();
+            assert!(d < 1e-5 * scale, "{fusion:?} output {i}: {d} of {scale}");
+            assert!(
+                b.equal(c),
+                "{fusion:?} output {i}: Auto is not channels-last"
+            );
         }
     }
 }

@@ -4,14 +4,43 @@
 //! Every block works for 2D (NCHW) and 3D (NCDHW) inputs alike: [`Dim`] only decides the kernel
 //! rank, libtorch's `convolution` and `batch_norm` handle both.
 //!
-//! Layout: in eval mode the network keeps its activations channels-last (NHWC / NDHWC strides,
-//! see [`channels_last`]); every op here preserves its input's layout. oneDNN runs the 8- and
-//! 16-channel 3D convolutions 1.7-2x faster on channels-last input (it needs no reorder to its
-//! blocked format), and the 2D feature net about 1.2x. Training stays NCDHW: libtorch's
-//! channels-last batch-statistics BatchNorm is less accurate in float32 (its weight gradient
-//! 45x further from float64 on a low-variance volume).
+//! Layout: in eval mode on the CPU the network keeps its activations channels-last (NHWC / NDHWC
+//! strides, see [`channels_last`] and [`EvalLayout`]); every op here preserves its input's layout.
+//! oneDNN runs the 8- and 16-channel 3D convolutions 1.7-2x faster on channels-last input (it
+//! needs no reorder to its blocked format), and the 2D feature net about 1.2x. Training stays
+//! NCDHW: libtorch's channels-last batch-statistics BatchNorm is less accurate in float32 (its
+//! weight gradient 45x further from float64 on a low-variance volume).
 use tch::nn::{self, Init};
-use tch::Tensor;
+use tch::{Device, Tensor};
+
+/// The memory layout of the activations in eval mode (training is always contiguous).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum EvalLayout {
+    /// Channels-last on the CPU, where it was measured faster (module docs); contiguous on any
+    /// other device, the official layout.
+    #[default]
+    Auto,
+    /// Channels-last on every device.
+    ChannelsLast,
+    /// NCHW / NCDHW as in the official code.
+    Contiguous,
+}
+
+impl EvalLayout {
+    /// Whether eval-mode activations on `device` are channels-last.
+    pub fn channels_last_on(self, device: Device) -> bool {
+        match self {
+            EvalLayout::Auto => device == Device::Cpu,
+            EvalLayout::ChannelsLast => true,
+            EvalLayout::Contiguous => false,
+        }
+    }
+}
+
+/// Whether `x` (`[N, C, ...]`, C > 1) has channels-last strides (channels contiguous).
+pub fn is_channels_last(x: &Tensor) -> bool {
+    x.dim() >= 4 && x.size()[1] > 1 && x.stride()[1] == 1
+}
 
 /// `x` (`[N, C, H, W]` or `[N, C, D, H, W]`) with channels-last strides: the same shape and
 /// values, channels contiguous in memory. Free when `x` already is.
@@ -185,14 +214,14 @@ impl Conv {
         )
     }
 
-    /// libtorch runs a batch-1 3D (transposed) convolution on oneDNN only when N·C·D·H > 20480,
-    /// otherwise on a native path 6-10x slower (perf-anchors.md). The 16-channel half-resolution
+    /// libtorch runs a batch-1 3D (transposed) convolution on the CPU on oneDNN only when
+    /// N·C·D·H > 20480, otherwise on a native path 6-10x slower (perf-anchors.md). The 16-channel half-resolution
     /// layers of the 3D UNets sit just under that line, so such inputs are cut into two halves
     /// along H (with the rows each half's outputs need) and run as a batch of 2: the same
     /// arithmetic, on the fast path.
     fn should_split(&self, x: &Tensor) -> bool {
         let s = x.size();
-        if s.len() != 5 || s[0] != 1 || s[1] * s[2] * s[3] > 20480 {
+        if x.device() != Device::Cpu || s.len() != 5 || s[0] != 1 || s[1] * s[2] * s[3] > 20480 {
             return false;
         }
         let k = self.weight.size()[2];

@@ -3,7 +3,7 @@
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::{channels_last, relu, BatchNorm, Conv, ConvSpec, Dim, UNet, UNetSpec};
+use super::blocks::{relu, BatchNorm, Conv, ConvSpec, Dim, UNet, UNetSpec};
 
 /// Channels of every output feature map.
 pub const FEATURE_CHANNELS: i64 = 32;
@@ -52,14 +52,9 @@ impl FeatExt {
     }
 
     /// `[N, 3, H, W]` (H, W multiples of 16) -> `[N, 32, H/8, W/8]`, `[N, 32, H/4, W/4]`,
-    /// `[N, 32, H/2, W/2]`, channels-last in eval mode (blocks.rs).
+    /// `[N, 32, H/2, W/2]`, in the layout of `images` (channels-last or contiguous, blocks.rs).
     pub fn forward_t(&self, images: &Tensor, train: bool) -> [Tensor; 3] {
-        let images = if train {
-            images.shallow_clone()
-        } else {
-            channels_last(images)
-        };
-        let x = relu(self.init_conv.forward_bn(&images, &self.init_bn, train)); // [N, 16, H/2, W/2]
+        let x = relu(self.init_conv.forward_bn(images, &self.init_bn, train)); // [N, 16, H/2, W/2]
         let outs = self.unet.forward_t(&x, train); // bottom H/8, dec H/4, dec H/2
         [
             self.final_conv_1.forward(&outs[0]),

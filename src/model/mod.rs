@@ -18,6 +18,8 @@ use tch::Tensor;
 
 use crate::geometry;
 use crate::{Error, Result};
+use blocks::channels_last;
+pub use blocks::EvalLayout;
 use feature::FeatExt;
 use refine::SobelFilters;
 use stage::{Hypotheses, Stage, StageCameras};
@@ -202,6 +204,7 @@ pub struct VisMvsNet {
     stages: Vec<Stage>,
     _refine: SobelFilters,
     cfg: ModelConfig,
+    eval_layout: EvalLayout,
 }
 
 impl VisMvsNet {
@@ -218,7 +221,14 @@ impl VisMvsNet {
                 .collect(),
             _refine: SobelFilters::new(&(p / "refine")),
             cfg: cfg.clone(),
+            eval_layout: EvalLayout::Auto,
         }
+    }
+
+    /// Sets the eval-mode activation layout (default [`EvalLayout::Auto`]); the results agree to
+    /// float rounding.
+    pub fn set_eval_layout(&mut self, layout: EvalLayout) {
+        self.eval_layout = layout;
     }
 
     /// The config the network was built with.
@@ -275,7 +285,7 @@ impl VisMvsNet {
     }
 
     /// The features of all views, one block per scale: `[(V+1)*B, 32, H/s, W/s]` for s = 8, 4, 2,
-    /// rows ref batch, then src0 batch, ... (channels-last).
+    /// rows ref batch, then src0 batch, ... (channels-last in eval mode per the [`EvalLayout`]).
     fn features(&self, images: &Tensor, train: bool) -> [Tensor; 3] {
         let s = images.size();
         let (b, n) = (s[0], s[1]);
@@ -289,15 +299,22 @@ impl VisMvsNet {
         // maps are copied into one block per scale: a few long-lived allocations instead of three
         // per view scattered between the feature net's temporaries, which would fragment the heap
         // that the cost volumes reuse.
+        let cl = self.eval_layout.channels_last_on(images.device());
         let mut blocks: Option<[Tensor; 3]> = None;
         for v in 0..n {
-            let f = self.feat_ext.forward_t(&images.select(1, v), false);
+            let view = images.select(1, v);
+            let view = if cl { channels_last(&view) } else { view };
+            let f = self.feat_ext.forward_t(&view, false);
             let blocks = blocks.get_or_insert_with(|| {
-                // Allocated NHWC and viewed as NCHW: channels-last, like the maps copied in.
                 f.each_ref().map(|t| {
                     let z = t.size();
-                    Tensor::empty([n * b, z[2], z[3], z[1]], (t.kind(), t.device()))
-                        .permute([0, 3, 1, 2])
+                    let opts = (t.kind(), t.device());
+                    if cl {
+                        // Allocated NHWC and viewed as NCHW: channels-last, like the maps.
+                        Tensor::empty([n * b, z[2], z[3], z[1]], opts).permute([0, 3, 1, 2])
+                    } else {
+                        Tensor::empty([n * b, z[1], z[2], z[3]], opts)
+                    }
                 })
             });
             for (block, t) in blocks.iter_mut().zip(&f) {

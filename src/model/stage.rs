@@ -5,7 +5,7 @@
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::channels_last;
+use super::blocks::{channels_last, is_channels_last};
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
 use super::uncertainty::UncertNet;
 use super::{Fusion, PairOutput, StageOutput};
@@ -290,9 +290,11 @@ impl Stage {
             geometry::homography_grid(&cams.ref_k, &cams.ref_e, sk, se, &depths.narrow(1, d0, k))
         };
         let n_src = src_feats.len() as i64;
+        // The volumes follow the features' layout (channels-last in eval on the CPU, blocks.rs).
+        let cl = is_channels_last(ref_feat);
         let mut pairs = Vec::new();
         let fused = if fusion == Fusion::Variance {
-            variance_volume(ref_feat, src_feats, grid, hyp.num, !train, WARP_CHUNK_BYTES)
+            variance_volume(ref_feat, src_feats, grid, hyp.num, cl, WARP_CHUNK_BYTES)
         } else {
             let mut acc = match fusion {
                 Fusion::Visibility => Accumulator::Weighted(None),
@@ -305,13 +307,7 @@ impl Stage {
             let ref_groups = reference_groups(ref_feat);
             for (v, src) in src_feats.iter().enumerate() {
                 let latent = self.reg.forward_t(
-                    &warp_correlate(
-                        &ref_groups,
-                        src,
-                        &grid(v, 0, hyp.num),
-                        !train,
-                        WARP_CHUNK_BYTES,
-                    ),
+                    &warp_correlate(&ref_groups, src, &grid(v, 0, hyp.num), cl, WARP_CHUNK_BYTES),
                     train,
                 );
                 let (prob, expectation) = soft_argmax(&self.reg_pair.forward(&latent));
