@@ -3,7 +3,7 @@
 //! which has its own gauge, with ground-truth cameras.
 use tch::{Kind, Tensor};
 
-use crate::camera::{Camera, Mat3, Vec3};
+use crate::camera::{mat_mul, transpose, Camera, Mat3, Vec3};
 use crate::{Error, Result};
 
 /// `x -> scale * rotation * x + translation`.
@@ -129,14 +129,14 @@ pub fn compare_cameras(estimated: &[Camera], truth: &[Camera]) -> Result<CameraC
             ((moved[0] - d[0]).powi(2) + (moved[1] - d[1]).powi(2) + (moved[2] - d[2]).powi(2))
                 .sqrt(),
         );
-        let aligned = mul_transposed(&e.rotation(), s);
+        let aligned = mat_mul(&e.rotation(), &transpose(s));
         rotation_errors_deg.push(rotation_angle_deg(&aligned, &t.rotation()));
     }
     let mut relative_rotation_errors_deg = Vec::new();
     for i in 0..estimated.len() {
         for j in i + 1..estimated.len() {
-            let e = mul_transposed(&estimated[i].rotation(), &estimated[j].rotation());
-            let t = mul_transposed(&truth[i].rotation(), &truth[j].rotation());
+            let relative = |c: &[Camera]| mat_mul(&c[i].rotation(), &transpose(&c[j].rotation()));
+            let (e, t) = (relative(estimated), relative(truth));
             relative_rotation_errors_deg.push(rotation_angle_deg(&e, &t));
         }
     }
@@ -156,17 +156,6 @@ pub fn rotation_angle_deg(a: &Mat3, b: &Mat3) -> f64 {
     ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
 }
 
-/// `a bᵀ`.
-fn mul_transposed(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut m = [[0.0; 3]; 3];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = (0..3).map(|k| a[i][k] * b[j][k]).sum();
-        }
-    }
-    m
-}
-
 fn det(m: &Mat3) -> f64 {
     m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
         - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
@@ -176,6 +165,7 @@ fn det(m: &Mat3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::mat_vec;
 
     #[test]
     fn recovers_a_known_similarity() {
@@ -215,24 +205,9 @@ mod tests {
             .iter()
             .map(|c| {
                 let (r, tc) = (c.rotation(), c.translation());
-                let mut re = [[0.0; 3]; 3];
-                for i in 0..3 {
-                    for j in 0..3 {
-                        re[i][j] = (0..3).map(|m| r[i][m] * rotation[m][j]).sum();
-                    }
-                }
-                let rt: Vec<f64> = (0..3)
-                    .map(|i| (0..3).map(|m| r[i][m] * truth.translation[m]).sum::<f64>())
-                    .collect();
-                Camera::from_rt(
-                    re,
-                    [
-                        (rt[0] + tc[0]) / 2.5,
-                        (rt[1] + tc[1]) / 2.5,
-                        (rt[2] + tc[2]) / 2.5,
-                    ],
-                    k,
-                )
+                let rt = mat_vec(&r, truth.translation);
+                let t = [0, 1, 2].map(|i| (rt[i] + tc[i]) / 2.5);
+                Camera::from_rt(mat_mul(&r, &rotation), t, k)
             })
             .collect();
         let cmp = compare_cameras(&est, &truth_cams).unwrap();
@@ -263,19 +238,10 @@ mod tests {
             [a.sin(), a.cos(), 0.0],
             [0.0, 0.0, 1.0],
         ];
-        let r = turned[3].rotation();
-        let mut rr = [[0.0; 3]; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                rr[i][j] = (0..3).map(|m| roll[i][m] * r[m][j]).sum();
-            }
-        }
+        let rr = mat_mul(&roll, &turned[3].rotation());
         // Keep its centre: t = -R c.
-        let c = turned[3].center();
-        let t: Vec<f64> = (0..3)
-            .map(|i| -(0..3).map(|m| rr[i][m] * c[m]).sum::<f64>())
-            .collect();
-        turned[3] = Camera::from_rt(rr, [t[0], t[1], t[2]], k);
+        let t = mat_vec(&rr, turned[3].center()).map(|v| -v);
+        turned[3] = Camera::from_rt(rr, t, k);
         let cmp = compare_cameras(&turned, &truth_cams).unwrap();
         let mut pair = 0;
         for i in 0..5 {

@@ -7,7 +7,7 @@
 //! the reference camera is within `depth_threshold` (relative) of the reference depth.
 use rayon::prelude::*;
 
-use crate::camera::{Camera, Mat3, Vec3};
+use crate::camera::{mat_mul, mat_vec, transpose, Camera, Mat3, Vec3};
 
 /// What a geometric pass writes into the depth map of the reference (reference §7.5-7.7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,14 +67,14 @@ impl Transfer {
         let r_from = from.rotation();
         let r_to = to.rotation();
         // R_rel = R_to R_from^T, t_rel = t_to - R_rel t_from.
-        let r_rel = mul(&r_to, &transpose(&r_from));
+        let r_rel = mat_mul(&r_to, &transpose(&r_from));
         let t_from = from.translation();
         let t_to = to.translation();
-        let rt = apply(&r_rel, t_from);
+        let rt = mat_vec(&r_rel, t_from);
         let t_rel = [t_to[0] - rt[0], t_to[1] - rt[1], t_to[2] - rt[2]];
         Transfer {
-            a: mul(&to.intrinsic, &mul(&r_rel, &k_from_inv)),
-            b: apply(&to.intrinsic, t_rel),
+            a: mat_mul(&to.intrinsic, &mat_mul(&r_rel, &k_from_inv)),
+            b: mat_vec(&to.intrinsic, t_rel),
         }
     }
 
@@ -217,34 +217,6 @@ fn inverse_upper(k: &Mat3) -> Mat3 {
         [1.0 / fx, -s / (fx * fy), (s * cy - cx * fy) / (fx * fy)],
         [0.0, 1.0 / fy, -cy / fy],
         [0.0, 0.0, 1.0],
-    ]
-}
-
-fn transpose(m: &Mat3) -> Mat3 {
-    let mut t = [[0.0; 3]; 3];
-    for (i, row) in m.iter().enumerate() {
-        for (j, v) in row.iter().enumerate() {
-            t[j][i] = *v;
-        }
-    }
-    t
-}
-
-fn mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut c = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            c[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    c
-}
-
-fn apply(a: &Mat3, v: Vec3) -> Vec3 {
-    [
-        a[0][0] * v[0] + a[0][1] * v[1] + a[0][2] * v[2],
-        a[1][0] * v[0] + a[1][1] * v[1] + a[1][2] * v[2],
-        a[2][0] * v[0] + a[2][1] * v[1] + a[2][2] * v[2],
     ]
 }
 

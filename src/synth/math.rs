@@ -4,7 +4,8 @@
 //! so a seed gives the same bytes on every machine; `+ - * / sqrt floor` are exact IEEE ops.
 use rand::Rng;
 
-use crate::camera::{unit_quaternion_to_rotation, Mat3, Vec3};
+pub use crate::camera::mat_vec;
+use crate::camera::{mat_mul, unit_quaternion_to_rotation, Mat3, Vec3};
 
 #[inline]
 pub fn add(a: Vec3, b: Vec3) -> Vec3 {
@@ -38,11 +39,6 @@ pub fn norm(a: Vec3) -> f64 {
 pub fn normalize(a: Vec3) -> Vec3 {
     scale(a, 1.0 / norm(a))
 }
-/// `m v`.
-#[inline]
-pub fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
-}
 /// `m^T v`.
 #[inline]
 pub fn mat_t_vec(m: &Mat3, v: Vec3) -> Vec3 {
@@ -73,17 +69,6 @@ pub fn rotation_z_then_x(angle: f64, tilt: f64) -> Mat3 {
     let rz = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]];
     let rx = [[1.0, 0.0, 0.0], [0.0, ct, -st], [0.0, st, ct]];
     mat_mul(&rx, &rz)
-}
-
-/// `a b`.
-pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut m = [[0.0; 3]; 3];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
-        }
-    }
-    m
 }
 
 /// Uniform in `[lo, hi)`.
