@@ -66,6 +66,18 @@ pub(super) fn relu(x: Tensor) -> Tensor {
     }
 }
 
+/// `a + b`, in place in `a` when autograd needs neither (eval mode, no gradient); `b` may
+/// broadcast onto `a`.
+pub(super) fn add(a: Tensor, b: &Tensor) -> Tensor {
+    if a.requires_grad() || b.requires_grad() {
+        a + b
+    } else {
+        let mut a = a;
+        let _ = a.g_add_(b);
+        a
+    }
+}
+
 /// Spatial rank of a block: 2 (images) or 3 (cost volumes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Dim {
@@ -355,13 +367,7 @@ impl BasicBlock {
             Some((conv, bn)) => conv.forward_bn(x, bn, train),
             None => x.shallow_clone(),
         };
-        if out.requires_grad() || residual.requires_grad() {
-            (out + residual).relu()
-        } else {
-            let mut out = out;
-            let _ = out.g_add_(&residual);
-            relu(out)
-        }
+        relu(add(out, &residual))
     }
 }
 

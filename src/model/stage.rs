@@ -5,7 +5,7 @@
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::{channels_last, is_channels_last};
+use super::blocks::{add, channels_last, is_channels_last};
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
 use super::uncertainty::UncertNet;
 use super::{Fusion, PairOutput, StageOutput};
@@ -195,19 +195,11 @@ fn variance_volume(
             let warped = geometry::warp(src, &grid(v, d0, k)); // [B, 32, k, h, w]
             let warped_sq = warped.square();
             sq = Some(match sq {
-                Some(mut a) if !grad => {
-                    let _ = a.g_add_(&warped_sq);
-                    a
-                }
-                Some(a) => a + warped_sq,
+                Some(sq) => add(sq, &warped_sq),
                 None => &ref_sq + warped_sq,
             });
             sum = Some(match sum {
-                Some(mut a) if !grad => {
-                    let _ = a.g_add_(&warped);
-                    a
-                }
-                Some(a) => a + warped,
+                Some(sum) => add(sum, &warped),
                 None => &reference + warped,
             });
         }
@@ -239,18 +231,6 @@ fn variance_volume(
         }
         out
     }
-}
-
-/// Adds `x` to the running sum `acc` (in place when autograd does not need the old sum).
-fn accumulate(acc: Option<Tensor>, x: Tensor) -> Option<Tensor> {
-    Some(match acc {
-        Some(mut a) if !a.requires_grad() && !x.requires_grad() => {
-            let _ = a.g_add_(&x);
-            a
-        }
-        Some(a) => a + x,
-        None => x,
-    })
 }
 
 /// The running fusion of latent volumes.
@@ -327,7 +307,13 @@ impl Stage {
                             None => (latent * &weight, weight),
                         }))
                     }
-                    Accumulator::Sum(sum, n) => Accumulator::Sum(accumulate(sum, latent), n),
+                    Accumulator::Sum(sum, n) => Accumulator::Sum(
+                        Some(match sum {
+                            Some(sum) => add(sum, &latent),
+                            None => latent,
+                        }),
+                        n,
+                    ),
                     Accumulator::Max(m) => Accumulator::Max(Some(match m {
                         Some(m) => m.maximum(&latent),
                         None => latent,
