@@ -11,7 +11,7 @@
 //! NCDHW: libtorch's channels-last batch-statistics BatchNorm is less accurate in float32 (its
 //! weight gradient 45x further from float64 on a low-variance volume).
 use tch::nn::{self, Init};
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// The memory layout of the activations in eval mode (training is always contiguous).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
@@ -53,6 +53,25 @@ pub fn channels_last(x: &Tensor) -> Tensor {
             .permute([0, 4, 1, 2, 3]),
         _ => x.shallow_clone(),
     }
+}
+
+/// An uninitialised `[N, C, ...]` tensor, with channels-last strides when `channels_last`.
+pub fn empty(size: &[i64], channels_last: bool, opts: (Kind, Device)) -> Tensor {
+    let rank = size.len();
+    if !channels_last || rank < 3 {
+        return Tensor::empty(size, opts);
+    }
+    // Stored as [N, ..., C], viewed as [N, C, ...].
+    let stored: Vec<i64> = [size[0]]
+        .into_iter()
+        .chain(size[2..].iter().copied())
+        .chain([size[1]])
+        .collect();
+    let order: Vec<i64> = [0, rank as i64 - 1]
+        .into_iter()
+        .chain(1..rank as i64 - 1)
+        .collect();
+    Tensor::empty(stored, opts).permute(order)
 }
 
 /// ReLU, in place when `x` is a temporary that autograd does not need (eval mode, no gradient).
@@ -512,6 +531,24 @@ impl UNet {
 mod tests {
     use super::*;
     use tch::{Device, Kind};
+
+    /// `empty` has the requested shape, with the strides `channels_last` gives (or contiguous).
+    #[test]
+    fn empty_has_the_shape_and_layout_asked_for() {
+        let opts = (Kind::Float, Device::Cpu);
+        for size in [vec![2, 8, 3, 4], vec![2, 8, 3, 4, 5]] {
+            let cl = empty(&size, true, opts);
+            assert_eq!(cl.size(), size);
+            assert!(is_channels_last(&cl));
+            assert_eq!(
+                cl.stride(),
+                channels_last(&Tensor::zeros(&size, opts)).stride()
+            );
+            let plain = empty(&size, false, opts);
+            assert_eq!(plain.size(), size);
+            assert!(plain.is_contiguous() && !is_channels_last(&plain));
+        }
+    }
 
     /// In eval mode the BN-folded convolution equals convolution then BatchNorm with random
     /// running statistics, in 2D and 3D, on the plain and on the H-split path.

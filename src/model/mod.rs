@@ -18,8 +18,8 @@ use tch::Tensor;
 
 use crate::geometry;
 use crate::{Error, Result};
-use blocks::channels_last;
 pub use blocks::EvalLayout;
+use blocks::{channels_last, empty};
 use feature::FeatExt;
 use refine::SobelFilters;
 use stage::{Hypotheses, Stage, StageCameras};
@@ -308,13 +308,7 @@ impl VisMvsNet {
             let blocks = blocks.get_or_insert_with(|| {
                 f.each_ref().map(|t| {
                     let z = t.size();
-                    let opts = (t.kind(), t.device());
-                    if cl {
-                        // Allocated NHWC and viewed as NCHW: channels-last, like the maps.
-                        Tensor::empty([n * b, z[2], z[3], z[1]], opts).permute([0, 3, 1, 2])
-                    } else {
-                        Tensor::empty([n * b, z[1], z[2], z[3]], opts)
-                    }
+                    empty(&[n * b, z[1], z[2], z[3]], cl, (t.kind(), t.device()))
                 })
             });
             for (block, t) in blocks.iter_mut().zip(&f) {

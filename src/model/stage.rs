@@ -5,7 +5,7 @@
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::{add, channels_last, is_channels_last};
+use super::blocks::{add, channels_last, empty, is_channels_last};
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
 use super::uncertainty::UncertNet;
 use super::{Fusion, PairOutput, StageOutput};
@@ -150,17 +150,6 @@ fn hypotheses_per_chunk(features: &Tensor, d: i64, chunk_bytes: i64) -> i64 {
     (chunk_bytes / slice_bytes.max(1)).clamp(1, d)
 }
 
-/// An uninitialised `[B, C, D, h, w]` volume, channels-last when `channels_last`.
-fn empty_volume(size: [i64; 5], channels_last: bool, like: &Tensor) -> Tensor {
-    let opts = (like.kind(), like.device());
-    if channels_last {
-        let [b, c, d, h, w] = size;
-        Tensor::empty([b, d, h, w, c], opts).permute([0, 4, 1, 2, 3])
-    } else {
-        Tensor::empty(size, opts)
-    }
-}
-
 /// MVSNet's variance cost volume: the per-channel variance over the reference and all warped
 /// source features, averaged within the 8 groups of 4 channels.
 ///
@@ -225,7 +214,11 @@ fn variance_volume(
             volume
         }
     } else {
-        let out = empty_volume([b, groups, d, h, w], channels_last_out, &reference);
+        let out = empty(
+            &[b, groups, d, h, w],
+            channels_last_out,
+            (kind, reference.device()),
+        );
         for d0 in starts {
             let _ = chunk_variance(d0, Some(&out));
         }
