@@ -35,7 +35,9 @@ pub fn keep_freed_memory() {
         let n: u32 = unsafe { raw::read(b"arenas.narenas\0") }.unwrap_or(0);
         for kind in ["dirty", "muzzy"] {
             if let Err(e) = set(format!("arenas.{kind}_decay_ms")) {
-                eprintln!("warning: jemalloc arenas.{kind}_decay_ms: {e}; freed memory may be returned early");
+                eprintln!(
+                    "warning: jemalloc arenas.{kind}_decay_ms: {e}; freed memory may be returned early"
+                );
             }
             for i in 0..n {
                 let _ = set(format!("arena.{i}.{kind}_decay_ms"));

@@ -246,10 +246,10 @@ impl Conv {
     }
 
     /// libtorch runs a batch-1 3D (transposed) convolution on the CPU on oneDNN only when
-    /// N·C·D·H > 20480, otherwise on a native path 6-10x slower (perf-anchors.md). The 16-channel half-resolution
-    /// layers of the 3D UNets sit just under that line, so such inputs are cut into two halves
-    /// along H (with the rows each half's outputs need) and run as a batch of 2: the same
-    /// arithmetic, on the fast path.
+    /// N·C·D·H > 20480, otherwise on a native path 6-10x slower (perf-anchors.md). The
+    /// 16-channel half-resolution layers of the 3D UNets sit just under that line, so such inputs
+    /// are cut into two halves along H (with the rows each half's outputs need) and run as a
+    /// batch of 2: the same arithmetic, on the fast path.
     fn should_split(&self, x: &Tensor) -> bool {
         let s = x.size();
         if x.device() != Device::Cpu || s.len() != 5 || s[0] != 1 || s[1] * s[2] * s[3] > 20480 {
@@ -279,7 +279,8 @@ impl Conv {
             let half = h / 2;
             let top = x.narrow(3, 0, half + 1);
             let bottom = x.narrow(3, half, half).constant_pad_nd([0, 0, 0, 1]);
-            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), weight, bias, &padding); // [2, C, D', h + 2, W']
+            let halves = Tensor::cat(&[top, bottom], 0);
+            let out = self.convolve(&halves, weight, bias, &padding); // [2, C, D', h + 2, W']
             let out = out.narrow(3, 0, h);
             Tensor::cat(&[out.narrow(0, 0, 1), out.narrow(0, 1, 1)], 3)
         } else {
@@ -292,7 +293,8 @@ impl Conv {
             let top = xp.narrow(3, 0, rows);
             let bottom = xp.narrow(3, half * stride, rows);
             padding[1] = 0;
-            let out = self.convolve(&Tensor::cat(&[top, bottom], 0), weight, bias, &padding); // [2, C, D', half, W']
+            let halves = Tensor::cat(&[top, bottom], 0);
+            let out = self.convolve(&halves, weight, bias, &padding); // [2, C, D', half, W']
             Tensor::cat(&[out.narrow(0, 0, 1), out.narrow(0, 1, 1)], 3)
         }
     }
