@@ -113,7 +113,12 @@ fn smooth_depth_at(map: &Map, u: f64, v: f64) -> Option<(f64, bool)> {
 /// surface, pixels marked outside land outside.
 #[test]
 fn tiny_scene_geometry_and_masks_agree() {
-    for (seed, layout) in [(11u64, CameraLayout::Orbit), (12, CameraLayout::Cap)] {
+    for (seed, layout) in [
+        (11u64, CameraLayout::Orbit),
+        (12, CameraLayout::Cap),
+        (13, CameraLayout::Forward),
+        (14, CameraLayout::Stereo),
+    ] {
         let tmp = tmpdir();
         let dir = tmp.path().join("scene");
         let cfg = tiny(6, layout);
@@ -414,4 +419,132 @@ fn bad_config_is_an_error() {
         ..SceneConfig::default()
     };
     assert!(render_scene(&cfg, 0, tmp.path()).is_err());
+}
+
+/// The stereo rig: views 2k and 2k+1 share the intrinsics, their optical axes are parallel within
+/// the rig's residual (0.15 degrees per axis), the right centre lies along the left image's x axis
+/// at a small baseline, and each view lists its partner first in pair.txt.
+#[test]
+fn stereo_rig_is_nearly_rectified_and_pairs_partners() {
+    let tmp = tmpdir();
+    let dir = tmp.path().join("scene");
+    render_scene(&tiny(7, CameraLayout::Stereo), 31, &dir).unwrap();
+    let l = load(&dir, 7);
+    let pairs = read_pair(&dir.join("cams/pair.txt")).unwrap();
+    for k in 0..3 {
+        let (left, right) = (&l.cams[2 * k].0, &l.cams[2 * k + 1].0);
+        assert_eq!(left.intrinsic, right.intrinsic);
+        let (rl, rr) = (left.rotation(), right.rotation());
+        let axis_angle = angle_deg(rl[2], rr[2]);
+        assert!(axis_angle < 0.22, "optical axes {axis_angle} degrees apart");
+        // The right centre in the left camera's frame: along +x, y and z below 0.5 % of it (the
+        // cam files' precision).
+        let (cl, cr) = (left.center(), right.center());
+        let d = [cr[0] - cl[0], cr[1] - cl[1], cr[2] - cl[2]];
+        let local = [0, 1, 2].map(|i| rl[i][0] * d[0] + rl[i][1] * d[1] + rl[i][2] * d[2]);
+        assert!(local[0] > 0.0);
+        assert!(
+            local[1].abs() < 5e-3 * local[0] && local[2].abs() < 5e-3 * local[0],
+            "{local:?}"
+        );
+        // The baseline is 3-8 % of the distance to the scene centre (0, 0, 0.35).
+        let dist = (cl[0] * cl[0] + cl[1] * cl[1] + (cl[2] - 0.35) * (cl[2] - 0.35)).sqrt();
+        assert!(
+            local[0] < 0.09 * dist && local[0] > 0.025 * dist,
+            "{local:?} {dist}"
+        );
+        assert_eq!(pairs.sources_of(2 * k).unwrap()[0].0, 2 * k + 1);
+        assert_eq!(pairs.sources_of(2 * k + 1).unwrap()[0].0, 2 * k);
+    }
+    // The odd last view has no partner: its sources are by score alone.
+    let s = pairs.sources_of(6).unwrap();
+    assert!(s.windows(2).all(|w| w[0].1 >= w[1].1));
+}
+
+/// The forward layout moves along the viewing direction and sees near and far surfaces at once:
+/// consecutive centres step mostly along the optical axis, and the depth range of a view spans a
+/// ratio of several times.
+#[test]
+fn forward_layout_moves_ahead_with_deep_views() {
+    let mut ratios = Vec::new();
+    for seed in [41u64, 42, 43] {
+        let tmp = tmpdir();
+        let dir = tmp.path().join("scene");
+        render_scene(&tiny(6, CameraLayout::Forward), seed, &dir).unwrap();
+        let l = load(&dir, 6);
+        for i in 0..5 {
+            let (a, b) = (&l.cams[i].0, &l.cams[i + 1].0);
+            let (ca, cb) = (a.center(), b.center());
+            let d = [cb[0] - ca[0], cb[1] - ca[1], cb[2] - ca[2]];
+            let z = a.rotation()[2];
+            let along = d[0] * z[0] + d[1] * z[1] + d[2] * z[2];
+            let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            assert!(along > 0.5 * len, "view {i}: step {d:?} not ahead of {z:?}");
+        }
+        for map in &l.depths {
+            let valid: Vec<f32> = map.data.iter().copied().filter(|&d| d > 0.0).collect();
+            let (lo, hi) = valid
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(lo, hi), &d| (lo.min(d), hi.max(d)));
+            ratios.push(hi / lo);
+        }
+    }
+    ratios.sort_by(f32::total_cmp);
+    let median = ratios[ratios.len() / 2];
+    assert!(
+        median >= 5.0,
+        "median far/near depth ratio {median}: {ratios:?}"
+    );
+}
+
+/// Photo textures: a folder of photographs the test writes is read, materials draw from it
+/// (recorded in gt/scene.json), the scene stays byte-identical for the same seed, and a missing
+/// folder is a clear error naming it.
+#[test]
+fn photo_textures_are_used_and_deterministic() {
+    let tmp = tmpdir();
+    let photos = tmp.path().join("photos");
+    std::fs::create_dir_all(&photos).unwrap();
+    for (k, name) in ["a.png", "b.jpg"].iter().enumerate() {
+        let img = image::RgbImage::from_fn(32, 24, |x, y| {
+            image::Rgb([
+                (x * 8) as u8,
+                (y * 10 + 40 * k as u32) as u8,
+                ((x ^ y) * 7) as u8,
+            ])
+        });
+        img.save(photos.join(name)).unwrap();
+    }
+    std::fs::write(photos.join("notes.txt"), "not a photo").unwrap();
+    let cfg = SceneConfig {
+        photo_dir: Some(photos.clone()),
+        photo_probability: 1.0,
+        ..tiny(3, CameraLayout::Orbit)
+    };
+    // The same scene name under two parents (the summary records the name).
+    let (a, b) = (tmp.path().join("a/scene"), tmp.path().join("b/scene"));
+    let summary = render_scene(&cfg, 51, &a).unwrap();
+    render_scene(&cfg, 51, &b).unwrap();
+    let used: Vec<&str> = summary
+        .primitives
+        .iter()
+        .map(|p| p.material.as_str())
+        .filter(|m| m.starts_with("photo:"))
+        .collect();
+    assert!(!used.is_empty(), "{:?}", summary.primitives);
+    assert!(used
+        .iter()
+        .all(|m| *m == "photo:a.png" || *m == "photo:b.jpg"));
+    let (fa, fb) = (files_under(&a), files_under(&b));
+    assert!(fa == fb, "same seed and photos, same bytes");
+    let json = std::fs::read_to_string(a.join("gt/scene.json")).unwrap();
+    assert!(json.contains("photo:"));
+    let missing = SceneConfig {
+        photo_dir: Some(tmp.path().join("nowhere")),
+        ..cfg
+    };
+    let e = render_scene(&missing, 1, &tmp.path().join("c"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("nowhere"), "{e}");
 }

@@ -38,9 +38,17 @@ struct Args {
     /// Colour rays per pixel along each axis (n x n jittered grid).
     #[arg(long, default_value_t = 2)]
     supersampling: usize,
-    /// Sensor noise standard deviation in 8-bit levels.
+    /// Sensor noise standard deviation in 8-bit levels (each view draws 0.5-1.5x this).
     #[arg(long, default_value_t = 2.0)]
     noise: f64,
+    /// Folder of photographs used as textures beside the procedural ones (every .png/.jpg in it;
+    /// `scripts/fetch_photos.sh` fills data/photos). Without it, procedural textures only.
+    #[arg(long)]
+    photos: Option<PathBuf>,
+    /// The first generator's look: procedural matte textures, no dim scenes, one camera response
+    /// (exposure and noise only, JPEG quality 95). The layouts stay as chosen.
+    #[arg(long)]
+    plain: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -53,6 +61,8 @@ enum Format {
 enum Layout {
     Cap,
     Orbit,
+    Forward,
+    Stereo,
     Mixed,
 }
 
@@ -64,6 +74,11 @@ fn main() {
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
+    let base = if a.plain {
+        SceneConfig::plain()
+    } else {
+        SceneConfig::default()
+    };
     let cfg = SceneConfig {
         views: a.views,
         width: a.width,
@@ -78,9 +93,12 @@ fn run(a: Args) -> anyhow::Result<()> {
         layout: match a.layout {
             Layout::Cap => CameraLayout::Cap,
             Layout::Orbit => CameraLayout::Orbit,
+            Layout::Forward => CameraLayout::Forward,
+            Layout::Stereo => CameraLayout::Stereo,
             Layout::Mixed => CameraLayout::Mixed,
         },
-        ..SceneConfig::default()
+        photo_dir: a.photos,
+        ..base
     };
     let bar = ProgressBar::new(a.scenes as u64 * cfg.progress_units());
     bar.set_style(ProgressStyle::with_template(

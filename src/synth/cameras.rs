@@ -1,5 +1,6 @@
-//! Camera rigs (a DTU-like spherical cap or a BlendedMVS-like orbit), depth ranges, and view
-//! selection by the colmap2mvsnet score (reference §8).
+//! Camera rigs (a DTU-like spherical cap, a BlendedMVS-like orbit, a forward-moving sequence, or
+//! a stereo rig of nearly rectified pairs), depth ranges, and view selection by the colmap2mvsnet
+//! score (`colmap2mvsnet.py`, function `calc_score`).
 use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -17,7 +18,14 @@ pub enum CameraLayout {
     Cap,
     /// One orbit around the scene with a wavy elevation (like BlendedMVS sequences).
     Orbit,
-    /// Cap or orbit, drawn per scene.
+    /// A sequence walking towards the scene and past it, looking ahead (like a handheld or
+    /// vehicle video): small forward baselines, near and far surfaces in one view.
+    Forward,
+    /// A two-camera rig (parallel optical axes, equal intrinsics, a small horizontal baseline:
+    /// nearly rectified pairs) at several positions along an arc; views `2k` and `2k + 1` are the
+    /// left and right camera of position `k`, and each one's partner is its first source.
+    Stereo,
+    /// Cap, orbit, forward or stereo, drawn per scene (30/30/20/20 %).
     Mixed,
 }
 
@@ -30,6 +38,8 @@ pub struct Rig {
     pub targets: Vec<Vec3>,
     /// The layout used (never `Mixed`).
     pub layout: CameraLayout,
+    /// Per view, the other camera of its stereo pair (only in the `Stereo` layout).
+    pub partner: Vec<Option<usize>>,
 }
 
 /// World-to-camera rotation of a camera at `eye` looking at `target` with world z up (image y
@@ -60,13 +70,12 @@ pub fn place_cameras(
     fov_deg: [f64; 2],
 ) -> Rig {
     let layout = match layout {
-        CameraLayout::Mixed => {
-            if rng.random_bool(0.5) {
-                CameraLayout::Cap
-            } else {
-                CameraLayout::Orbit
-            }
-        }
+        CameraLayout::Mixed => match rng.random_range(0..10) {
+            0..=2 => CameraLayout::Cap,
+            3..=5 => CameraLayout::Orbit,
+            6..=7 => CameraLayout::Forward,
+            _ => CameraLayout::Stereo,
+        },
         l => l,
     };
     let fov = uniform(rng, fov_deg[0].min(fov_deg[1]), fov_deg[0].max(fov_deg[1])).to_radians();
@@ -74,6 +83,11 @@ pub fn place_cameras(
     let cx = width as f64 * (0.5 + uniform(rng, -0.02, 0.02));
     let cy = height as f64 * (0.5 + uniform(rng, -0.02, 0.02));
     let intrinsic = [[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]];
+    match layout {
+        CameraLayout::Forward => return forward_rig(rng, n, intrinsic),
+        CameraLayout::Stereo => return stereo_rig(rng, n, intrinsic),
+        _ => {}
+    }
     let dist = uniform(rng, 2.8, 3.6);
     let center = [0.0, 0.0, 0.35];
     let az0 = uniform(rng, 0.0, std::f64::consts::TAU);
@@ -100,7 +114,7 @@ pub fn place_cameras(
                 angles.push((az0 + az.to_radians(), el.clamp(10.0, 75.0).to_radians()));
             }
         }
-        CameraLayout::Orbit | CameraLayout::Mixed => {
+        _ => {
             let spacing = uniform(rng, 7.0, 14.0).min(360.0 / n.max(1) as f64);
             let base = uniform(rng, 15.0, 40.0);
             let phase = uniform(rng, 0.0, std::f64::consts::TAU);
@@ -134,6 +148,158 @@ pub fn place_cameras(
         cameras,
         targets,
         layout,
+        partner: vec![None; n],
+    }
+}
+
+/// The camera at `eye` looking at `target`, rolled by `roll` radians.
+fn camera_at(eye: Vec3, target: Vec3, roll: f64, intrinsic: Mat3) -> Camera {
+    let rot = look_at(eye, target, roll);
+    let t = scale([dot(rot[0], eye), dot(rot[1], eye), dot(rot[2], eye)], -1.0);
+    Camera::from_rt(rot, t, intrinsic)
+}
+
+/// A forward-moving sequence: a path from 3.4-3.9 units out towards the scene, passing it at
+/// 1.7-2.3 units to one side, at eye height 0.35-1.2, each view looking 2-4 units ahead along the
+/// path (bent towards the cluster, pitched 10-24 degrees down, so that the floor just ahead and
+/// the far walls share the view) with a slight sway; the path length is spread over the views.
+fn forward_rig(rng: &mut impl Rng, n: usize, intrinsic: Mat3) -> Rig {
+    let az = uniform(rng, 0.0, std::f64::consts::TAU);
+    let r0 = uniform(rng, 3.4, 3.9);
+    let pass = uniform(rng, 1.7, 2.3) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    let height = uniform(rng, 0.35, 1.2);
+    // Start on the circle of radius r0, end beside the cluster at lateral offset `pass`.
+    let (dir, side) = (
+        [-libm::cos(az), -libm::sin(az), 0.0],
+        [-libm::sin(az), libm::cos(az), 0.0],
+    );
+    let start = [-r0 * dir[0], -r0 * dir[1], height];
+    let end = [
+        pass * side[0],
+        pass * side[1],
+        height + uniform(rng, -0.2, 0.2),
+    ];
+    let ahead = uniform(rng, 2.0, 4.0);
+    let pull = uniform(rng, 0.1, 0.4);
+    let pitch = libm::tan(uniform(rng, 10f64, 24.0).to_radians());
+    let mut cameras = Vec::with_capacity(n);
+    let mut targets = Vec::with_capacity(n);
+    for i in 0..n {
+        let s = if n > 1 {
+            i as f64 / (n - 1) as f64
+        } else {
+            0.0
+        };
+        let sway = 0.04 * libm::sin(5.0 * s + az);
+        let eye = [
+            start[0] + s * (end[0] - start[0]) + sway * side[0],
+            start[1] + s * (end[1] - start[1]) + sway * side[1],
+            start[2] + s * (end[2] - start[2]) + 0.02 * libm::cos(7.0 * s),
+        ];
+        let heading = normalize(sub(end, start));
+        // Look ahead along the path, bent towards the scene centre.
+        let to_centre = normalize(sub([0.0, 0.0, 0.4], eye));
+        let flat = normalize([
+            (1.0 - pull) * heading[0] + pull * to_centre[0],
+            (1.0 - pull) * heading[1] + pull * to_centre[1],
+            0.0,
+        ]);
+        let look = normalize([flat[0], flat[1], -pitch + uniform(rng, -0.03, 0.03)]);
+        let target = [
+            eye[0] + ahead * look[0],
+            eye[1] + ahead * look[1],
+            eye[2] + ahead * look[2],
+        ];
+        cameras.push(camera_at(
+            eye,
+            target,
+            uniform(rng, -2f64, 2.0).to_radians(),
+            intrinsic,
+        ));
+        targets.push(target);
+    }
+    Rig {
+        cameras,
+        targets,
+        layout: CameraLayout::Forward,
+        partner: vec![None; n],
+    }
+}
+
+/// A stereo rig at `ceil(n / 2)` positions, 6-12 degrees apart on an arc of radius 2.6-3.6 around
+/// the scene: the left camera looks at the scene, the right one is displaced along the left's
+/// image x axis by a baseline of 3-8 % of the distance, with the same rotation up to a residual
+/// of at most 0.15 degrees (nearly, not exactly, rectified, as calibrated rigs are).
+fn stereo_rig(rng: &mut impl Rng, n: usize, intrinsic: Mat3) -> Rig {
+    let positions = n.div_ceil(2);
+    let dist = uniform(rng, 2.6, 3.6);
+    let baseline = dist * uniform(rng, 0.03, 0.08);
+    let az0 = uniform(rng, 0.0, std::f64::consts::TAU);
+    let step = uniform(rng, 6.0, 12.0).to_radians();
+    let el = uniform(rng, 12.0, 35.0).to_radians();
+    let mut cameras = Vec::with_capacity(n);
+    let mut targets = Vec::with_capacity(n);
+    let mut partner = vec![None; n];
+    for k in 0..positions {
+        let az = az0 + k as f64 * step + uniform(rng, -0.1, 0.1) * step;
+        let r = dist * uniform(rng, 0.95, 1.05);
+        let eye = [
+            r * libm::cos(el) * libm::cos(az),
+            r * libm::cos(el) * libm::sin(az),
+            0.35 + r * libm::sin(el),
+        ];
+        let target = [
+            uniform(rng, -0.2, 0.2),
+            uniform(rng, -0.2, 0.2),
+            0.35 + uniform(rng, -0.1, 0.1),
+        ];
+        let left = camera_at(
+            eye,
+            target,
+            uniform(rng, -2f64, 2.0).to_radians(),
+            intrinsic,
+        );
+        cameras.push(left);
+        targets.push(target);
+        if cameras.len() == n {
+            break;
+        }
+        // The right camera: same orientation, up to a tiny residual rotation.
+        let rot = left.rotation();
+        let residual = 0.15f64.to_radians();
+        let tilt = super::math::rotation_z_then_x(
+            uniform(rng, -residual, residual),
+            uniform(rng, -residual, residual),
+        );
+        let rot_r = crate::camera::mat_mul(&tilt, &rot);
+        let eye_r = [
+            eye[0] + baseline * rot[0][0],
+            eye[1] + baseline * rot[0][1],
+            eye[2] + baseline * rot[0][2],
+        ];
+        let t = scale(
+            [
+                dot(rot_r[0], eye_r),
+                dot(rot_r[1], eye_r),
+                dot(rot_r[2], eye_r),
+            ],
+            -1.0,
+        );
+        cameras.push(Camera::from_rt(rot_r, t, intrinsic));
+        targets.push([
+            target[0] + baseline * rot[0][0],
+            target[1] + baseline * rot[0][1],
+            target[2] + baseline * rot[0][2],
+        ]);
+        let (l, r) = (cameras.len() - 2, cameras.len() - 1);
+        partner[l] = Some(r);
+        partner[r] = Some(l);
+    }
+    Rig {
+        cameras,
+        targets,
+        layout: CameraLayout::Stereo,
+        partner,
     }
 }
 
@@ -220,8 +386,15 @@ pub fn pair_scores(
         .collect()
 }
 
-/// The `max` best sources of each view by score, descending (ties by lower id), never itself.
-pub fn select_sources(scores: &[Vec<f64>], max: usize) -> Vec<Vec<(usize, f64)>> {
+/// The `max` best sources of each view by score, descending (ties by lower id), never itself;
+/// a view with a stereo `partner` lists it first, whatever its score (a rectified pair is what a
+/// stereo user matches; the colmap2mvsnet score, which prefers 5-degree angles, ranks the small
+/// baseline low).
+pub fn select_sources(
+    scores: &[Vec<f64>],
+    partner: &[Option<usize>],
+    max: usize,
+) -> Vec<Vec<(usize, f64)>> {
     scores
         .iter()
         .enumerate()
@@ -233,6 +406,12 @@ pub fn select_sources(scores: &[Vec<f64>], max: usize) -> Vec<Vec<(usize, f64)>>
                 .filter(|&(j, _)| j != i)
                 .collect();
             s.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            if let Some(p) = partner.get(i).copied().flatten() {
+                if let Some(k) = s.iter().position(|&(j, _)| j == p) {
+                    let first = s.remove(k);
+                    s.insert(0, first);
+                }
+            }
             s.truncate(max);
             s
         })

@@ -2,11 +2,16 @@
 //! BlendedMVS layout (reference §5.5) so that every loader reads them.
 //!
 //! A scene is a closed textured room around 3-10 primitives (boxes at random orientations,
-//! spheres, cylinders), with thin poles or planks between some cameras and the cluster. Views are
-//! pinhole cameras on a spherical cap (like DTU) or an orbit (like BlendedMVS). Everything is ray
-//! cast exactly in f64: colour is the mean of a jittered `n x n` grid of rays per pixel (Lambertian
-//! shading, then a per-view exposure gain and Gaussian sensor noise); depth, normal and point
-//! colour come from the one ray through the pixel centre.
+//! spheres, cylinders), with thin poles or planks between some cameras and the cluster. Materials
+//! are procedural (noise, stripes, marble, checks, weak near-uniform fields, repetitive tiles and
+//! grilles) or real photographs (`photo_dir`, see `scripts/fetch_photos.sh`), some dark, some
+//! glossy (a Blinn-Phong highlight that moves with the viewer); some scenes are dimly lit.
+//! Views are pinhole cameras on a spherical cap (like DTU), an orbit (like BlendedMVS), a
+//! forward-moving sequence (near and far surfaces in one view), or a stereo rig of nearly
+//! rectified pairs. Everything is ray cast exactly in f64: colour is the mean of a jittered
+//! `n x n` grid of rays per pixel; each view then goes through its own camera response (exposure,
+//! white balance, blur, gamma, sensor noise, JPEG quality); depth, normal and point colour come
+//! from the one ray through the pixel centre.
 //!
 //! Per scene directory:
 //! - `blended_images/%08d.jpg` (or `.png`), `cams/%08d_cam.txt` (4-number depth line
@@ -35,7 +40,8 @@ mod scene;
 mod textures;
 mod writer;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -46,7 +52,7 @@ pub use cameras::{
 };
 pub use raycast::{render_view, CameraCull, Hit, ViewRender, CULL_TILE, NO_SURFACE};
 pub use scene::{Lighting, Primitive, Room, Scene, Shape};
-pub use textures::{Pattern, Texture};
+pub use textures::{Gloss, MaterialMix, Pattern, Photo, Texture};
 pub use writer::{NOT_VISIBLE, VISIBLE};
 
 use crate::{Error, Result};
@@ -93,10 +99,34 @@ pub struct SceneConfig {
     pub fov_deg: [f64; 2],
     /// Supersampling: `n x n` colour rays per pixel on a jittered grid (1 = one jittered ray).
     pub supersampling: usize,
-    /// Gaussian sensor noise, standard deviation in 8-bit levels (0 = none).
+    /// Gaussian sensor noise, standard deviation in 8-bit levels (0 = none); each view draws
+    /// its own from `[0.5, 1.5] x` this.
     pub noise_sigma: f64,
     /// Per-view exposure gain drawn from `1 ± exposure_jitter` (0 = none).
     pub exposure_jitter: f64,
+    /// Per-view, per-channel white-balance gains drawn from `1 ± white_balance_jitter`.
+    pub white_balance_jitter: f64,
+    /// Per-view display gamma drawn from `1 ± gamma_jitter` (8-bit = linear^(1/gamma)).
+    pub gamma_jitter: f64,
+    /// Probability that a view is blurred (defocus, shake).
+    pub blur_probability: f64,
+    /// Largest blur standard deviation in pixels (a blurred view draws from `[0.3, max]`).
+    pub blur_sigma_max: f64,
+    /// Per-view JPEG quality range `[lo, hi]` (JPEG images only).
+    pub jpeg_quality: [u8; 2],
+    /// Folder of photographs for photo textures (every .png/.jpg, by name); `None` = procedural
+    /// textures only. `scripts/fetch_photos.sh` fills `data/photos`.
+    pub photo_dir: Option<PathBuf>,
+    /// Probability that a rich material is a photograph (with `photo_dir`).
+    pub photo_probability: f64,
+    /// Probability that a rich material is repetitive (tiles, grilles).
+    pub repetitive_probability: f64,
+    /// Probability that an object's or the floor's material is glossy.
+    pub gloss_probability: f64,
+    /// Probability that a material is dark (10-35 % of its albedo).
+    pub dark_probability: f64,
+    /// Probability that a scene is dimly lit (25-55 % of the light).
+    pub dim_probability: f64,
     /// Fewest primitives per scene.
     pub min_primitives: usize,
     /// Most primitives per scene.
@@ -124,7 +154,18 @@ impl Default for SceneConfig {
             fov_deg: [45.0, 60.0],
             supersampling: 2,
             noise_sigma: 2.0,
-            exposure_jitter: 0.1,
+            exposure_jitter: 0.15,
+            white_balance_jitter: 0.06,
+            gamma_jitter: 0.15,
+            blur_probability: 0.3,
+            blur_sigma_max: 1.0,
+            jpeg_quality: [75, 98],
+            photo_dir: None,
+            photo_probability: 0.4,
+            repetitive_probability: 0.15,
+            gloss_probability: 0.25,
+            dark_probability: 0.08,
+            dim_probability: 0.15,
             min_primitives: 3,
             max_primitives: 10,
             thin_occluder_probability: 0.7,
@@ -136,6 +177,25 @@ impl Default for SceneConfig {
 }
 
 impl SceneConfig {
+    /// The first generator's look (procedural matte textures, no dark materials or dim scenes,
+    /// a camera response of exposure and noise only, JPEG quality 95), with the other defaults.
+    pub fn plain() -> SceneConfig {
+        SceneConfig {
+            exposure_jitter: 0.1,
+            white_balance_jitter: 0.0,
+            gamma_jitter: 0.0,
+            blur_probability: 0.0,
+            jpeg_quality: [95, 95],
+            photo_dir: None,
+            photo_probability: 0.0,
+            repetitive_probability: 0.0,
+            gloss_probability: 0.0,
+            dark_probability: 0.0,
+            dim_probability: 0.0,
+            ..SceneConfig::default()
+        }
+    }
+
     /// Checks the values; `origin` names where they came from in the error.
     pub fn validate(&self, origin: &Path) -> Result<()> {
         let bad = |msg: String| {
@@ -191,10 +251,37 @@ impl SceneConfig {
                 self.noise_sigma, self.exposure_jitter
             ));
         }
-        if !(0.0..=1.0).contains(&self.thin_occluder_probability) {
+        for (name, p) in [
+            ("thin_occluder_probability", self.thin_occluder_probability),
+            ("blur_probability", self.blur_probability),
+            ("photo_probability", self.photo_probability),
+            ("repetitive_probability", self.repetitive_probability),
+            ("gloss_probability", self.gloss_probability),
+            ("dark_probability", self.dark_probability),
+            ("dim_probability", self.dim_probability),
+        ] {
+            if !(0.0..=1.0).contains(&p) {
+                return bad(format!("{name} = {p} is not in [0, 1]"));
+            }
+        }
+        for (name, j) in [
+            ("white_balance_jitter", self.white_balance_jitter),
+            ("gamma_jitter", self.gamma_jitter),
+        ] {
+            if !(0.0..0.5).contains(&j) {
+                return bad(format!("{name} = {j} is not in [0, 0.5)"));
+            }
+        }
+        if !(self.blur_sigma_max.is_finite() && (0.0..=5.0).contains(&self.blur_sigma_max)) {
             return bad(format!(
-                "thin_occluder_probability = {} is not in [0, 1]",
-                self.thin_occluder_probability
+                "blur_sigma_max = {} is not in [0, 5]",
+                self.blur_sigma_max
+            ));
+        }
+        let [q0, q1] = self.jpeg_quality;
+        if q0 == 0 || q1 == 0 || q0 > 100 || q1 > 100 || q0 > q1 {
+            return bad(format!(
+                "jpeg_quality = [{q0}, {q1}] is not a range within 1..=100"
             ));
         }
         if self.max_sources == 0 || self.pair_samples_per_view == 0 {
@@ -243,6 +330,13 @@ pub struct PrimitiveInfo {
     pub thin: bool,
     /// A weakly textured one.
     pub weak_texture: bool,
+    /// The material's pattern ("noise", "stripes", "checks", "weak", "tiles", "grille", or
+    /// "photo:NAME").
+    #[serde(default)]
+    pub material: String,
+    /// A glossy material.
+    #[serde(default)]
+    pub glossy: bool,
 }
 
 /// What [`render_scene`] wrote.
@@ -290,10 +384,31 @@ pub struct StageSeconds {
     pub points: f64,
 }
 
-/// Builds the scene and its cameras for a seed (the geometry [`render_scene`] renders).
-pub fn build_scene(cfg: &SceneConfig, seed: u64) -> (Scene, Rig) {
+/// The photographs of `cfg.photo_dir` (none without one).
+pub fn load_photos(cfg: &SceneConfig) -> Result<Vec<Arc<Photo>>> {
+    match &cfg.photo_dir {
+        Some(dir) => Photo::read_dir(dir),
+        None => Ok(Vec::new()),
+    }
+}
+
+/// The material mix of `cfg` over `photos`.
+pub fn material_mix<'a>(cfg: &SceneConfig, photos: &'a [Arc<Photo>]) -> MaterialMix<'a> {
+    MaterialMix {
+        photos,
+        photo_probability: cfg.photo_probability,
+        repetitive_probability: cfg.repetitive_probability,
+        gloss_probability: cfg.gloss_probability,
+        dark_probability: cfg.dark_probability,
+    }
+}
+
+/// Builds the scene and its cameras for a seed (the geometry [`render_scene`] renders), with
+/// photo textures drawn from `photos` (see [`load_photos`]).
+pub fn build_scene(cfg: &SceneConfig, seed: u64, photos: &[Arc<Photo>]) -> (Scene, Rig) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let room = Room::random(&mut rng);
+    let mix = material_mix(cfg, photos);
+    let room = Room::random(&mut rng, &mix);
     let rig = place_cameras(
         &mut rng,
         cfg.layout,
@@ -314,8 +429,9 @@ pub fn build_scene(cfg: &SceneConfig, seed: u64) -> (Scene, Rig) {
         count,
         cfg.thin_occluder_probability,
         &place,
+        &mix,
     );
-    let lighting = Lighting::random(&mut rng);
+    let lighting = Lighting::random(&mut rng, cfg.dim_probability);
     (
         Scene {
             room,
@@ -334,8 +450,20 @@ pub fn render_scene_with_progress(
     out_dir: &Path,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SceneSummary> {
+    let photos = load_photos(cfg)?;
+    render_scene_with_photos(cfg, seed, &photos, out_dir, progress)
+}
+
+/// [`render_scene_with_progress`] with the photographs already loaded (a dataset loads them once).
+pub fn render_scene_with_photos(
+    cfg: &SceneConfig,
+    seed: u64,
+    photos: &[Arc<Photo>],
+    out_dir: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SceneSummary> {
     cfg.validate(Path::new("<SceneConfig>"))?;
-    let (scene, rig) = build_scene(cfg, seed);
+    let (scene, rig) = build_scene(cfg, seed, photos);
     writer::write_scene(cfg, seed, &scene, &rig, out_dir, progress)
 }
 
@@ -391,15 +519,17 @@ pub fn render_dataset(
         return Err(Error::Msg("render_dataset: need at least one scene".into()));
     }
     cfg.validate(Path::new("<SceneConfig>"))?;
+    let photos = load_photos(cfg)?;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let mut summaries = Vec::with_capacity(scenes);
     for k in 0..scenes {
         let base = k as u64 * cfg.progress_units();
         let tick = |n: u64| progress(base + n);
         let dir = out.join(scene_name(k));
-        summaries.push(render_scene_with_progress(
+        summaries.push(render_scene_with_photos(
             cfg,
             seed.wrapping_add(k as u64),
+            &photos,
             &dir,
             &tick,
         )?);

@@ -5,6 +5,7 @@ use rayon::prelude::*;
 
 use super::math::{add, dot, hash_combine, hash_unit, mat_t_vec, mat_vec, normalize, scale, sub};
 use super::scene::{Primitive, Scene, Shape};
+use super::textures::Texture;
 use crate::camera::{Camera, Vec3};
 
 /// Pixel block size of the [`CameraCull`] tiles.
@@ -231,37 +232,54 @@ impl Scene {
         self.visible_among(eye, x, 0..self.primitives.len())
     }
 
-    /// The albedo of surface `surface` at world point `p`.
-    pub fn albedo(&self, surface: usize, p: Vec3) -> Vec3 {
-        let n = self.primitives.len();
-        if surface < n {
+    /// The material of surface `surface` and the texture-frame normal of world normal `n` on it.
+    fn material(&self, surface: usize, n: Vec3) -> (&Texture, Vec3) {
+        let n_prim = self.primitives.len();
+        if surface < n_prim {
             let prim = &self.primitives[surface];
-            prim.texture.albedo(prim.to_local(p))
+            (&prim.texture, mat_vec(&prim.rotation, n))
         } else {
-            self.room.textures[surface - n].albedo(p)
+            (&self.room.textures[surface - n_prim], n)
         }
     }
 
-    /// The shaded colour in `[0, 1]^3` of surface `surface` at world point `p` with unit normal
-    /// `normal` facing the viewer (Lambertian, so the same from every view).
-    pub fn surface_color(&self, surface: usize, p: Vec3, normal: Vec3) -> Vec3 {
-        scale(self.albedo(surface, p), self.lighting.shade(normal))
+    /// The albedo of surface `surface` at world point `p` with world normal `normal`.
+    pub fn albedo(&self, surface: usize, p: Vec3, normal: Vec3) -> Vec3 {
+        let (tex, n) = self.material(surface, normal);
+        let q = if surface < self.primitives.len() {
+            self.primitives[surface].to_local(p)
+        } else {
+            p
+        };
+        tex.albedo(q, n)
     }
 
-    /// The shaded colour in `[0, 1]^3` of a hit seen along `d`.
+    /// The diffuse colour in `[0, 1]^3` of surface `surface` at world point `p` with unit normal
+    /// `normal` facing the viewer (Lambertian, so the same from every view; no highlight).
+    pub fn surface_color(&self, surface: usize, p: Vec3, normal: Vec3) -> Vec3 {
+        scale(self.albedo(surface, p, normal), self.lighting.shade(normal))
+    }
+
+    /// The colour in `[0, 1]^3` of a hit seen along `d`: diffuse plus, on glossy materials, the
+    /// key light's highlight (which moves with the viewer).
     pub fn radiance(&self, hit: &Hit, d: Vec3) -> Vec3 {
         let n = if dot(hit.normal, d) > 0.0 {
             scale(hit.normal, -1.0)
         } else {
             hit.normal
         };
-        let n_prim = self.primitives.len();
-        let tex = if hit.surface < n_prim {
-            &self.primitives[hit.surface].texture
-        } else {
-            &self.room.textures[hit.surface - n_prim]
-        };
-        scale(tex.albedo(hit.texture_point), self.lighting.shade(n))
+        let (tex, n_local) = self.material(hit.surface, n);
+        let diffuse = scale(
+            tex.albedo(hit.texture_point, n_local),
+            self.lighting.shade(n),
+        );
+        match tex.gloss {
+            Some(g) => {
+                let s = g.strength * self.lighting.highlight(n, d, g.exponent);
+                [diffuse[0] + s, diffuse[1] + s, diffuse[2] + s]
+            }
+            None => diffuse,
+        }
     }
 }
 
@@ -455,7 +473,7 @@ mod tests {
 
     fn unit_scene(shape: Shape) -> Scene {
         use super::super::scene::{Lighting, Room};
-        use super::super::textures::{Pattern, Texture};
+        use super::super::textures::Pattern;
         let tex = Texture {
             pattern: Pattern::Weak,
             freq: 1.0,
@@ -463,6 +481,7 @@ mod tests {
             detail: 0.0,
             palette: vec![[0.5; 3]],
             seed: 0,
+            gloss: None,
         };
         let rot = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         Scene {
@@ -476,6 +495,7 @@ mod tests {
                 key: [0.0, 0.0, 1.0],
                 fill: [1.0, 0.0, 0.0],
                 ambient: 0.3,
+                intensity: 1.0,
             },
         }
     }
@@ -528,6 +548,39 @@ mod tests {
         assert!(!s.visible(eye, [3.0, 0.0, 5.0]));
     }
 
+    /// A glossy surface's colour depends on where it is seen from, peaking in the mirror
+    /// direction of the key light; a matte one's does not.
+    #[test]
+    fn gloss_is_view_dependent_and_peaks_at_the_mirror_direction() {
+        use super::super::textures::Gloss;
+        let mut s = unit_scene(Shape::Sphere { radius: 1.0 });
+        // The sphere's top point (normal +z) seen along two directions; the key light is +z,
+        // so the mirror direction is straight down.
+        let hit = || Hit {
+            t: 1.0,
+            normal: [0.0, 0.0, 1.0],
+            surface: 0,
+            texture_point: [0.0, 0.0, 1.0],
+        };
+        let down = [0.0, 0.0, -1.0];
+        let slant = normalize([1.0, 0.0, -1.0]);
+        let matte = (s.radiance(&hit(), down), s.radiance(&hit(), slant));
+        assert_eq!(matte.0, matte.1);
+        s.primitives[0].texture.gloss = Some(Gloss {
+            strength: 0.5,
+            exponent: 50.0,
+        });
+        let glossy = (s.radiance(&hit(), down), s.radiance(&hit(), slant));
+        // Mirror direction: n.h = 1, the full strength is added.
+        assert!((glossy.0[0] - matte.0[0] - 0.5).abs() < 1e-12);
+        // 45 degrees off: n.h = cos(22.5 deg), 0.5 * cos^50 = 0.0097.
+        let want = 0.5 * libm::pow(libm::cos(22.5f64.to_radians()), 50.0);
+        assert!((glossy.1[0] - matte.1[0] - want).abs() < 1e-12);
+        // The GT point colour stays the diffuse one.
+        let diffuse = s.surface_color(0, [0.0, 0.0, 6.0], [0.0, 0.0, 1.0]);
+        assert!((diffuse[0] - matte.0[0]).abs() < 1e-12);
+    }
+
     #[test]
     fn culling_changes_nothing() {
         use crate::synth::{build_scene, SceneConfig};
@@ -538,7 +591,7 @@ mod tests {
             ..SceneConfig::default()
         };
         for seed in 0..6 {
-            let (scene, rig) = build_scene(&cfg, seed);
+            let (scene, rig) = build_scene(&cfg, seed, &[]);
             for cam in &rig.cameras {
                 let cull = CameraCull::new(&scene, cam, 80, 60, 16);
                 let eye = cam.center();

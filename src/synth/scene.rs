@@ -6,7 +6,7 @@
 use rand::Rng;
 
 use super::math::{mat_vec, norm, normalize, random_rotation, rotation_z_then_x, sub, uniform};
-use super::textures::Texture;
+use super::textures::{MaterialMix, Texture};
 use crate::camera::{Mat3, Vec3};
 
 /// The solid shape of a primitive, in its local frame (centred at the origin).
@@ -48,7 +48,8 @@ pub struct Room {
     pub textures: [Texture; 6],
 }
 
-/// Two directional lights and an ambient term (Lambertian shading, no shadows).
+/// Two directional lights and an ambient term (Lambertian shading plus the glossy materials'
+/// highlights of the key light, no shadows).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Lighting {
     /// Unit direction towards the key light.
@@ -57,6 +58,8 @@ pub struct Lighting {
     pub fill: Vec3,
     /// Ambient fraction in `[0, 1)`.
     pub ambient: f64,
+    /// Overall brightness: 1, or 0.25-0.55 in a dim scene.
+    pub intensity: f64,
 }
 
 /// A whole scene.
@@ -132,8 +135,8 @@ impl Primitive {
 
 impl Room {
     /// A random room of half-width 4-6 and height 4-5.5 scene units, centred over the origin.
-    /// One wall is weakly textured half of the time, the ceiling always.
-    pub fn random(rng: &mut impl Rng) -> Room {
+    /// One wall is weakly textured half of the time, the ceiling always; the floor may be glossy.
+    pub fn random(rng: &mut impl Rng, mix: &MaterialMix) -> Room {
         let hx = uniform(rng, 4.0, 6.0);
         let hy = uniform(rng, 4.0, 6.0);
         let h = uniform(rng, 4.0, 5.5);
@@ -143,10 +146,10 @@ impl Room {
             None
         };
         let textures = std::array::from_fn(|face| match face {
-            4 => Texture::random_rich(rng, 1.5),
-            5 => Texture::random_weak(rng, 3.0),
-            f if Some(f) == weak_wall => Texture::random_weak(rng, 3.0),
-            _ => Texture::random_rich(rng, 2.5),
+            4 => mix.rich(rng, 1.5, true),
+            5 => mix.weak(rng, 3.0, false),
+            f if Some(f) == weak_wall => mix.weak(rng, 3.0, false),
+            _ => mix.rich(rng, 2.5, false),
         });
         Room {
             min: [-hx, -hy, 0.0],
@@ -162,8 +165,9 @@ impl Room {
 }
 
 impl Lighting {
-    /// A key light from above (elevation 35-70 degrees), a weaker fill light from the other side.
-    pub fn random(rng: &mut impl Rng) -> Lighting {
+    /// A key light from above (elevation 35-70 degrees), a weaker fill light from the other side;
+    /// dim (intensity 0.25-0.55) with probability `dim_probability`.
+    pub fn random(rng: &mut impl Rng, dim_probability: f64) -> Lighting {
         let dir = |az: f64, el: f64| {
             normalize([
                 libm::cos(el) * libm::cos(az),
@@ -179,6 +183,11 @@ impl Lighting {
                 uniform(rng, 10f64.to_radians(), 40f64.to_radians()),
             ),
             ambient: uniform(rng, 0.25, 0.4),
+            intensity: if rng.random_bool(dim_probability.clamp(0.0, 1.0)) {
+                uniform(rng, 0.25, 0.55)
+            } else {
+                1.0
+            },
         }
     }
 
@@ -186,7 +195,21 @@ impl Lighting {
     #[inline]
     pub fn shade(&self, n: Vec3) -> f64 {
         let d = |l: Vec3| (n[0] * l[0] + n[1] * l[1] + n[2] * l[2]).max(0.0);
-        self.ambient + (1.0 - self.ambient) * (0.75 * d(self.key) + 0.25 * d(self.fill))
+        self.intensity
+            * (self.ambient + (1.0 - self.ambient) * (0.75 * d(self.key) + 0.25 * d(self.fill)))
+    }
+
+    /// The Blinn-Phong factor `max(0, n.h)^exponent` of the key light for a unit normal `n`
+    /// facing the viewer and the unit view ray `d` (from the eye to the point).
+    #[inline]
+    pub fn highlight(&self, n: Vec3, d: Vec3, exponent: f64) -> f64 {
+        let h = normalize(sub(self.key, d));
+        let c = (n[0] * h[0] + n[1] * h[1] + n[2] * h[2]).max(0.0);
+        if c <= 0.0 {
+            0.0
+        } else {
+            self.intensity * libm::pow(c, exponent)
+        }
     }
 }
 
@@ -207,6 +230,7 @@ pub fn random_primitives(
     count: usize,
     thin_probability: f64,
     place: &Placement,
+    mix: &MaterialMix,
 ) -> Vec<Primitive> {
     let mut out = Vec::with_capacity(count);
     let thin = if count >= 2 && rng.random_bool(thin_probability.clamp(0.0, 1.0)) {
@@ -218,7 +242,7 @@ pub fn random_primitives(
         |p: &Primitive, min: f64| place.centers.iter().all(|&c| p.signed_distance(c) >= min);
     for _ in 0..thin {
         for _try in 0..40 {
-            let (p, dist) = random_thin(rng, room, place);
+            let (p, dist) = random_thin(rng, room, place, mix);
             if clear(&p, 0.25 * dist) && room.contains(p.center, 0.0) {
                 out.push(p);
                 break;
@@ -226,7 +250,7 @@ pub fn random_primitives(
         }
     }
     while out.len() < count {
-        let p = random_cluster_member(rng);
+        let p = random_cluster_member(rng, mix);
         if clear(&p, 0.5) {
             out.push(p);
         }
@@ -234,20 +258,20 @@ pub fn random_primitives(
     out
 }
 
-fn object_texture(rng: &mut impl Rng) -> Texture {
+fn object_texture(rng: &mut impl Rng, mix: &MaterialMix) -> Texture {
     if rng.random_bool(0.15) {
-        Texture::random_weak(rng, 1.0)
+        mix.weak(rng, 1.0, true)
     } else {
-        Texture::random_rich(rng, 1.0)
+        mix.rich(rng, 1.0, true)
     }
 }
 
 /// A box, sphere or cylinder of the central cluster (within 1.1 units of the z axis).
-fn random_cluster_member(rng: &mut impl Rng) -> Primitive {
+fn random_cluster_member(rng: &mut impl Rng, mix: &MaterialMix) -> Primitive {
     let r = 1.1 * rng.random::<f64>().sqrt();
     let a = uniform(rng, 0.0, std::f64::consts::TAU);
     let (x, y) = (r * libm::cos(a), r * libm::sin(a));
-    let tex = object_texture(rng);
+    let tex = object_texture(rng, mix);
     let yaw = uniform(rng, 0.0, std::f64::consts::TAU);
     match rng.random_range(0..10) {
         0..=3 => {
@@ -310,7 +334,12 @@ fn random_cluster_member(rng: &mut impl Rng) -> Primitive {
 
 /// A pole or a plank between a random camera and its target, 30-55% of the way, offset sideways;
 /// also returns that camera's distance to its target.
-fn random_thin(rng: &mut impl Rng, room: &Room, place: &Placement) -> (Primitive, f64) {
+fn random_thin(
+    rng: &mut impl Rng,
+    room: &Room,
+    place: &Placement,
+    mix: &MaterialMix,
+) -> (Primitive, f64) {
     let k = rng.random_range(0..place.centers.len());
     let (c, g) = (place.centers[k], place.targets[k]);
     let s = uniform(rng, 0.3, 0.55);
@@ -322,7 +351,7 @@ fn random_thin(rng: &mut impl Rng, room: &Room, place: &Placement) -> (Primitive
         c[1] + s * dir[1] + off * side[1],
         c[2] + s * dir[2],
     ];
-    let tex = object_texture(rng);
+    let tex = object_texture(rng, mix);
     let prim = if rng.random_bool(0.6) {
         // A pole from the floor to above the camera, slightly tilted.
         let top = uniform(rng, c[2] + 0.5, room.max[2]).min(room.max[2]);

@@ -1,12 +1,18 @@
-//! Procedural solid textures: a scalar pattern (multi-octave value noise, warped stripes, checks,
-//! marble, or a weak near-uniform field) mapped through a colour palette, plus a fine noise
-//! overlay so that every rich texture can be matched at the pixel scale.
+//! Surface materials: procedural solid textures (multi-octave value noise, warped stripes, checks,
+//! marble, repetitive tiles and grilles, or a weak near-uniform field) mapped through a colour
+//! palette with a fine noise overlay, or real photographs projected onto the surface; plus an
+//! optional glossy (Blinn-Phong) highlight, the one view-dependent part of the shading.
 //!
-//! Textures are functions of a 3D point (the hit point in the surface's own frame), so they need
-//! no surface parametrisation and look the same from every view, as matching assumes.
+//! Textures are functions of the hit point and normal in the surface's own frame, so they need
+//! no surface parametrisation and their albedo is the same from every view. Photographs are
+//! projected triplanarly: along the dominant axis of the normal (exact on the flat faces of boxes
+//! and of the room), blended over the axes on curved surfaces.
+use std::path::Path;
+use std::sync::Arc;
+
 use rand::Rng;
 
-use super::math::{dot, hash64, hash_unit, normalize, uniform};
+use super::math::{dot, hash64, hash_unit, normalize, scale, uniform};
 use crate::camera::Vec3;
 
 /// The scalar pattern of a texture.
@@ -20,6 +26,137 @@ pub enum Pattern {
     Checks,
     /// A low-contrast field: the weakly textured regions that stereo finds hard.
     Weak,
+    /// Square tiles (floor tiles, wallpaper cells) of near-uniform shade separated by grout lines
+    /// `grout` (fraction of a cell) wide: strongly repetitive, weak inside a tile.
+    Tiles { grout: f64 },
+    /// Parallel bars of duty cycle `duty` across one in-plane axis (grilles, blinds): the
+    /// repetitive pattern that has many equally good matches along the bars' normal.
+    Grille { duty: f64 },
+    /// A photograph, `freq` copies per scene unit, mirrored at its edges, turned by `angle`
+    /// radians in the projection plane and shifted by `offset` (in photo widths).
+    Photo {
+        photo: Arc<Photo>,
+        angle: f64,
+        offset: [f64; 2],
+        tint: Vec3,
+    },
+}
+
+/// An RGB photograph in `[0, 1]`, row-major `[height * width]`.
+#[derive(Clone, PartialEq)]
+pub struct Photo {
+    /// File name (for the summary and error messages).
+    pub name: String,
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Pixels, top row first.
+    pub pixels: Vec<[f32; 3]>,
+}
+
+impl std::fmt::Debug for Photo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Photo({} {}x{})", self.name, self.width, self.height)
+    }
+}
+
+impl Photo {
+    /// Reads a photograph (any format the `image` crate decodes; grey is replicated to RGB).
+    pub fn read(path: &Path) -> crate::Result<Photo> {
+        let img = image::ImageReader::open(path)
+            .map_err(|e| crate::Error::io(path, e))?
+            .with_guessed_format()
+            .map_err(|e| crate::Error::io(path, e))?
+            .decode()
+            .map_err(|e| crate::Error::Msg(format!("{}: {e}", path.display())))?
+            .to_rgb8();
+        let (width, height) = (img.width() as usize, img.height() as usize);
+        if width < 8 || height < 8 {
+            return Err(crate::Error::Msg(format!(
+                "{}: photo of {width}x{height} pixels is too small to texture with",
+                path.display()
+            )));
+        }
+        let pixels = img
+            .pixels()
+            .map(|p| {
+                [
+                    p[0] as f32 / 255.0,
+                    p[1] as f32 / 255.0,
+                    p[2] as f32 / 255.0,
+                ]
+            })
+            .collect();
+        Ok(Photo {
+            name: path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            width,
+            height,
+            pixels,
+        })
+    }
+
+    /// Every `.png`, `.jpg` and `.jpeg` of `dir`, in file-name order (so a seed always gives the
+    /// same scene for the same folder).
+    pub fn read_dir(dir: &Path) -> crate::Result<Vec<Arc<Photo>>> {
+        let mut paths: Vec<_> = std::fs::read_dir(dir)
+            .map_err(|e| crate::Error::io(dir, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg")
+                })
+            })
+            .collect();
+        paths.sort();
+        if paths.is_empty() {
+            return Err(crate::Error::Msg(format!(
+                "{}: no .png or .jpg photographs in the folder (scripts/fetch_photos.sh fills it)",
+                dir.display()
+            )));
+        }
+        paths.iter().map(|p| Photo::read(p).map(Arc::new)).collect()
+    }
+
+    /// Bilinear sample at continuous pixel `(x, y)`, mirrored at the borders (period 2 x size).
+    fn sample(&self, x: f64, y: f64) -> Vec3 {
+        let mirror = |t: i64, n: usize| -> usize {
+            let n = n as i64;
+            let m = t.rem_euclid(2 * n);
+            (if m < n { m } else { 2 * n - 1 - m }) as usize
+        };
+        let (fx, fy) = (x - 0.5, y - 0.5);
+        let (x0, y0) = (fx.floor(), fy.floor());
+        let (wx, wy) = (fx - x0, fy - y0);
+        let (x0, y0) = (x0 as i64, y0 as i64);
+        let px = |xi: i64, yi: i64| {
+            self.pixels[mirror(yi, self.height) * self.width + mirror(xi, self.width)]
+        };
+        let (a, b, c, d) = (
+            px(x0, y0),
+            px(x0 + 1, y0),
+            px(x0, y0 + 1),
+            px(x0 + 1, y0 + 1),
+        );
+        std::array::from_fn(|k| {
+            let top = a[k] as f64 + (b[k] as f64 - a[k] as f64) * wx;
+            let bot = c[k] as f64 + (d[k] as f64 - c[k] as f64) * wx;
+            top + (bot - top) * wy
+        })
+    }
+}
+
+/// A glossy highlight: `strength * max(0, n.h)^exponent` of the key light's colour added to the
+/// diffuse colour, `h` the half vector between the light and the viewer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gloss {
+    /// Peak brightness of the highlight (0 = matte).
+    pub strength: f64,
+    /// Blinn-Phong exponent (larger = smaller, sharper highlight).
+    pub exponent: f64,
 }
 
 /// A solid texture: albedo in `[0, 1]^3` as a function of a 3D point.
@@ -37,6 +174,8 @@ pub struct Texture {
     pub palette: Vec<Vec3>,
     /// Lattice seed of the noise.
     pub seed: u64,
+    /// The view-dependent highlight, if the material is glossy.
+    pub gloss: Option<Gloss>,
 }
 
 /// Value noise in `[0, 1]` on the integer lattice, quintic interpolation.
@@ -79,9 +218,41 @@ fn fbm(seed: u64, p: Vec3, freq: f64, octaves: u32) -> f64 {
     sum / total
 }
 
+/// The two in-plane axes of the projection along axis `k` (0, 1, 2).
+#[inline]
+fn plane_axes(k: usize) -> (usize, usize) {
+    match k {
+        0 => (1, 2),
+        1 => (0, 2),
+        _ => (0, 1),
+    }
+}
+
+/// The axis along which the normal `n` points most.
+#[inline]
+fn dominant_axis(n: Vec3) -> usize {
+    let a = [n[0].abs(), n[1].abs(), n[2].abs()];
+    if a[0] >= a[1] && a[0] >= a[2] {
+        0
+    } else if a[1] >= a[2] {
+        1
+    } else {
+        2
+    }
+}
+
 impl Texture {
-    /// The albedo at point `p`.
-    pub fn albedo(&self, p: Vec3) -> Vec3 {
+    /// The albedo at point `p` with unit normal `n`, both in the texture's frame.
+    pub fn albedo(&self, p: Vec3, n: Vec3) -> Vec3 {
+        if let Pattern::Photo {
+            photo,
+            angle,
+            offset,
+            tint,
+        } = &self.pattern
+        {
+            return self.photo_albedo(photo, *angle, *offset, *tint, p, n);
+        }
         let fine = |s: u64| fbm(self.seed ^ s, p, self.freq * 6.0, 3) - 0.5;
         let t = match &self.pattern {
             Pattern::Noise => 0.5 + 2.2 * (fbm(self.seed, p, self.freq, self.octaves) - 0.5),
@@ -116,6 +287,34 @@ impl Texture {
                 (if parity == 0 { 0.2 } else { 0.8 }) + jitter
             }
             Pattern::Weak => 0.5 + 0.08 * (fbm(self.seed, p, self.freq, 2) - 0.5),
+            Pattern::Tiles { grout } => {
+                let (a, b) = plane_axes(dominant_axis(n));
+                let (u, v) = (p[a] * self.freq + 0.31, p[b] * self.freq + 0.17);
+                let (fu, fv) = (u - u.floor(), v - v.floor());
+                let g = 0.5 * grout;
+                if fu < g || fu > 1.0 - g || fv < g || fv > 1.0 - g {
+                    0.0
+                } else {
+                    let cell = hash64(
+                        self.seed
+                            ^ hash64(
+                                (u.floor() as i64 as u64)
+                                    ^ (v.floor() as i64 as u64).rotate_left(29),
+                            ),
+                    );
+                    0.75 + 0.06 * (hash_unit(cell) - 0.5)
+                }
+            }
+            Pattern::Grille { duty } => {
+                let (a, _) = plane_axes(dominant_axis(n));
+                let u = p[a] * self.freq + 0.23;
+                if u - u.floor() < *duty {
+                    0.05
+                } else {
+                    0.9
+                }
+            }
+            Pattern::Photo { .. } => unreachable!("handled above"),
         };
         let t = if self.detail > 0.0 {
             t + self.detail * fine(0x5EED)
@@ -123,6 +322,44 @@ impl Texture {
             t
         };
         self.palette_at(t)
+    }
+
+    /// Triplanar photo lookup: each projection axis weighted by `|n_k|^4` (axes under 1 % skipped;
+    /// a flat axis-aligned face uses its own axis alone).
+    fn photo_albedo(
+        &self,
+        photo: &Photo,
+        angle: f64,
+        offset: [f64; 2],
+        tint: Vec3,
+        p: Vec3,
+        n: Vec3,
+    ) -> Vec3 {
+        let (s, c) = (libm::sin(angle), libm::cos(angle));
+        let w4 = [n[0].powi(4), n[1].powi(4), n[2].powi(4)];
+        let total: f64 = w4.iter().sum();
+        let mut out = [0.0; 3];
+        let mut used = 0.0;
+        let size = photo.width as f64;
+        for k in 0..3 {
+            let w = if total > 0.0 {
+                w4[k] / total
+            } else {
+                1.0 / 3.0
+            };
+            if w < 0.01 {
+                continue;
+            }
+            let (a, b) = plane_axes(k);
+            let (u, v) = (p[a] * self.freq, p[b] * self.freq);
+            let (ru, rv) = (c * u - s * v + offset[0], s * u + c * v + offset[1]);
+            let rgb = photo.sample(ru * size, rv * size);
+            for ch in 0..3 {
+                out[ch] += w * rgb[ch];
+            }
+            used += w;
+        }
+        std::array::from_fn(|ch| (out[ch] / used * tint[ch]).clamp(0.0, 1.0))
     }
 
     fn palette_at(&self, t: f64) -> Vec3 {
@@ -175,7 +412,91 @@ impl Texture {
             detail,
             palette,
             seed,
+            gloss: None,
         }
+    }
+
+    /// A random repetitive material: tiles with grout lines or a grille of bars, a few cells per
+    /// scene unit at scale `unit`.
+    pub fn random_repetitive(rng: &mut impl Rng, unit: f64) -> Texture {
+        let seed = rng.random();
+        let palette = random_palette(rng, 2, 0.35);
+        let (pattern, freq) = if rng.random_bool(0.5) {
+            (
+                Pattern::Tiles {
+                    grout: uniform(rng, 0.05, 0.15),
+                },
+                uniform(rng, 2.0, 6.0),
+            )
+        } else {
+            (
+                Pattern::Grille {
+                    duty: uniform(rng, 0.25, 0.6),
+                },
+                uniform(rng, 4.0, 12.0),
+            )
+        };
+        Texture {
+            pattern,
+            freq: freq / unit,
+            octaves: 1,
+            detail: uniform(rng, 0.0, 0.08),
+            palette,
+            seed,
+            gloss: None,
+        }
+    }
+
+    /// A random photographic material: one of `photos`, one copy spanning 0.6-2.5 scene units at
+    /// scale `unit`, turned, shifted, and tinted (grey photographs get a colour).
+    pub fn random_photo(rng: &mut impl Rng, photos: &[Arc<Photo>], unit: f64) -> Texture {
+        let photo = photos[rng.random_range(0..photos.len())].clone();
+        let span = uniform(rng, 0.6, 2.5) * unit;
+        let grey = photo
+            .pixels
+            .iter()
+            .step_by(97)
+            .all(|p| p[0] == p[1] && p[1] == p[2]);
+        let tint = if grey {
+            [
+                uniform(rng, 0.5, 1.0),
+                uniform(rng, 0.5, 1.0),
+                uniform(rng, 0.5, 1.0),
+            ]
+        } else {
+            let g = uniform(rng, 0.85, 1.0);
+            [
+                g * uniform(rng, 0.9, 1.0),
+                g * uniform(rng, 0.9, 1.0),
+                g * uniform(rng, 0.9, 1.0),
+            ]
+        };
+        Texture {
+            pattern: Pattern::Photo {
+                photo,
+                angle: uniform(rng, 0.0, std::f64::consts::TAU),
+                offset: [rng.random(), rng.random()],
+                tint,
+            },
+            freq: 1.0 / span,
+            octaves: 1,
+            detail: 0.0,
+            palette: vec![[0.5; 3]],
+            seed: rng.random(),
+            gloss: None,
+        }
+    }
+
+    /// The same material darkened to `factor` of its albedo (dark regions: black plastic, shadowed
+    /// corners), keeping its pattern.
+    pub fn darkened(mut self, factor: f64) -> Texture {
+        for c in &mut self.palette {
+            *c = scale(*c, factor);
+        }
+        if let Pattern::Photo { tint, .. } = &mut self.pattern {
+            *tint = scale(*tint, factor);
+        }
+        self
     }
 
     /// A random weakly textured material: near-uniform colour with faint low-frequency shading.
@@ -197,7 +518,67 @@ impl Texture {
             detail: 0.0,
             palette: vec![other, base, other],
             seed: rng.random(),
+            gloss: None,
         }
+    }
+}
+
+/// Which materials a scene draws from, and how often.
+#[derive(Debug, Clone, Copy)]
+pub struct MaterialMix<'a> {
+    /// Photographs for photo textures (none: procedural only).
+    pub photos: &'a [Arc<Photo>],
+    /// Probability that a rich material is a photograph (when there are photos).
+    pub photo_probability: f64,
+    /// Probability that a rich material is repetitive (tiles, grilles).
+    pub repetitive_probability: f64,
+    /// Probability that an object's material is glossy.
+    pub gloss_probability: f64,
+    /// Probability that a material is dark (10-35 % of its albedo).
+    pub dark_probability: f64,
+}
+
+impl MaterialMix<'_> {
+    /// Procedural only, matte, nothing dark: the generator's first, plainest mix.
+    pub const PLAIN: MaterialMix<'static> = MaterialMix {
+        photos: &[],
+        photo_probability: 0.0,
+        repetitive_probability: 0.0,
+        gloss_probability: 0.0,
+        dark_probability: 0.0,
+    };
+
+    /// A rich (well matchable) material at scale `unit`: a photograph, a repetitive or a
+    /// procedural pattern, then maybe darkened; glossy with `gloss_probability` when `glossy_ok`.
+    pub fn rich(&self, rng: &mut impl Rng, unit: f64, glossy_ok: bool) -> Texture {
+        let t = if !self.photos.is_empty() && rng.random_bool(self.photo_probability) {
+            Texture::random_photo(rng, self.photos, unit)
+        } else if rng.random_bool(self.repetitive_probability) {
+            Texture::random_repetitive(rng, unit)
+        } else {
+            Texture::random_rich(rng, unit)
+        };
+        self.finish(rng, t, glossy_ok)
+    }
+
+    /// A weakly textured material at scale `unit`, maybe darkened or glossy.
+    pub fn weak(&self, rng: &mut impl Rng, unit: f64, glossy_ok: bool) -> Texture {
+        let t = Texture::random_weak(rng, unit);
+        self.finish(rng, t, glossy_ok)
+    }
+
+    fn finish(&self, rng: &mut impl Rng, t: Texture, glossy_ok: bool) -> Texture {
+        let t = if rng.random_bool(self.dark_probability) {
+            let f = uniform(rng, 0.1, 0.35);
+            t.darkened(f)
+        } else {
+            t
+        };
+        let gloss = (glossy_ok && rng.random_bool(self.gloss_probability)).then(|| Gloss {
+            strength: uniform(rng, 0.25, 0.8),
+            exponent: uniform(rng, 20.0, 200.0),
+        });
+        Texture { gloss, ..t }
     }
 }
 
@@ -260,7 +641,7 @@ mod tests {
             let mut lum = Vec::new();
             for k in 0..200 {
                 let p = [k as f64 * 0.013, (k % 7) as f64 * 0.05, 0.3];
-                let c = t.albedo(p);
+                let c = t.albedo(p, [0.0, 0.0, 1.0]);
                 assert!(c.iter().all(|v| (0.0..=1.0).contains(v)), "{c:?}");
                 lum.push(luminance(c));
             }
@@ -272,6 +653,121 @@ mod tests {
                 t.pattern
             );
         }
+    }
+
+    fn test_photo() -> Arc<Photo> {
+        // 4x3 pixels, each a distinct colour.
+        let pixels = (0..12)
+            .map(|i| [i as f32 / 12.0, 1.0 - i as f32 / 12.0, (i % 3) as f32 / 3.0])
+            .collect();
+        Arc::new(Photo {
+            name: "t".into(),
+            width: 4,
+            height: 3,
+            pixels,
+        })
+    }
+
+    fn photo_texture(photo: Arc<Photo>, freq: f64) -> Texture {
+        Texture {
+            pattern: Pattern::Photo {
+                photo,
+                angle: 0.0,
+                offset: [0.0, 0.0],
+                tint: [1.0; 3],
+            },
+            freq,
+            octaves: 1,
+            detail: 0.0,
+            palette: vec![[0.5; 3]],
+            seed: 0,
+            gloss: None,
+        }
+    }
+
+    #[test]
+    fn photo_pixel_centres_are_exact_and_mirrored() {
+        let photo = test_photo();
+        // freq 0.25: one photo width (4 pixels) per 4 units, so 1 unit = 1 pixel.
+        let t = photo_texture(photo.clone(), 0.25);
+        for y in 0..3 {
+            for x in 0..4 {
+                let want = photo.pixels[y * 4 + x];
+                // A face with normal z projects (p0, p1); one with normal x projects (p1, p2).
+                let a = t.albedo([x as f64 + 0.5, y as f64 + 0.5, 7.0], [0.0, 0.0, 1.0]);
+                let b = t.albedo([-3.0, x as f64 + 0.5, y as f64 + 0.5], [-1.0, 0.0, 0.0]);
+                for k in 0..3 {
+                    assert!(
+                        (a[k] - want[k] as f64).abs() < 1e-6,
+                        "{x},{y}: {a:?} {want:?}"
+                    );
+                    assert!((b[k] - want[k] as f64).abs() < 1e-6);
+                }
+                // Mirrored repeat: pixel x at 8 - x - 1 (the first mirrored copy).
+                let m = t.albedo(
+                    [8.0 - (x as f64 + 0.5), y as f64 + 0.5, 0.0],
+                    [0.0, 0.0, 1.0],
+                );
+                for k in 0..3 {
+                    assert!((m[k] - want[k] as f64).abs() < 1e-6);
+                }
+            }
+        }
+        // Halfway between two pixel centres: their mean.
+        let h = t.albedo([1.0, 0.5, 0.0], [0.0, 0.0, 1.0]);
+        let (p0, p1) = (photo.pixels[0], photo.pixels[1]);
+        assert!((h[0] - 0.5 * (p0[0] as f64 + p1[0] as f64)).abs() < 1e-6);
+        // Tint and darkening scale the colour.
+        let d = t
+            .clone()
+            .darkened(0.5)
+            .albedo([0.5, 0.5, 0.0], [0.0, 0.0, 1.0]);
+        assert!(
+            (d[0] - 0.5 * p0[0] as f64).abs() < 1e-6 && (d[1] - 0.5 * p0[1] as f64).abs() < 1e-6
+        );
+    }
+
+    #[test]
+    fn repetitive_patterns_repeat_with_their_period() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut seen = [false; 2];
+        for _ in 0..40 {
+            let t = Texture::random_repetitive(&mut rng, 1.0);
+            let period = 1.0 / t.freq;
+            let is_tiles = matches!(t.pattern, Pattern::Tiles { .. });
+            seen[usize::from(is_tiles)] = true;
+            let n = [0.0, 0.0, 1.0];
+            let mut values = Vec::new();
+            for k in 0..400 {
+                let p = [0.0137 * k as f64, 0.71 + 0.0291 * k as f64, 0.4];
+                let a = t.albedo(p, n);
+                // The in-plane period along x (tiles: also y); detail noise off for the check.
+                let q = [p[0] + period, p[1], p[2]];
+                let b = Texture {
+                    detail: 0.0,
+                    ..t.clone()
+                }
+                .albedo(q, n);
+                let a0 = Texture {
+                    detail: 0.0,
+                    ..t.clone()
+                }
+                .albedo(p, n);
+                // Tiles repeat in structure, each tile's shade jittered by up to 0.03 of the
+                // palette span; bars repeat exactly.
+                let tol = if is_tiles { 0.061 } else { 1e-9 };
+                assert!(
+                    (0..3).all(|c| (a0[c] - b[c]).abs() <= tol),
+                    "{:?}",
+                    t.pattern
+                );
+                values.push(luminance(a));
+            }
+            let spread = values.iter().cloned().fold(f64::MIN, f64::max)
+                - values.iter().cloned().fold(f64::MAX, f64::min);
+            assert!(spread > 0.05, "pattern without contrast: {:?}", t.pattern);
+        }
+        assert!(seen[0] && seen[1], "both tiles and grilles are drawn");
     }
 
     #[test]

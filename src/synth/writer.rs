@@ -4,7 +4,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use std::path::Path;
 
 use image::{GrayImage, RgbImage};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -40,26 +40,146 @@ fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
 }
 
-/// The 8-bit image of a render: colour times the view's exposure gain plus Gaussian noise, both
-/// drawn from the view's own stream (`1 + view`) of the scene seed.
-fn finish_image(r: &ViewRender, cfg: &SceneConfig, seed: u64, view: usize) -> Result<RgbImage> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(1 + view as u64);
-    let gain = 1.0 + uniform(&mut rng, -cfg.exposure_jitter, cfg.exposure_jitter);
-    let sigma = cfg.noise_sigma / 255.0;
-    let mut buf = Vec::with_capacity(r.color.len() * 3);
-    for c in &r.color {
-        for &ch in c {
-            let n = if sigma > 0.0 {
-                sigma * normal(&mut rng)
-            } else {
-                0.0
-            };
-            buf.push(((ch as f64 * gain + n) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
+/// The camera response of one view, drawn from the view's own stream (`1 + view`) of the scene
+/// seed, in this order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Response {
+    /// Exposure gain.
+    gain: f64,
+    /// Per-channel white-balance gains.
+    white_balance: [f64; 3],
+    /// Display gamma: 8-bit value = linear^(1 / gamma).
+    gamma: f64,
+    /// Gaussian blur (defocus, shake) standard deviation in pixels, 0 = sharp.
+    blur_sigma: f64,
+    /// Sensor noise standard deviation on the [0, 1] scale.
+    noise_sigma: f64,
+    /// JPEG quality of the written image.
+    jpeg_quality: u8,
+}
+
+impl Response {
+    fn draw(rng: &mut ChaCha8Rng, cfg: &SceneConfig) -> Response {
+        let gain = 1.0 + uniform(rng, -cfg.exposure_jitter, cfg.exposure_jitter);
+        let wb = cfg.white_balance_jitter;
+        let white_balance = std::array::from_fn(|_| 1.0 + uniform(rng, -wb, wb));
+        let gamma = 1.0 + uniform(rng, -cfg.gamma_jitter, cfg.gamma_jitter);
+        let blur_sigma = if rng.random_bool(cfg.blur_probability) {
+            uniform(rng, 0.3, cfg.blur_sigma_max.max(0.3))
+        } else {
+            0.0
+        };
+        let noise_sigma = cfg.noise_sigma * uniform(rng, 0.5, 1.5) / 255.0;
+        let [q0, q1] = cfg.jpeg_quality;
+        let jpeg_quality = rng.random_range(q0.min(q1)..=q0.max(q1));
+        Response {
+            gain,
+            white_balance,
+            gamma,
+            blur_sigma,
+            noise_sigma,
+            jpeg_quality,
         }
     }
-    RgbImage::from_raw(r.width as u32, r.height as u32, buf)
-        .ok_or_else(|| Error::Msg(format!("view {view}: image buffer of the wrong size")))
+}
+
+/// Separable Gaussian blur of an interleaved RGB `[h * w * 3]` image, edges clamped.
+fn gaussian_blur(img: &mut [f64], w: usize, h: usize, sigma: f64) {
+    let radius = (3.0 * sigma).ceil() as i64;
+    let mut kernel: Vec<f64> = (-radius..=radius)
+        .map(|i| libm::exp(-((i * i) as f64) / (2.0 * sigma * sigma)))
+        .collect();
+    let total: f64 = kernel.iter().sum();
+    kernel.iter_mut().for_each(|k| *k /= total);
+    let mut tmp = vec![0.0; img.len()];
+    let clamp = |v: i64, n: usize| v.clamp(0, n as i64 - 1) as usize;
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                tmp[(y * w + x) * 3 + c] = kernel
+                    .iter()
+                    .enumerate()
+                    .map(|(k, wt)| {
+                        wt * img[(y * w + clamp(x as i64 + k as i64 - radius, w)) * 3 + c]
+                    })
+                    .sum();
+            }
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                img[(y * w + x) * 3 + c] = kernel
+                    .iter()
+                    .enumerate()
+                    .map(|(k, wt)| {
+                        wt * tmp[(clamp(y as i64 + k as i64 - radius, h) * w + x) * 3 + c]
+                    })
+                    .sum();
+            }
+        }
+    }
+}
+
+/// The 8-bit image of a render through the view's [`Response`]: exposure and white balance,
+/// blur, gamma, then Gaussian sensor noise; also returns the JPEG quality to write it with.
+fn finish_image(
+    r: &ViewRender,
+    cfg: &SceneConfig,
+    seed: u64,
+    view: usize,
+) -> Result<(RgbImage, u8)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(1 + view as u64);
+    let resp = Response::draw(&mut rng, cfg);
+    let mut lin: Vec<f64> = r
+        .color
+        .iter()
+        .flat_map(|c| {
+            std::array::from_fn::<f64, 3, _>(|k| {
+                (c[k] as f64 * resp.gain * resp.white_balance[k]).clamp(0.0, 1.0)
+            })
+        })
+        .collect();
+    if resp.blur_sigma > 0.0 {
+        gaussian_blur(&mut lin, r.width, r.height, resp.blur_sigma);
+    }
+    let inv_gamma = 1.0 / resp.gamma;
+    let mut buf = Vec::with_capacity(lin.len());
+    for v in lin {
+        let n = if resp.noise_sigma > 0.0 {
+            resp.noise_sigma * normal(&mut rng)
+        } else {
+            0.0
+        };
+        let g = if v > 0.0 {
+            libm::pow(v, inv_gamma)
+        } else {
+            0.0
+        };
+        buf.push(((g + n) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
+    }
+    let img = RgbImage::from_raw(r.width as u32, r.height as u32, buf)
+        .ok_or_else(|| Error::Msg(format!("view {view}: image buffer of the wrong size")))?;
+    Ok((img, resp.jpeg_quality))
+}
+
+/// Writes a view's image: JPEG at `quality`, or PNG, by the extension of `path` (atomically).
+fn write_view_image(path: &Path, img: &RgbImage, quality: u8) -> Result<()> {
+    use image::ImageEncoder;
+    if path.extension().and_then(|e| e.to_str()) != Some("jpg") {
+        return write_rgb(path, img);
+    }
+    atomic_write(path, |w| {
+        image::codecs::jpeg::JpegEncoder::new_with_quality(w, quality)
+            .write_image(
+                img.as_raw(),
+                img.width(),
+                img.height(),
+                image::ExtendedColorType::Rgb8,
+            )
+            .map_err(std::io::Error::other)
+    })
 }
 
 /// Surface points for the view-selection score: pixel centres on a grid of about
@@ -246,6 +366,16 @@ fn primitive_info(scene: &Scene) -> Vec<PrimitiveInfo> {
             bound_radius: p.bound_radius,
             thin: p.thin,
             weak_texture: p.texture.pattern == Pattern::Weak,
+            material: match &p.texture.pattern {
+                Pattern::Noise => "noise".to_string(),
+                Pattern::Stripes { .. } => "stripes".to_string(),
+                Pattern::Checks => "checks".to_string(),
+                Pattern::Weak => "weak".to_string(),
+                Pattern::Tiles { .. } => "tiles".to_string(),
+                Pattern::Grille { .. } => "grille".to_string(),
+                Pattern::Photo { photo, .. } => format!("photo:{}", photo.name),
+            },
+            glossy: p.texture.gloss.is_some(),
         })
         .collect()
 }
@@ -291,10 +421,11 @@ pub fn write_scene(
             cfg.supersampling,
             hash_combine(&[seed, i as u64, 0x5CA1AB1E]),
         );
-        let img = finish_image(&r, cfg, seed, i)?;
-        write_rgb(
+        let (img, quality) = finish_image(&r, cfg, seed, i)?;
+        write_view_image(
             &sub("blended_images").join(format!("{i:08}.{}", cfg.image_format.extension())),
             &img,
+            quality,
         )?;
         let map = Map {
             width: w,
@@ -321,7 +452,7 @@ pub fn write_scene(
         .map(|c| CameraCull::new(scene, c, w, h, CULL_TILE))
         .collect();
     let scores = pair_scores(scene, cams, &culls, w, h, &samples);
-    let sources = select_sources(&scores, cfg.max_sources.min(n - 1));
+    let sources = select_sources(&scores, &rig.partner, cfg.max_sources.min(n - 1));
     let pairs = PairList {
         entries: sources
             .iter()
@@ -396,4 +527,70 @@ pub fn write_scene(
     write_json(&sub("gt").join("scene.json"), &summary)?;
     progress(n as u64 + 3);
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blur keeps a constant image and the total of an impulse, and spreads the impulse with
+    /// the requested variance.
+    #[test]
+    fn gaussian_blur_moments() {
+        let (w, h, sigma) = (21, 19, 1.3);
+        let mut flat = vec![0.4; w * h * 3];
+        gaussian_blur(&mut flat, w, h, sigma);
+        assert!(flat.iter().all(|v| (v - 0.4).abs() < 1e-12));
+        let mut img = vec![0.0; w * h * 3];
+        img[(9 * w + 10) * 3 + 1] = 1.0;
+        gaussian_blur(&mut img, w, h, sigma);
+        let (mut total, mut var_x) = (0.0, 0.0);
+        for y in 0..h {
+            for x in 0..w {
+                let v = img[(y * w + x) * 3 + 1];
+                total += v;
+                var_x += v * ((x as f64 - 10.0).powi(2));
+                assert_eq!(img[(y * w + x) * 3], 0.0, "channels stay apart");
+            }
+        }
+        assert!((total - 1.0).abs() < 1e-12);
+        // The sampled, truncated (3 sigma) Gaussian's variance is within 2 % of sigma^2.
+        assert!(
+            (var_x - sigma * sigma).abs() < 0.02 * sigma * sigma,
+            "{var_x}"
+        );
+    }
+
+    /// Each view's response is drawn from its own stream: reproducible, different across views,
+    /// within the configured ranges; `plain` gives the first generator's fixed response.
+    #[test]
+    fn responses_are_per_view_and_in_range() {
+        let cfg = SceneConfig::default();
+        let draw = |view: u64| {
+            let mut rng = ChaCha8Rng::seed_from_u64(42);
+            rng.set_stream(1 + view);
+            Response::draw(&mut rng, &cfg)
+        };
+        assert_eq!(draw(3), draw(3));
+        assert_ne!(draw(3), draw(4));
+        let mut blurred = 0;
+        for v in 0..200 {
+            let r = draw(v);
+            assert!((r.gain - 1.0).abs() <= cfg.exposure_jitter);
+            assert!(r
+                .white_balance
+                .iter()
+                .all(|g| (g - 1.0).abs() <= cfg.white_balance_jitter));
+            assert!((r.gamma - 1.0).abs() <= cfg.gamma_jitter);
+            assert!((cfg.jpeg_quality[0]..=cfg.jpeg_quality[1]).contains(&r.jpeg_quality));
+            blurred += usize::from(r.blur_sigma > 0.0);
+        }
+        // blur_probability 0.3 of 200 views: 60 expected, far outside 30..=90 only if broken.
+        assert!((30..=90).contains(&blurred), "{blurred}");
+        let plain = SceneConfig::plain();
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        let r = Response::draw(&mut rng, &plain);
+        assert_eq!((r.gamma, r.blur_sigma, r.jpeg_quality), (1.0, 0.0, 95));
+        assert_eq!(r.white_balance, [1.0; 3]);
+    }
 }
