@@ -169,6 +169,12 @@ impl TrainConfig {
         if t.batch_size == 0 {
             return bad("batch_size", "must be at least 1");
         }
+        if t.batch_size > 1 && self.data.num_src_min.is_some() {
+            return bad(
+                "batch_size",
+                "must be 1 with data.num_src_min (a batch holds one source count)",
+            );
+        }
         if !(t.learning_rate > 0.0 && t.learning_rate.is_finite()) {
             return bad("learning_rate", "must be positive");
         }

@@ -447,3 +447,65 @@ pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Resu
     }
     save_panel_grid(out, &rows, 240, heading)
 }
+
+/// One row of panels per rendered synthetic scene (`SCENE/` as `vismvs-synth` writes it): the
+/// reference view 0, its first source, the reference's GT depth and its occlusion mask against
+/// that source (white = visible), titled with the scene's layout and how many objects are photo-textured or glossy.
+pub fn synth_scene_row(
+    scene_dir: &Path,
+    summary: &crate::synth::SceneSummary,
+) -> Result<Vec<Panel>> {
+    let image = |i: usize| -> Result<RgbImage> {
+        let dir = scene_dir.join("blended_images");
+        let jpg = dir.join(format!("{i:08}.jpg"));
+        let path = if jpg.exists() {
+            jpg
+        } else {
+            dir.join(format!("{i:08}.png"))
+        };
+        crate::io::image::read_rgb(&path)
+    };
+    let pairs = crate::io::pair::read_pair(&scene_dir.join("cams/pair.txt"))?;
+    let src = pairs
+        .sources_of(0)
+        .and_then(|s| s.first().map(|&(j, _)| j))
+        .ok_or_else(|| Error::Msg(format!("{}: view 0 has no source", scene_dir.display())))?;
+    let depth = crate::io::pfm::read_pfm_map(&scene_dir.join("rendered_depth_maps/00000000.pfm"))?;
+    let (lo, hi) = quantiles(&depth.data, |d| d > 0.0, 0.0, 1.0).unwrap_or((0.0, 1.0));
+    let mask =
+        crate::io::image::read_rgb(&scene_dir.join(format!("occlusion/00000000_{src:08}.png")))?;
+    let photos = summary
+        .primitives
+        .iter()
+        .filter(|p| p.material.starts_with("photo:"))
+        .count();
+    let glossy = summary.primitives.iter().filter(|p| p.glossy).count();
+    let layout = format!("{:?}", summary.layout).to_lowercase();
+    Ok(vec![
+        Panel {
+            title: format!("{layout}: view 0 ({} photo)", photos),
+            image: image(0)?,
+            colorbar: None,
+        },
+        Panel {
+            title: format!("its first source, view {src}"),
+            image: image(src)?,
+            colorbar: None,
+        },
+        Panel {
+            title: format!("GT depth {lo:.2}-{hi:.2} ({:.1}x)", hi / lo.max(1e-9)),
+            image: colorize(&depth, lo, hi, ColorMap::Viridis, |d| d > 0.0, [0, 0, 0]),
+            colorbar: Some(ColorBar {
+                cmap: ColorMap::Viridis,
+                lo,
+                hi,
+                unit: "depth".into(),
+            }),
+        },
+        Panel {
+            title: format!("visible in {src} ({glossy} glossy objects)"),
+            image: mask,
+            colorbar: None,
+        },
+    ])
+}

@@ -303,6 +303,53 @@ fn sources_are_the_first_of_the_pair_list_or_drawn_from_the_top() {
         seen.insert(a);
     }
     assert!(seen.len() > 1, "different epochs draw different sources");
+    // num_src_min: the count is drawn from 1..=5 per sample, reproducibly, in pair order, and
+    // the images follow it; validation without random sources is an error.
+    let ds = MvsDataset::new(DatasetConfig {
+        random_sources: true,
+        num_src: 5,
+        num_src_min: Some(1),
+        ..config(&root)
+    })
+    .unwrap();
+    let mut counts = std::collections::BTreeSet::new();
+    for epoch in 0..40 {
+        let s = ds.get_seeded(2, 11, epoch).unwrap();
+        let again = ds.get_seeded(2, 11, epoch).unwrap().meta.source_ids;
+        let ids = &s.meta.source_ids;
+        assert_eq!(ids, &again);
+        assert!((1..=5).contains(&ids.len()));
+        assert_eq!(s.images.size()[0] as usize, ids.len() + 1);
+        let pos: Vec<usize> = ids
+            .iter()
+            .map(|s| pool.iter().position(|p| p == s).unwrap())
+            .collect();
+        assert!(pos.windows(2).all(|w| w[0] < w[1]), "{ids:?}");
+        counts.insert(ids.len());
+    }
+    assert_eq!(
+        counts.len(),
+        5,
+        "every count 1..=5 is drawn in 40 epochs: {counts:?}"
+    );
+    assert_eq!(
+        ds.get(2).unwrap().meta.source_ids.len(),
+        5,
+        "no rng: num_src"
+    );
+    for bad in [
+        DatasetConfig {
+            num_src_min: Some(2),
+            ..config(&root)
+        },
+        DatasetConfig {
+            random_sources: true,
+            num_src_min: Some(4),
+            ..config(&root)
+        },
+    ] {
+        assert!(bad.validate().is_err());
+    }
     // Too few sources: an error naming the pair file, or with allow_fewer in test mode, what there is.
     let ds = MvsDataset::new(DatasetConfig {
         num_src: 6,

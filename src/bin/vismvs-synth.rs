@@ -49,6 +49,10 @@ struct Args {
     /// (exposure and noise only, JPEG quality 95). The layouts stay as chosen.
     #[arg(long)]
     plain: bool,
+    /// Also draw a PNG with one row per scene: view 0, its first source, its GT depth and its
+    /// occlusion mask against that source.
+    #[arg(long)]
+    preview: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -123,6 +127,16 @@ fn run(a: Args) -> anyhow::Result<()> {
             "  seconds: render {:.2}, pairs {:.2}, masks {:.2}, points {:.2}",
             t.render, t.pairs, t.masks, t.points
         );
+    }
+    if let Some(png) = &a.preview {
+        let rows = summary
+            .scenes
+            .iter()
+            .map(|s| vismvsnet::viz::synth_scene_row(&a.out.join(&s.name), s))
+            .collect::<vismvsnet::Result<Vec<_>>>()?;
+        let heading = format!("vismvs-synth, seed {}, {}x{}", a.seed, a.width, a.height);
+        vismvsnet::viz::save_panel_grid(png, &rows, 240, &heading)?;
+        println!("preview: {}", png.display());
     }
     println!(
         "wrote {} scenes to {} in {:.1} s",

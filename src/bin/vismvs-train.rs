@@ -33,6 +33,10 @@ struct Args {
     /// Overrides data.root.
     #[arg(long)]
     data_root: Option<PathBuf>,
+    /// Overrides train.init: start a new run from these weights (a `.safetensors` of the same
+    /// model) instead of the seeded initialisation.
+    #[arg(long)]
+    init: Option<PathBuf>,
     /// Overrides train.val_samples (0 = the whole validation set).
     #[arg(long)]
     val_samples: Option<usize>,
@@ -60,6 +64,9 @@ fn run(args: Args) -> Result<()> {
     t.batch_size = args.batch_size.unwrap_or(t.batch_size);
     t.threads = args.threads.unwrap_or(t.threads);
     t.val_samples = args.val_samples.unwrap_or(t.val_samples);
+    if let Some(init) = args.init {
+        t.init = Some(init);
+    }
     cfg.data.root = args.data_root.unwrap_or(cfg.data.root.clone());
     if args.plot {
         let png = training::plot_log(&cfg.train.run_dir, cfg.model.stages.len())?;

@@ -101,6 +101,10 @@ pub struct DatasetConfig {
     pub random_sources: bool,
     /// The pool for `random_sources` (the pair list's top 10).
     pub random_sources_from: usize,
+    /// Training with `random_sources`: draw the number of sources per sample uniformly from
+    /// `num_src_min..=num_src` (so one run sees two-view stereo and many-view fusion alike);
+    /// `None` = always `num_src`. Needs batch size 1 (a batch holds one source count).
+    pub num_src_min: Option<usize>,
     /// Training: random contrast, brightness and motion blur per image (reference §4).
     pub augment: bool,
     /// Inference: a view with fewer than `num_src` sources uses what it has.
@@ -130,6 +134,7 @@ impl Default for DatasetConfig {
             crop: Some(Size::new(640, 512)),
             random_sources: false,
             random_sources_from: 10,
+            num_src_min: None,
             augment: true,
             allow_fewer: false,
             skip_invalid: false,
@@ -235,6 +240,14 @@ impl DatasetConfig {
                 "interval_scale must be > 0, got {}",
                 self.interval_scale
             ));
+        }
+        if let Some(lo) = self.num_src_min {
+            if lo == 0 || lo > self.num_src || !self.random_sources {
+                return bad(format!(
+                    "num_src_min = {lo} needs random_sources and 1 <= num_src_min <= num_src ({})",
+                    self.num_src
+                ));
+            }
         }
         if self.random_sources && self.random_sources_from < self.num_src {
             return bad(format!(

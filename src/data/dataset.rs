@@ -3,7 +3,7 @@ use std::path::{Path, PathBuf};
 
 use image::{GrayImage, RgbImage};
 use rand::seq::index::sample as sample_indices;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::Tensor;
 
@@ -231,7 +231,8 @@ impl MvsDataset {
     }
 
     /// The source ids of sample `index`: the first `num_src` of its pair record, or with `rng`
-    /// `num_src` drawn from the first `random_sources_from` (kept in pair-list order). The bool
+    /// `num_src` (or, with `num_src_min`, a count drawn from `num_src_min..=num_src`) drawn from
+    /// the first `random_sources_from` (kept in pair-list order). The bool
     /// says fewer were available (only with `allow_fewer` in test mode; otherwise an error).
     pub fn sources(
         &self,
@@ -262,6 +263,10 @@ impl MvsDataset {
         let ids = match rng {
             Some(rng) => {
                 let pool = all.len().min(self.cfg.random_sources_from.max(n));
+                let n = match self.cfg.num_src_min {
+                    Some(lo) if lo < n => rng.random_range(lo..=n),
+                    _ => n,
+                };
                 let mut picked = sample_indices(rng, pool, n).into_vec();
                 picked.sort_unstable();
                 picked.into_iter().map(|i| all[i]).collect()

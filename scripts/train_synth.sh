@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The long synthetic training run (configs/train/synth.yaml), started or resumed:
+#   bash scripts/train_synth.sh            # renders the data when missing, then trains/resumes
+#   nice -n 19 nohup bash scripts/train_synth.sh > runs/synth.out 2>&1 &    (in the background)
+# It resumes bit-exactly from the newest checkpoint in runs/synth (weights, Adam state, loader
+# position, RNG). Without a run directory (a fresh machine) and with TRAIN_INIT set to a weights
+# file (e.g. the committed checkpoints/vismvsnet-synth.safetensors), a new run starts from those
+# weights instead (Adam state and data position restart).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+CONFIG=${TRAIN_CONFIG:-configs/train/synth.yaml}
+DATA=data/synth_train
+bash scripts/setup.sh
+bash scripts/fetch_photos.sh
+cargo build --release --bins
+BIN=target/release
+if [ ! -f "$DATA/synth.json" ]; then
+  echo "train_synth: rendering $DATA (240 scenes, 12 views, 320x256)" >&2
+  rm -rf "$DATA.partial"
+  $BIN/vismvs-synth --out "$DATA.partial" --scenes 240 --views 12 --width 320 --height 256 \
+    --seed 1000 --photos data/photos > /dev/null
+  mv "$DATA.partial" "$DATA"
+fi
+RUN_DIR=$(awk '/^  run_dir:/ { print $2 }' "$CONFIG")
+if ls "$RUN_DIR"/step_*.json > /dev/null 2>&1; then
+  exec $BIN/vismvs-train --config "$CONFIG" --resume
+elif [ -n "${TRAIN_INIT:-}" ]; then
+  exec $BIN/vismvs-train --config "$CONFIG" --init "$TRAIN_INIT"
+else
+  exec $BIN/vismvs-train --config "$CONFIG"
+fi
