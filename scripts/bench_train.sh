@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Throughput of the training loop against the network's own step (examples/bench_model --train):
 # for each size, renders a small synthetic set (12 scenes, 6 views, photo textures), trains
-# STEPS steps with configs/train/synth.yaml's settings (1-5 random sources of the top 5, augmentation,
+# STEPS steps with configs/train/synth.yaml's settings but 3 sources per sample (the bench's count;
+# drawn from the top 5), augmentation,
 # one data worker, 2 threads, a checkpoint every 50 steps, validation of STEPS/6 samples at the
 # end: the long run's ratio of 40 samples per 250 steps), and times bench_model --train on inputs
 # of the same size. Prints per size: the network step alone (bench), the step inside the loop, the
@@ -28,7 +29,8 @@ for size in $SIZES; do
     --seed 424242 --photos data/photos > /dev/null
   sed -e "s#root: data/synth_train#root: $tmp/data-$size#" -e "s#run_dir: runs/synth#run_dir: $tmp/run-$size#" \
     -e "s#^  steps: .*#  steps: $STEPS#" -e "s#^  validate_every: .*#  validate_every: $STEPS#" \
-    -e "s#^  val_samples: .*#  val_samples: $((STEPS / 6))#" configs/train/synth.yaml > "$tmp/train-$size.yaml"
+    -e "s#^  val_samples: .*#  val_samples: $((STEPS / 6))#" -e "s#^  num_src: 5#  num_src: 3#" \
+    -e "/^  num_src_min:/d" configs/train/synth.yaml > "$tmp/train-$size.yaml"
   echo "bench_train: $size: $STEPS training steps" >&2
   $BIN/vismvs-train --config "$tmp/train-$size.yaml" > "$tmp/train-$size.out" 2> "$tmp/train-$size.err"
   echo "bench_train: $size: bench_model --train" >&2
