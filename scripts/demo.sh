@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The main job end to end, on a fresh machine: set-up, release build, then render a held-out
-# occlusion-heavy synthetic scene, infer depth with the shipped demo checkpoint, fuse a point cloud,
+# occlusion-heavy synthetic scene, infer depth with the shipped synthetic checkpoint, fuse a point cloud,
 # score both against the exact ground truth, and draw overview.png.
 #   bash scripts/demo.sh [OUT_DIR]        (default outputs/demo)
 # Environment: DEMO_VIEWS (20), DEMO_WIDTH (320), DEMO_HEIGHT (256), DEMO_SEED (9001), DEMO_THREADS (2),
-# DEMO_CHECKPOINT (checkpoints/demo.safetensors; its model config is the .yaml beside it).
+# DEMO_CHECKPOINT (checkpoints/vismvsnet-synth.safetensors; its model config is the .yaml beside it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-outputs/demo}
@@ -13,13 +13,15 @@ WIDTH=${DEMO_WIDTH:-320}
 HEIGHT=${DEMO_HEIGHT:-256}
 SEED=${DEMO_SEED:-9001}
 THREADS=${DEMO_THREADS:-2}
-CKPT=${DEMO_CHECKPOINT:-checkpoints/demo.safetensors}
+CKPT=${DEMO_CHECKPOINT:-checkpoints/vismvsnet-synth.safetensors}
 
 step() { printf '\n== %s\n' "$*" >&2; CURRENT="$*"; }
 trap 'echo "demo: FAILED at step: ${CURRENT:-set-up}" >&2' ERR
 
 step "set-up (PyTorch/libtorch in .venv, once)"
 bash scripts/setup.sh
+step "photographs for the textures (data/photos, once)"
+bash scripts/fetch_photos.sh
 step "release build"
 cargo build --release --bins
 BIN=target/release
@@ -27,7 +29,8 @@ t0=$(date +%s%N)
 
 rm -rf "$OUT"; mkdir -p "$OUT"
 step "render a held-out synthetic scene ($VIEWS views, ${WIDTH}x${HEIGHT}, seed $SEED)"
-$BIN/vismvs-synth --out "$OUT/scene" --scenes 1 --views "$VIEWS" --width "$WIDTH" --height "$HEIGHT" --seed "$SEED"
+$BIN/vismvs-synth --out "$OUT/scene" --scenes 1 --views "$VIEWS" --width "$WIDTH" --height "$HEIGHT" --seed "$SEED" \
+  --photos data/photos
 SCENE="$OUT/scene/scene_000"
 
 step "infer depth with $CKPT"

@@ -548,3 +548,23 @@ fn photo_textures_are_used_and_deterministic() {
         .to_string();
     assert!(e.contains("nowhere"), "{e}");
 }
+
+/// `layout_cycle`: scene k of a dataset takes the (k mod n)-th layout.
+#[test]
+fn layout_cycle_gives_each_scene_its_layout() {
+    let tmp = tmpdir();
+    let cfg = SceneConfig {
+        layout_cycle: vec![CameraLayout::Stereo, CameraLayout::Forward],
+        ..tiny(4, CameraLayout::Cap)
+    };
+    let ds = render_dataset(&cfg, 3, 61, tmp.path(), &|_| {}).unwrap();
+    let got: Vec<CameraLayout> = ds.scenes.iter().map(|s| s.layout).collect();
+    assert_eq!(
+        got,
+        [
+            CameraLayout::Stereo,
+            CameraLayout::Forward,
+            CameraLayout::Stereo
+        ]
+    );
+}

@@ -32,9 +32,10 @@ struct Args {
     /// Depth hypotheses written in the cam files.
     #[arg(long, default_value_t = 128)]
     depth_num: usize,
-    /// Camera arrangement.
-    #[arg(long, value_enum, default_value = "mixed")]
-    layout: Layout,
+    /// Camera arrangement; several, comma-separated, are used in turn (scene k takes the
+    /// (k mod n)-th), e.g. `cap,orbit,forward,stereo` for one scene of each.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "mixed")]
+    layout: Vec<Layout>,
     /// Colour rays per pixel along each axis (n x n jittered grid).
     #[arg(long, default_value_t = 2)]
     supersampling: usize,
@@ -78,6 +79,20 @@ fn main() {
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
+    let layouts: Vec<CameraLayout> = a
+        .layout
+        .iter()
+        .map(|l| match l {
+            Layout::Cap => CameraLayout::Cap,
+            Layout::Orbit => CameraLayout::Orbit,
+            Layout::Forward => CameraLayout::Forward,
+            Layout::Stereo => CameraLayout::Stereo,
+            Layout::Mixed => CameraLayout::Mixed,
+        })
+        .collect();
+    if layouts.is_empty() {
+        anyhow::bail!("--layout needs at least one layout");
+    }
     let base = if a.plain {
         SceneConfig::plain()
     } else {
@@ -94,12 +109,11 @@ fn run(a: Args) -> anyhow::Result<()> {
             Format::Jpg => ImageFormat::Jpg,
             Format::Png => ImageFormat::Png,
         },
-        layout: match a.layout {
-            Layout::Cap => CameraLayout::Cap,
-            Layout::Orbit => CameraLayout::Orbit,
-            Layout::Forward => CameraLayout::Forward,
-            Layout::Stereo => CameraLayout::Stereo,
-            Layout::Mixed => CameraLayout::Mixed,
+        layout: layouts[0],
+        layout_cycle: if layouts.len() > 1 {
+            layouts.clone()
+        } else {
+            Vec::new()
         },
         photo_dir: a.photos,
         ..base

@@ -95,6 +95,10 @@ pub struct SceneConfig {
     pub image_format: ImageFormat,
     /// Camera arrangement.
     pub layout: CameraLayout,
+    /// In a dataset, scene `k` uses `layout_cycle[k % len]` instead of `layout` (empty: `layout`
+    /// for every scene), e.g. one scene of each layout.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub layout_cycle: Vec<CameraLayout>,
     /// Horizontal field of view range in degrees (drawn once per scene).
     pub fov_deg: [f64; 2],
     /// Supersampling: `n x n` colour rays per pixel on a jittered grid (1 = one jittered ray).
@@ -151,6 +155,7 @@ impl Default for SceneConfig {
             depth_min_percentile: 0.0,
             image_format: ImageFormat::Jpg,
             layout: CameraLayout::Mixed,
+            layout_cycle: Vec::new(),
             fov_deg: [45.0, 60.0],
             supersampling: 2,
             noise_sigma: 2.0,
@@ -526,8 +531,15 @@ pub fn render_dataset(
         let base = k as u64 * cfg.progress_units();
         let tick = |n: u64| progress(base + n);
         let dir = out.join(scene_name(k));
+        let scene_cfg = match cfg.layout_cycle.get(k % cfg.layout_cycle.len().max(1)) {
+            Some(&layout) => SceneConfig {
+                layout,
+                ..cfg.clone()
+            },
+            None => cfg.clone(),
+        };
         summaries.push(render_scene_with_photos(
-            cfg,
+            &scene_cfg,
             seed.wrapping_add(k as u64),
             &photos,
             &dir,
