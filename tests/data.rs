@@ -589,7 +589,8 @@ fn dtu_tnt_and_general_files_are_found_where_the_official_loaders_look() {
     assert!(s.gt.is_none());
     assert_eq!(s.meta.scene, "intermediate/Lighthouse");
 
-    // General (colmap2mvsnet): <root>/{images,cams,pair.txt}; 4 depth numbers -> interval from max.
+    // General (colmap2mvsnet): <root>/{images,cams,pair.txt}; the cam file's d_min, interval
+    // (times interval_scale) and number, as data/general.py -> load_cam reads them.
     let dir = tmpdir();
     let r = dir.path();
     write_views(
@@ -613,8 +614,29 @@ fn dtu_tnt_and_general_files_are_found_where_the_official_loaders_look() {
     .unwrap();
     assert_eq!(ds.files(0).unwrap().image, r.join("images/00000000.jpg"));
     let s = ds.get(0).unwrap();
+    assert_eq!(s.meta.cameras[0].1, DepthRange::new(2.0, 0.1, 192.0, 8.0));
+    let general = |interval_scale, range_from_max| {
+        let ds = MvsDataset::new(DatasetConfig {
+            resize: Resize::Keep,
+            num_src: 2,
+            interval_scale,
+            range_from_max,
+            ..DatasetConfig::preset(Layout::General, Mode::Test, r)
+        })
+        .unwrap();
+        ds.get(0).unwrap().meta.cameras[0].1
+    };
+    // The interval scale applies whatever the number of depth tokens; max stays the file's.
+    let scaled = general(0.8, false);
     assert_eq!(
-        s.meta.cameras[0].1,
+        (scaled.start, scaled.num, scaled.max),
+        (2.0, Some(192.0), Some(8.0))
+    );
+    assert!((scaled.interval - 0.08).abs() < 1e-15, "{scaled:?}");
+    // range_from_max (the official TnT training loader) recomputes the interval from max and
+    // ignores interval_scale.
+    assert_eq!(
+        general(0.8, true),
         DepthRange::new(2.0, 6.0 / 255.0, 256.0, 8.0)
     );
 }

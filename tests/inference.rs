@@ -456,3 +456,65 @@ fn demo_checkpoint_is_accurate_on_a_held_out_scene() {
         "<3-interval accuracy {less3:.3} is below the floor 0.20"
     );
 }
+
+/// The scene of [`scene`] copied into the general (colmap2mvsnet) layout:
+/// `images/`, `cams/`, `pair.txt`.
+fn general_copy(blended: &Path, dir: &Path) -> PathBuf {
+    let g = dir.join("general");
+    std::fs::create_dir_all(g.join("images")).unwrap();
+    std::fs::create_dir_all(g.join("cams")).unwrap();
+    for v in 0..VIEWS {
+        let img = format!("{v:08}.jpg");
+        std::fs::copy(
+            blended.join("blended_images").join(&img),
+            g.join("images").join(&img),
+        )
+        .unwrap();
+        let cam = format!("{v:08}_cam.txt");
+        std::fs::copy(blended.join("cams").join(&cam), g.join("cams").join(&cam)).unwrap();
+    }
+    std::fs::copy(blended.join("cams/pair.txt"), g.join("pair.txt")).unwrap();
+    g
+}
+
+#[test]
+fn the_general_layout_reads_the_depth_range_as_the_official_loader_with_the_interval_scale() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 15);
+    let general = general_copy(&data, tmp.path());
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    let (_, file_range) = read_cam(&data.join("cams/00000000_cam.txt")).unwrap();
+    assert!(
+        file_range.num.is_some() && file_range.max.is_some(),
+        "the synthetic cams give all 4 depth numbers: {file_range:?}"
+    );
+    let run_one = |layout, data: &Path, out: &str| {
+        let out = tmp.path().join(out);
+        let cfg = InferConfig {
+            layout,
+            interval_scale: Some(0.8),
+            views: Some(vec![0]),
+            write_uncertainty: false,
+            previews: false,
+            colmap: false,
+            ..config(data, &ckpt, &out)
+        };
+        let s = run_quiet(&cfg);
+        assert_eq!(s.views_done, 1, "{:?}", s.views_failed);
+        let names = OutputNames::new(&out, 3);
+        let (_, written) = read_cam(&names.cam(0)).unwrap();
+        (written, read_pfm_map(&names.depth(0)).unwrap().data)
+    };
+    let (g_range, g_depth) = run_one(Layout::General, &general, "g");
+    // d_min as is, interval x 0.8, number and max from the file (utils/io_utils.py:load_cam).
+    assert_eq!(g_range.start, file_range.start);
+    assert!(
+        (g_range.interval - 0.8 * file_range.interval).abs() <= 1e-12 * file_range.interval,
+        "{g_range:?} vs {file_range:?}"
+    );
+    assert_eq!((g_range.num, g_range.max), (file_range.num, file_range.max));
+    // The same network input as the blended layout of the same files, to the bit.
+    let (b_range, b_depth) = run_one(Layout::Blended, &data, "b");
+    assert_eq!(g_range, b_range);
+    assert_eq!(g_depth, b_depth);
+}

@@ -91,7 +91,9 @@ pub struct DatasetConfig {
     /// Multiplies the cam file's depth interval (DTU training 1.5, DTU test 0.75).
     pub interval_scale: f64,
     /// For cams with 4 depth numbers, take `interval = (max - min) / (max_d - 1)` and `num = max_d`
-    /// instead of the file's interval and number (the official general loader's `override`).
+    /// instead of the file's interval and number, ignoring `interval_scale` (only the official
+    /// Tanks and Temples *training* loader, `data/tnt_training.py`, reads cams this way; no preset
+    /// sets it).
     pub range_from_max: bool,
     /// How images are resized.
     pub resize: Resize,
@@ -200,7 +202,6 @@ impl DatasetConfig {
                 max_d: 256,
                 resize: fixed(1280, 720),
                 crop: None,
-                range_from_max: true,
                 ..base
             },
         }
