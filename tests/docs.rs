@@ -1,0 +1,134 @@
+//! The documentation runs: every fenced YAML block of the Markdown files parses into the config
+//! types the tools read (and validates), and the error message shown for a typo is the real one.
+use std::path::{Path, PathBuf};
+
+use vismvsnet::inference::InferConfig;
+use vismvsnet::training::TrainConfig;
+
+use crate::common::root;
+
+/// README.md and every Markdown file under docs/.
+fn markdown_files() -> Vec<PathBuf> {
+    let mut files = vec![root().join("README.md")];
+    let mut docs: Vec<PathBuf> = std::fs::read_dir(root().join("docs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "md"))
+        .collect();
+    docs.sort();
+    files.extend(docs);
+    files
+}
+
+/// The fenced blocks of `text` whose info string is `lang`: (1-based line of the fence, body
+/// with the fence's indentation removed, as in a list item).
+fn fenced_blocks(text: &str, lang: &str) -> Vec<(usize, String)> {
+    let mut blocks = Vec::new();
+    // (line, indent, info, body) of the open fence.
+    let mut open: Option<(usize, usize, String, String)> = None;
+    for (i, line) in text.lines().enumerate() {
+        let t = line.trim_start();
+        let indent = line.len() - t.len();
+        match &mut open {
+            None => {
+                if let Some(info) = t.strip_prefix("```") {
+                    open = Some((i + 1, indent, info.trim().to_string(), String::new()));
+                }
+            }
+            Some((start, fence_indent, info, body)) => {
+                if t.starts_with("```") {
+                    if info == lang {
+                        blocks.push((*start, std::mem::take(body)));
+                    }
+                    open = None;
+                } else {
+                    body.push_str(&line[indent.min(*fence_indent)..]);
+                    body.push('\n');
+                }
+            }
+        }
+    }
+    assert!(open.is_none(), "an unclosed code fence");
+    blocks
+}
+
+/// Parses one YAML document as the tools do: `inference:` as `vismvs-infer` reads it, the rest
+/// (`model:`, `data:`, `val:`, `train:`) as a training config, validated.
+fn check_yaml(text: &str, origin: &Path) -> Result<(), String> {
+    let value: serde_yaml_ng::Value =
+        vismvsnet::config::from_str(text, origin).map_err(|e| e.to_string())?;
+    let serde_yaml_ng::Value::Mapping(mut m) = value else {
+        return Err("not a mapping of sections".into());
+    };
+    if let Some(inf) = m.remove("inference") {
+        let doc = serde_yaml_ng::to_string(&serde_yaml_ng::Mapping::from_iter([(
+            "inference".into(),
+            inf,
+        )]))
+        .unwrap();
+        let dir = crate::common::tmpdir();
+        let p = dir.path().join("block.yaml");
+        std::fs::write(&p, doc).unwrap();
+        let cfg = InferConfig::load(&p).map_err(|e| e.to_string())?;
+        cfg.validate().map_err(|e| e.to_string())?;
+    }
+    let rest = serde_yaml_ng::to_string(&m).unwrap();
+    let cfg: TrainConfig = vismvsnet::config::from_str(&rest, origin).map_err(|e| e.to_string())?;
+    cfg.validate().map_err(|e| e.to_string())?;
+    if let Some(v) = &cfg.val {
+        v.validate().map_err(|e| e.to_string())?;
+    }
+    cfg.data.validate().map_err(|e| e.to_string())
+}
+
+#[test]
+fn every_yaml_block_in_the_docs_parses_and_validates() {
+    let mut checked = 0;
+    let mut failures = Vec::new();
+    for f in markdown_files() {
+        let text = std::fs::read_to_string(&f).unwrap();
+        for (line, block) in fenced_blocks(&text, "yaml") {
+            checked += 1;
+            let name = format!("{}:{line}", f.strip_prefix(root()).unwrap().display());
+            if let Err(e) = check_yaml(&block, Path::new(&name)) {
+                failures.push(format!("{name}: {e}\n{block}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+    assert!(checked >= 3, "only {checked} YAML blocks found");
+}
+
+#[test]
+fn a_bad_yaml_block_is_caught() {
+    // The checker itself: a wrong mode name, an unknown field and a bad value each fail.
+    for bad in [
+        "model: {fusion: soft}\n",
+        "train: {milestones: [0.5]}\n",
+        "inference: {stage_depths: [64, 32, 16]}\n",
+        "train: {steps: 0}\n",
+    ] {
+        assert!(check_yaml(bad, Path::new("x.yaml")).is_err(), "{bad}");
+    }
+    let md = "a\n```yaml\nx: 1\n```\n- item\n  ```yaml\n  y:\n    - 2\n  ```\n```text\nz\n```\n";
+    assert_eq!(
+        fenced_blocks(md, "yaml"),
+        vec![(2, "x: 1\n".to_string()), (6, "y:\n  - 2\n".to_string())]
+    );
+}
+
+#[test]
+fn the_documented_typo_message_is_the_real_one() {
+    // docs/config.md shows the file of its `text` block's first line and the error it gives.
+    let text = std::fs::read_to_string(root().join("docs/config.md")).unwrap();
+    let yaml = fenced_blocks(&text, "yaml-error");
+    assert_eq!(yaml.len(), 1, "one `yaml-error` block (the typo example)");
+    let e = vismvsnet::config::from_str::<TrainConfig>(&yaml[0].1, Path::new("run.yaml"))
+        .unwrap_err()
+        .to_string();
+    let shown = fenced_blocks(&text, "text");
+    assert!(
+        shown.iter().any(|(_, b)| b.trim() == format!("error: {e}")),
+        "docs/config.md should show `error: {e}`"
+    );
+}
