@@ -29,54 +29,89 @@ fn kind_of(dtype: Dtype) -> Option<Kind> {
     })
 }
 
-/// Loads every variable of `vs` from the safetensors file `path`, strictly: a missing,
-/// unexpected, mis-shaped or non-float tensor is an [`Error::Checkpoint`] naming it (all such
-/// tensors are listed). `*.num_batches_tracked` entries are accepted and ignored. Values are
-/// converted to each variable's kind.
+/// How many names of each kind of mismatch an error lists.
+const LISTED: usize = 4;
+
+/// `what: n` and the first [`LISTED`] of `names`, e.g. `missing: 3 (a, b, c)`.
+fn summarise(what: &str, names: &[String]) -> Option<String> {
+    if names.is_empty() {
+        return None;
+    }
+    let mut shown = names[..names.len().min(LISTED)].join(", ");
+    if names.len() > LISTED {
+        shown += &format!(", ... {} more", names.len() - LISTED);
+    }
+    Some(format!("{what}: {} ({shown})", names.len()))
+}
+
+/// Loads every variable of `vs` from the safetensors file `path`, strictly: missing,
+/// unexpected, mis-shaped or non-float tensors are an [`Error::Checkpoint`] giving their counts
+/// and the first few names of each. A trainer's optimiser-state file
+/// (`step_N.state.safetensors`) is refused in one line saying so. `*.num_batches_tracked`
+/// entries are accepted and ignored. Values are converted to each variable's kind.
 pub fn load_weights(vs: &mut tch::nn::VarStore, path: &Path) -> Result<()> {
     let bytes = crate::io::read_bytes(path)?;
     let file = SafeTensors::deserialize(&bytes)
         .map_err(|e| checkpoint_err(path, format!("not a safetensors file: {e}")))?;
     let mut vars = vs.variables();
-    let mut problems = Vec::new();
-    let mut loaded: HashMap<String, (Tensor, Tensor)> = HashMap::new();
     let mut names: Vec<String> = file.names().into_iter().cloned().collect();
     names.sort();
+    // The trainer's optimiser state holds only `adam.{m,v,step}.<name>` tensors.
+    if !names.is_empty() && names.iter().all(|n| n.starts_with("adam.")) {
+        return Err(checkpoint_err(
+            path,
+            "a training-state file (Adam moments), not weights: pass the step_N.safetensors beside it",
+        ));
+    }
+    let (mut unexpected, mut misshaped, mut not_float) = (Vec::new(), Vec::new(), Vec::new());
+    let mut loaded: HashMap<String, (Tensor, Tensor)> = HashMap::new();
     for name in names {
         let view = file
             .tensor(&name)
             .map_err(|e| checkpoint_err(path, format!("{name}: {e}")))?;
         let Some(var) = vars.remove(&name) else {
             if !name.ends_with(IGNORED_SUFFIX) {
-                problems.push(format!("unexpected tensor {name}"));
+                unexpected.push(name);
             }
             continue;
         };
         let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
         if shape != var.size() {
-            problems.push(format!(
-                "tensor {name} has shape {:?}, the model needs {:?}",
-                shape,
+            misshaped.push(format!(
+                "{name} {shape:?}, the model needs {:?}",
                 var.size()
             ));
             continue;
         }
         let Some(kind) = kind_of(view.dtype()) else {
-            problems.push(format!(
-                "tensor {name} has dtype {:?}, not a float",
-                view.dtype()
-            ));
+            not_float.push(format!("{name} {:?}", view.dtype()));
             continue;
         };
         let value = Tensor::f_from_data_size(view.data(), &shape, kind)
             .map_err(|e| checkpoint_err(path, format!("{name}: {e}")))?;
         loaded.insert(name, (var, value));
     }
-    let mut missing: Vec<&String> = vars.keys().collect();
+    let mut missing: Vec<String> = vars.into_keys().collect();
     missing.sort();
-    problems.extend(missing.into_iter().map(|n| format!("missing tensor {n}")));
+    let problems: Vec<String> = [
+        summarise("missing", &missing),
+        summarise("unexpected", &unexpected),
+        summarise("of another shape", &misshaped),
+        summarise("not float", &not_float),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
     if !problems.is_empty() {
-        return Err(checkpoint_err(path, problems.join("; ")));
+        return Err(checkpoint_err(
+            path,
+            format!(
+                "does not match the model ({} tensors in the file, {} in the model): {}",
+                file.len(),
+                vs.len(),
+                problems.join("; ")
+            ),
+        ));
     }
     tch::no_grad(|| -> Result<()> {
         for (mut var, value) in loaded.into_values() {

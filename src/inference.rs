@@ -607,7 +607,18 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
     let mut vs = tch::nn::VarStore::new(device);
     let net = VisMvsNet::new(&vs.root(), &model_cfg);
     net.check_stages(&stages)?;
-    crate::checkpoint::load_weights(&mut vs, &cfg.checkpoint)?;
+    crate::checkpoint::load_weights(&mut vs, &cfg.checkpoint).map_err(|e| match e {
+        // Weights of another cascade are the usual cause: say which config was assumed.
+        Error::Checkpoint { path, msg }
+            if !model_source.ends_with(".yaml") && msg.starts_with("does not match") =>
+        {
+            Error::Checkpoint {
+                path,
+                msg: format!("{msg}; the model config is the {model_source}"),
+            }
+        }
+        e => e,
+    })?;
     let names = OutputNames::new(&out, stages.len());
     let depth_scale = stages.last().expect("validated").feature_scale;
 

@@ -3,10 +3,12 @@
 //! an occlusion detector (AUROC), a CSV log and a PNG of the curves.
 //!
 //! A run folder holds, per checkpoint step N, `step_N.safetensors` (the weights, our VarStore
-//! names), `step_N.state.safetensors` (`adam.m.<name>`, `adam.v.<name>`, `adam.step.<name>`) and
-//! `step_N.json` (step, loader position, RNG words, skipped count, best metric), written in that
-//! order and each atomically, so the JSON marks a complete checkpoint. Beside them: `config.yaml`
-//! (the resolved config), `best.safetensors` + `best.yaml`, `log.csv` and `curves.png`.
+//! names), `step_N.yaml` (the resolved config, so `vismvs-infer --checkpoint step_N.safetensors`
+//! builds the right network), `step_N.state.safetensors` (`adam.m.<name>`, `adam.v.<name>`,
+//! `adam.step.<name>`) and `step_N.json` (step, loader position, RNG words, skipped count, best
+//! metric), written in that order and each atomically, so the JSON marks a complete checkpoint.
+//! Beside them: `config.yaml` (the resolved config), `best.safetensors` + `best.yaml`, `log.csv`
+//! (with the running count of skipped training samples) and `curves.png`.
 //!
 //! Determinism: libtorch is seeded before the network is built and again before every step from
 //! the run's ChaCha8 stream, the loader's order and augmentation come from (seed, epoch, index),
@@ -408,7 +410,15 @@ pub fn validate(
     let (mut scores, mut occluded) = (Vec::new(), Vec::new());
     for j in 0..take {
         let index = j * n / take;
-        let sample = set.get(index)?;
+        let sample = match set.get(index) {
+            Ok(s) => s,
+            // As in training: an unusable sample is left out with a warning (strict: an error).
+            Err(e) if set.config().skip_invalid => {
+                eprintln!("warning: validation: skipping sample {index}: {e}");
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let Some(gt) = &sample.gt else {
             return Err(Error::Msg(format!(
                 "validation: {} view {} has no ground-truth depth",
@@ -505,6 +515,10 @@ pub struct RunState {
     pub rng: [u64; 7],
     /// Steps skipped for a non-finite loss so far.
     pub skipped: usize,
+    /// Training samples the loader left out so far (`data.skip_invalid`); absent in checkpoints
+    /// of runs from before it was counted.
+    #[serde(default)]
+    pub samples_skipped: usize,
     /// The best validation so far.
     pub best: Option<Best>,
     /// Training wall time so far, seconds (validation and checkpoints included).
@@ -535,7 +549,14 @@ fn rng_from_words(w: &[u64; 7]) -> ChaCha8Rng {
     rng
 }
 
-/// The paths of checkpoint `step` in `dir`: (weights, optimiser state, JSON).
+/// The model config beside the weights `weights` (`step_N.yaml` for `step_N.safetensors`), as
+/// [`crate::inference::model_config_for`] looks for it.
+pub fn config_beside(weights: &Path) -> PathBuf {
+    weights.with_extension("yaml")
+}
+
+/// The paths of checkpoint `step` in `dir`: (weights, optimiser state, JSON). The weights' model
+/// config is at [`config_beside`] of the weights.
 pub fn checkpoint_paths(dir: &Path, step: usize) -> (PathBuf, PathBuf, PathBuf) {
     (
         dir.join(format!("step_{step:08}.safetensors")),
@@ -645,7 +666,7 @@ fn csv_header(stages: usize) -> String {
     for k in 1..=stages {
         h += &format!(",stage{k}_l1,stage{k}_less1,stage{k}_less3");
     }
-    h + ",auroc,seconds"
+    h + ",auroc,seconds,samples_skipped"
 }
 
 impl CsvLog {
@@ -700,6 +721,8 @@ struct Row {
     stages: Vec<DepthStats>,
     auroc: Option<f64>,
     seconds: f64,
+    /// Training samples left out by the loader so far (all sessions).
+    samples_skipped: usize,
 }
 
 impl Row {
@@ -712,14 +735,18 @@ impl Row {
             Some(a) => format!(",{a}"),
             None => ",".into(),
         };
-        s + &format!(",{:.3}", self.seconds)
+        s + &format!(",{:.3},{}", self.seconds, self.samples_skipped)
     }
 
+    /// A row of this format, or of the one before `samples_skipped` (read as 0).
     fn parse(line: &str, stages: usize) -> Option<Row> {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 6 + 3 * stages {
-            return None;
-        }
+        let base = 6 + 3 * stages;
+        let samples_skipped = match f.len() {
+            n if n == base => 0,
+            n if n == base + 1 => f[base].parse().ok()?,
+            _ => return None,
+        };
         let num = |s: &str| s.parse::<f64>().ok();
         let stats = (0..stages)
             .map(|k| {
@@ -738,6 +765,7 @@ impl Row {
             stages: stats,
             auroc: num(f[4 + 3 * stages]),
             seconds: num(f[5 + 3 * stages])?,
+            samples_skipped,
         })
     }
 }
@@ -922,6 +950,8 @@ pub struct TrainSummary {
     pub steps_this_session: usize,
     /// Steps skipped for a non-finite loss (all sessions).
     pub skipped: usize,
+    /// Training samples the loader left out as unusable (all sessions).
+    pub samples_skipped: usize,
     /// Wall seconds of this call's training steps alone (no validation or checkpoints).
     pub step_seconds: f64,
     /// Wall seconds of all sessions, validation and checkpoints included.
@@ -987,6 +1017,7 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
         loader: Position::default(),
         rng: rng_words(&ChaCha8Rng::seed_from_u64(t.seed)),
         skipped: 0,
+        samples_skipped: 0,
         best: None,
         elapsed_s: 0.0,
     };
@@ -1013,6 +1044,8 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
         resumed.then_some(state.step),
     )?;
     let mut rng = rng_from_words(&state.rng);
+    // The loader counts this session's skips; the state carries the earlier sessions'.
+    let samples_skipped_before = state.samples_skipped;
 
     let bar = indicatif::ProgressBar::new(t.steps as u64);
     bar.set_style(
@@ -1058,6 +1091,7 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
         step_seconds += secs;
         state.step += 1;
         state.loader = loader.position();
+        state.samples_skipped = samples_skipped_before + loader.skipped();
         if outcome.skipped {
             state.skipped += 1;
             bar.println(format!(
@@ -1079,6 +1113,7 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
             stages: outcome.stages,
             auroc: None,
             seconds: secs,
+            samples_skipped: state.samples_skipped,
         };
         log.append(&row)?;
         rows.push(row);
@@ -1123,6 +1158,7 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
                 stages: v.stages.clone(),
                 auroc: v.auroc,
                 seconds: 0.0,
+                samples_skipped: state.samples_skipped,
             };
             log.append(&row)?;
             rows.push(row);
@@ -1132,7 +1168,7 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
                     l1,
                 });
                 crate::checkpoint::save_weights(&trainer.vs, &dir.join("best.safetensors"))?;
-                crate::config::save(&dir.join("best.yaml"), cfg)?;
+                crate::config::save(&config_beside(&dir.join("best.safetensors")), cfg)?;
             }
             plot_curves(&dir.join("curves.png"), &rows)?;
             last_validation = Some(v);
@@ -1142,6 +1178,7 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
             state.elapsed_s = elapsed_before + session_start.elapsed().as_secs_f64();
             let (w, st, js) = checkpoint_paths(dir, state.step);
             crate::checkpoint::save_weights(&trainer.vs, &w)?;
+            crate::config::save(&config_beside(&w), cfg)?;
             save_tensors(&st, &trainer.adam.state())?;
             let text = serde_json::to_string_pretty(&state)
                 .map_err(|e| Error::Msg(format!("{}: {e}", js.display())))?;
@@ -1150,8 +1187,8 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
             let steps = checkpoint_steps(dir)?;
             for &old in steps.iter().rev().skip(t.keep_last) {
                 let (a, b, c) = checkpoint_paths(dir, old);
-                // The JSON goes first: without it the other two are not a checkpoint.
-                for p in [c, a, b] {
+                // The JSON goes first: without it the others are not a checkpoint.
+                for p in [c, config_beside(&a), a, b] {
                     let _ = std::fs::remove_file(p);
                 }
             }
@@ -1165,6 +1202,7 @@ pub fn train(cfg: &TrainConfig, resume: bool) -> Result<TrainSummary> {
         steps: state.step,
         steps_this_session: state.step - start_step,
         skipped: state.skipped,
+        samples_skipped: state.samples_skipped,
         step_seconds,
         elapsed_s: elapsed_before + session_start.elapsed().as_secs_f64(),
         last_weights,
@@ -1227,11 +1265,18 @@ mod tests {
             ],
             auroc: Some(0.8),
             seconds: 0.0,
+            samples_skipped: 4,
         };
-        let back = Row::parse(&row.format(), 3).unwrap();
+        let line = row.format();
+        let back = Row::parse(&line, 3).unwrap();
         assert_eq!(back.step, 12);
         assert_eq!(back.stages, row.stages);
         assert_eq!(back.auroc, Some(0.8));
+        assert_eq!(back.samples_skipped, 4);
+        assert_eq!(line.split(',').count(), csv_header(3).split(',').count());
+        // A log written before the samples_skipped column still resumes.
+        let old = line.rsplit_once(',').unwrap().0;
+        assert_eq!(Row::parse(old, 3).unwrap().samples_skipped, 0);
         assert!(Row::parse("12,train,1e-3", 3).is_none());
     }
 

@@ -464,13 +464,9 @@ fn skip_invalid_skips_warns_and_counts() {
     let dir = tmpdir();
     let root = blended_root(dir.path());
     std::fs::remove_file(root.join("s0/cams/00000005_cam.txt")).unwrap();
-    let ds = Arc::new(
-        MvsDataset::new(DatasetConfig {
-            skip_invalid: true,
-            ..config(&root)
-        })
-        .unwrap(),
-    );
+    // Skipping is the default, as the official trainer skips what it cannot use.
+    assert!(config(&root).skip_invalid);
+    let ds = Arc::new(MvsDataset::new(config(&root)).unwrap());
     let warned = Arc::new(Mutex::new(Vec::new()));
     let w = warned.clone();
     let mut l = Loader::new(ds, 1, false, 0, 2, false)
@@ -483,6 +479,27 @@ fn skip_invalid_skips_warns_and_counts() {
     assert_eq!(w.len(), 2);
     assert!(w.iter().all(|e| e.contains("00000005_cam.txt")), "{w:?}");
     assert_eq!(l.skipped_samples()[0].ref_id, 4);
+
+    // The strict mode stops at the first bad sample, naming the file.
+    let strict = Arc::new(
+        MvsDataset::new(DatasetConfig {
+            skip_invalid: false,
+            ..config(&root)
+        })
+        .unwrap(),
+    );
+    let mut l = Loader::new(strict, 1, false, 0, 2, false);
+    let mut ok = 0;
+    let e = loop {
+        match l.next() {
+            Some(Ok(_)) => ok += 1,
+            Some(Err(e)) => break e.to_string(),
+            None => panic!("the strict loader skipped the bad samples"),
+        }
+    };
+    assert_eq!(ok, 4, "views 0-3, then view 4's error");
+    assert!(e.contains("00000005_cam.txt"), "{e}");
+    assert_eq!(l.skipped(), 0);
 }
 
 /// Writes `n` views of a small image, cam and (optionally) depth at the given paths.

@@ -260,8 +260,14 @@ fn a_checkpoint_that_does_not_match_the_model_is_an_error_naming_the_tensor() {
     let e = run(&config(&data, &ckpt, &tmp.path().join("out")), &mut |_| {})
         .unwrap_err()
         .to_string();
-    assert!(e.contains("missing tensor stage3."), "{e}");
+    assert!(e.contains("missing: ") && e.contains("(stage3."), "{e}");
     assert!(e.contains("two.safetensors"), "{e}");
+    // Counts and the first few names, not every tensor; and which config was assumed.
+    assert!(e.matches("stage3.").count() <= 4, "{e}");
+    assert!(
+        e.contains("more)") && e.contains("the model config is the default"),
+        "{e}"
+    );
 
     // With the model config beside it, the same weights load and run (2 depth numbers).
     std::fs::write(

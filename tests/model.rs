@@ -298,8 +298,7 @@ fn checkpoints_round_trip_and_load_strictly() {
     let err = load_weights(&mut vs2, &write(&without, "missing.safetensors")).unwrap_err();
     assert!(matches!(err, Error::Checkpoint { .. }));
     assert!(
-        err.to_string()
-            .contains(&format!("missing tensor {missing}")),
+        err.to_string().contains(&format!("missing: 1 ({missing})")),
         "{err}"
     );
 
@@ -334,7 +333,7 @@ fn checkpoints_round_trip_and_load_strictly() {
     let err = load_weights(&mut vs2, &write(&extra, "extra.safetensors")).unwrap_err();
     assert!(
         err.to_string()
-            .contains("unexpected tensor stage2.reg_pair.final_conv.weight"),
+            .contains("unexpected: 1 (stage2.reg_pair.final_conv.weight)"),
         "{err}"
     );
 

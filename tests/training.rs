@@ -307,14 +307,44 @@ fn run_ok(mut cmd: Command) {
     );
 }
 
+/// Gives views 0, 2 and 4 of every training scene a depth start <= 0: samples the official
+/// trainer skips (`d_min <= 0`). Returns how many.
+fn break_training_samples(data: &std::path::Path) -> usize {
+    let list = std::fs::read_to_string(data.join("training_list.txt")).unwrap();
+    let mut n = 0;
+    for scene in list.lines().filter(|l| !l.trim().is_empty()) {
+        for v in [0, 2, 4] {
+            let p = data.join(scene).join(format!("cams/{v:08}_cam.txt"));
+            let (c, r) = vismvsnet::io::read_cam(&p).unwrap();
+            let bad = vismvsnet::DepthRange {
+                start: -r.start,
+                ..r
+            };
+            vismvsnet::io::write_cam(&p, &c, &bad).unwrap();
+            n += 1;
+        }
+    }
+    n
+}
+
 /// A run SIGKILLed after its first checkpoint and resumed ends with the same bytes (weights and
-/// Adam state) as an uninterrupted run; a fresh start over existing checkpoints is refused.
+/// Adam state) as an uninterrupted run, with unusable training samples skipped (the default) and
+/// counted alike in both; a fresh start over existing checkpoints is refused. Every checkpoint
+/// has its model config beside it, and the strict mode stops at a bad sample.
 #[test]
 fn kill_and_resume_is_bitwise_equal() {
     let tmp = common::tmpdir();
     let steps = 6;
     let straight = tmp.path().join("straight");
-    run_ok(train_bin(&tiny_run(tmp.path(), &straight, steps), false));
+    let straight_cfg = tiny_run(tmp.path(), &straight, steps);
+    assert_eq!(break_training_samples(&tmp.path().join("data")), 6);
+    let out = train_bin(&straight_cfg, false).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("warning: skipping") && stderr.contains("_cam.txt"),
+        "{stderr}"
+    );
 
     let killed = tmp.path().join("killed");
     let cfg = tiny_run(tmp.path(), &killed, steps);
@@ -363,4 +393,59 @@ fn kill_and_resume_is_bitwise_equal() {
     let train_rows = log.lines().filter(|l| l.contains(",train,")).count();
     assert_eq!(train_rows, steps, "{log}");
     assert!(killed.join("curves.png").exists() && killed.join("best.safetensors").exists());
+
+    // The skipped samples: counted in the checkpoint state and in log.csv's last column, the
+    // same in both runs (the resumed one continues the count).
+    let state = |dir: &std::path::Path| -> vismvsnet::training::RunState {
+        let js = vismvsnet::training::checkpoint_paths(dir, steps).2;
+        serde_json::from_str(&std::fs::read_to_string(js).unwrap()).unwrap()
+    };
+    let skipped = state(&straight).samples_skipped;
+    assert!(skipped > 0, "no bad sample was met");
+    assert_eq!(state(&killed).samples_skipped, skipped);
+    assert!(
+        log.lines().next().unwrap().ends_with(",samples_skipped"),
+        "{log}"
+    );
+    let last = log.lines().rfind(|l| l.contains(",train,")).unwrap();
+    assert_eq!(
+        last.rsplit(',').next().unwrap(),
+        skipped.to_string(),
+        "{log}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(straight.join("log.csv"))
+            .unwrap()
+            .lines()
+            .last()
+            .unwrap()
+            .rsplit(',')
+            .next(),
+        Some(skipped.to_string().as_str())
+    );
+
+    // Every kept checkpoint has its model config beside it; pruned ones lost theirs too.
+    for step in [4, 6] {
+        let w = vismvsnet::training::checkpoint_paths(&killed, step).0;
+        let beside = vismvsnet::training::config_beside(&w);
+        let (model, from) = vismvsnet::inference::model_config_for(&w).unwrap();
+        assert_eq!(from, beside.display().to_string());
+        assert_eq!(model.stages[0].depth_num, 8);
+    }
+    let pruned = vismvsnet::training::checkpoint_paths(&killed, 2).0;
+    assert!(!vismvsnet::training::config_beside(&pruned).exists());
+
+    // Strict mode: the run stops at the first bad sample, naming its file.
+    let strict = tmp.path().join("strict");
+    let cfg = tiny_run(tmp.path(), &strict, steps);
+    let yaml = std::fs::read_to_string(&cfg).unwrap().replacen(
+        "data:\n",
+        "data:\n  skip_invalid: false\n",
+        1,
+    );
+    std::fs::write(&cfg, yaml).unwrap();
+    let out = train_bin(&cfg, false).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the strict run went through");
+    assert!(stderr.contains("_cam.txt"), "{stderr}");
 }

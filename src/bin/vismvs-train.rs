@@ -74,10 +74,11 @@ fn run(args: Args) -> Result<()> {
     }
     let s = training::train(&cfg, args.resume).context("training")?;
     println!(
-        "{} steps ({} this session, {} skipped), {:.2} s/step, {:.0} s in all; last weights {}",
+        "{} steps ({} this session, {} skipped), {} unusable samples skipped, {:.2} s/step, {:.0} s in all; last weights {}",
         s.steps,
         s.steps_this_session,
         s.skipped,
+        s.samples_skipped,
         s.step_seconds / s.steps_this_session.max(1) as f64,
         s.elapsed_s,
         s.last_weights.display()

@@ -107,7 +107,9 @@ pub struct DatasetConfig {
     pub augment: bool,
     /// Inference: a view with fewer than `num_src` sources uses what it has.
     pub allow_fewer: bool,
-    /// Loader: a bad sample is skipped with a warning and counted instead of being an error.
+    /// Loader: a bad sample (too few sources, depth start <= 0, a missing or broken file, ...) is
+    /// skipped with a warning and counted, as the official trainer skips the samples it cannot
+    /// use (`train.py`: `skip`); `false` is the strict mode, where it stops the run.
     pub skip_invalid: bool,
 }
 
@@ -134,7 +136,7 @@ impl Default for DatasetConfig {
             random_sources_from: 10,
             augment: true,
             allow_fewer: false,
-            skip_invalid: false,
+            skip_invalid: true,
         }
     }
 }
