@@ -6,6 +6,7 @@
 # the inference output (reference §6). The scene is rendered once and kept in $WORK.
 #   scripts/bench_fusion.sh            # build, render if needed, fuse, score against gt/points.ply
 #   THREADS=1 EVAL=0 scripts/bench_fusion.sh
+#   STAGES=1 scripts/bench_fusion.sh    # the names of a one-stage network's output
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${WORK:-target/bench_fusion}
@@ -23,10 +24,14 @@ fi
 
 DATA="$WORK/infer"
 rm -rf "$DATA" && mkdir -p "$DATA"
-"$PY" - "$SCENE" "$DATA" <<'PYEOF'
+# The names of an N-stage network's output (vismvsnet::io::OutputNames): flowN depth and cam,
+# one prob map per stage.
+STAGES=${STAGES:-3}
+"$PY" - "$SCENE" "$DATA" "$STAGES" <<'PYEOF'
 import shutil, sys, pathlib
 import numpy as np
 scene, data = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
+n = int(sys.argv[3])
 ones = {}
 for cam in sorted((scene / "cams").glob("*_cam.txt")):
     i = int(cam.name[:8])
@@ -36,12 +41,12 @@ for cam in sorted((scene / "cams").glob("*_cam.txt")):
         w, h = map(int, f.readline().split())
     if (w, h) not in ones:
         ones[(w, h)] = b"Pf\n%d %d\n-1.0\n" % (w, h) + np.ones((h, w), "<f4").tobytes()
-    shutil.copy(depth, data / f"{i:08d}_flow3.pfm")
-    for s in (1, 2, 3):
+    shutil.copy(depth, data / f"{i:08d}_flow{n}.pfm")
+    for s in range(1, n + 1):
         (data / f"{i:08d}_flow{s}_prob.pfm").write_bytes(ones[(w, h)])
-    shutil.copy(cam, data / f"cam_{i:08d}_flow3.txt")
+    shutil.copy(cam, data / f"cam_{i:08d}_flow{n}.txt")
     shutil.copy(scene / f"blended_images/{i:08d}.jpg", data / f"{i:08d}.jpg")
-print(f"{len(list(data.glob('*_flow3.pfm')))} views of {w}x{h} in {data}")
+print(f"{len(list(data.glob(f'*_flow{n}.pfm')))} views of {w}x{h} in {data}")
 PYEOF
 
 echo "fusing with RAYON_NUM_THREADS=$THREADS ..."

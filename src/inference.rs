@@ -440,60 +440,13 @@ pub fn test_stages(model: &ModelConfig, depth_nums: Option<&[i64]>) -> Result<Ve
         .collect())
 }
 
-/// The file names of one view's outputs. `stages` = number of stages (the `flowN` suffix of the
-/// final maps).
-#[derive(Debug, Clone)]
-pub struct OutputNames {
-    out: PathBuf,
-    stages: usize,
-}
+pub use crate::io::OutputNames;
 
 impl OutputNames {
-    /// Names in `out` for a network of `stages` stages.
-    pub fn new(out: &Path, stages: usize) -> Self {
-        OutputNames {
-            out: out.to_path_buf(),
-            stages,
-        }
-    }
-    /// `%08d.jpg`.
-    pub fn image(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}.jpg"))
-    }
-    /// `cam_%08d_flowN.txt`.
-    pub fn cam(&self, v: usize) -> PathBuf {
-        self.out.join(format!("cam_{v:08}_flow{}.txt", self.stages))
-    }
-    /// `%08d_flowN.pfm`.
-    pub fn depth(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_flow{}.pfm", self.stages))
-    }
-    /// `%08d_flow{stage}_prob.pfm`, stage 1-based.
-    pub fn prob(&self, v: usize, stage: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_flow{stage}_prob.pfm"))
-    }
-    /// `%08d_flowN_uncert_%08d.pfm`.
-    pub fn uncertainty(&self, v: usize, src: usize) -> PathBuf {
-        self.out
-            .join(format!("{v:08}_flow{}_uncert_{src:08}.pfm", self.stages))
-    }
-    /// `%08d_depth.png`.
-    pub fn depth_preview(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_depth.png"))
-    }
-    /// `%08d_conf.png`.
-    pub fn conf_preview(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_conf.png"))
-    }
-    /// `%08d.geometric.bin`.
-    pub fn colmap(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}.geometric.bin"))
-    }
-
     /// Every file the settings ask for, the depth map last (it is written last).
     pub fn required(&self, cfg: &InferConfig, v: usize, sources: &[usize]) -> Vec<PathBuf> {
         let mut files = vec![self.image(v), self.cam(v)];
-        files.extend((1..=self.stages).map(|k| self.prob(v, k)));
+        files.extend(self.probs(v));
         if cfg.write_uncertainty {
             files.extend(sources.iter().map(|&s| self.uncertainty(v, s)));
         }

@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::io::ply::PointCloud;
-use crate::io::Map;
+use crate::io::{Map, OutputNames};
 use crate::{Error, Result};
 
 // ---------------------------------------------------------------------------------------------
@@ -173,8 +173,9 @@ pub struct DepthEvalConfig {
     /// Multiplies the cam file's interval (the official `--interval_scale`).
     pub interval_scale: f64,
     /// Pair uncertainty file names in the prediction folder; `{ref}` and `{src}` (or `{ref:08}`,
-    /// `{src:08}`) become the zero-padded view ids.
-    pub uncert_pattern: String,
+    /// `{src:08}`) become the zero-padded view ids. `None`: the folder's own names
+    /// ([`OutputNames::uncertainty`], `%08d_flowN_uncert_%08d.pfm`).
+    pub uncert_pattern: Option<String>,
 }
 
 impl Default for DepthEvalConfig {
@@ -182,7 +183,7 @@ impl Default for DepthEvalConfig {
         DepthEvalConfig {
             max_d: 128.0,
             interval_scale: 1.0,
-            uncert_pattern: "{ref:08}_flow3_uncert_{src:08}.pfm".to_string(),
+            uncert_pattern: None,
         }
     }
 }
@@ -192,7 +193,7 @@ impl Default for DepthEvalConfig {
 pub struct ViewDepthReport {
     /// View id.
     pub view: usize,
-    /// `(stage, metrics)` for every stage whose depth map exists (3 = the final depth).
+    /// `(stage, metrics)` for every stage whose depth map exists (the last = the final depth).
     pub stages: Vec<(usize, DepthMetrics)>,
     /// AUROC of the pair uncertainty for the GT occlusion, pooled over the view's pairs.
     pub auroc: Option<f64>,
@@ -203,43 +204,53 @@ pub struct ViewDepthReport {
 /// The depth evaluation of a prediction folder.
 #[derive(Debug, Clone, Serialize)]
 pub struct DepthReport {
+    /// Stages of the network that made the predictions (N of `%08d_flowN.pfm`).
+    pub stages: usize,
     /// Per view, in id order.
     pub views: Vec<ViewDepthReport>,
     /// `(stage, mean l1, mean <1, mean <3, views)` over views with a finite l1 (as val.py).
     pub mean: Vec<(usize, f64, f64, f64, usize)>,
     /// Mean of the per-view AUROCs, if any.
     pub mean_auroc: Option<f64>,
-    /// Notes (no uncertainty maps, missing GT, ...).
+    /// Views that could not be scored (missing GT, broken file, ...), with the reason.
+    pub skipped: Vec<(usize, String)>,
+    /// Notes (no uncertainty maps, ...).
     pub notes: Vec<String>,
 }
 
-/// Evaluates every `%08d_flow3.pfm` in `pred` (and `%08d_flow{1,2}.pfm` where present) against
+/// Evaluates every final depth map `%08d_flowN.pfm` in `pred` (N stages, [`OutputNames::detect`];
+/// the earlier stages' `%08d_flow{1..N-1}.pfm` where present) against
 /// the BlendedMVS-layout scene `gt` (`rendered_depth_maps/%08d.pfm`, `cams/%08d_cam.txt`, and for
 /// the AUROC `cams/pair.txt` and `occlusion/%08d_%08d.png`). The GT is bilinearly resized to each
 /// prediction's size ([`resize_bilinear`]); d_min and Δ come from the scene's cam file.
 pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<DepthReport> {
-    let ids = view_ids(pred, "_flow3.pfm")?;
+    let names = OutputNames::detect(pred)?;
+    let ids = names.views()?;
     if ids.is_empty() {
         return Err(Error::invalid(
             pred,
-            "no %08d_flow3.pfm depth map in this folder",
+            format!(
+                "no %08d_flow{}.pfm depth map in this folder",
+                names.stages()
+            ),
         ));
     }
     let pairs = crate::io::pair::read_pair(&gt.join("cams/pair.txt")).ok();
     let mut notes = Vec::new();
-    let views: Vec<Result<ViewDepthReport>> = ids
+    let mut skipped = Vec::new();
+    let views: Vec<std::result::Result<ViewDepthReport, (usize, Error)>> = ids
         .par_iter()
-        .map(|&id| evaluate_view(pred, gt, id, pairs.as_ref(), cfg))
+        .map(|&id| evaluate_view(&names, gt, id, pairs.as_ref(), cfg))
         .collect();
     let mut reports = Vec::new();
     for v in views {
         match v {
             Ok(r) => reports.push(r),
-            Err(e) => notes.push(format!("skipped: {e}")),
+            Err((id, e)) => skipped.push((id, e.to_string())),
         }
     }
     let mut mean = Vec::new();
-    for stage in 1..=3 {
+    for stage in 1..=names.stages() {
         let ms: Vec<DepthMetrics> = reports
             .iter()
             .flat_map(|r| r.stages.iter().filter(|s| s.0 == stage).map(|s| s.1))
@@ -260,21 +271,46 @@ pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<D
     let mean_auroc = (!aurocs.is_empty()).then(|| aurocs.iter().sum::<f64>() / aurocs.len() as f64);
     if reports.iter().all(|r| r.auroc_pairs == 0) {
         notes.push(format!(
-            "AUROC skipped: no pair uncertainty map matching {:?} with an occlusion mask in {}",
-            cfg.uncert_pattern,
+            "AUROC skipped: no pair uncertainty map like {} with an occlusion mask in {}",
+            uncert_path(&names, cfg, ids[0], ids[0] + 1).display(),
             gt.join("occlusion").display()
         ));
     }
     Ok(DepthReport {
+        stages: names.stages(),
         views: reports,
+        skipped,
         mean,
         mean_auroc,
         notes,
     })
 }
 
+/// The pair uncertainty file of (`ref_id`, `src_id`): the pattern of `cfg`, else the folder's name.
+fn uncert_path(
+    names: &OutputNames,
+    cfg: &DepthEvalConfig,
+    ref_id: usize,
+    src_id: usize,
+) -> PathBuf {
+    match &cfg.uncert_pattern {
+        Some(p) => names.dir().join(uncert_name(p, ref_id, src_id)),
+        None => names.uncertainty(ref_id, src_id),
+    }
+}
+
 fn evaluate_view(
-    pred: &Path,
+    names: &OutputNames,
+    gt: &Path,
+    id: usize,
+    pairs: Option<&crate::io::pair::PairList>,
+    cfg: &DepthEvalConfig,
+) -> std::result::Result<ViewDepthReport, (usize, Error)> {
+    evaluate_view_inner(names, gt, id, pairs, cfg).map_err(|e| (id, e))
+}
+
+fn evaluate_view_inner(
+    names: &OutputNames,
     gt: &Path,
     id: usize,
     pairs: Option<&crate::io::pair::PairList>,
@@ -286,9 +322,9 @@ fn evaluate_view(
     let interval = range.interval * cfg.interval_scale;
     let max_d = range.num.unwrap_or(cfg.max_d);
     let mut stages = Vec::new();
-    for stage in 1..=3 {
-        let path = pred.join(format!("{id:08}_flow{stage}.pfm"));
-        if stage < 3 && !path.exists() {
+    for stage in 1..=names.stages() {
+        let path = names.stage_depth(id, stage);
+        if stage < names.stages() && !path.exists() {
             continue;
         }
         let p = crate::io::pfm::read_pfm_map(&path)?;
@@ -297,7 +333,7 @@ fn evaluate_view(
     }
     let (mut scores, mut labels, mut n_pairs) = (Vec::new(), Vec::new(), 0);
     for &(src, _) in pairs.and_then(|p| p.sources_of(id)).unwrap_or(&[]) {
-        let up = pred.join(uncert_name(&cfg.uncert_pattern, id, src));
+        let up = uncert_path(names, cfg, id, src);
         let occ_path = gt.join(format!("occlusion/{id:08}_{src:08}.png"));
         if !up.exists() || !occ_path.exists() {
             continue;
@@ -339,23 +375,6 @@ pub fn uncert_name(pattern: &str, ref_id: usize, src_id: usize) -> String {
         .replace("{src:08}", &format!("{src_id:08}"))
         .replace("{ref}", &format!("{ref_id:08}"))
         .replace("{src}", &format!("{src_id:08}"))
-}
-
-/// Ids of the files `%08d<suffix>` in `dir`, sorted.
-fn view_ids(dir: &Path, suffix: &str) -> Result<Vec<usize>> {
-    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    let mut ids: Vec<usize> = rd
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            let name = e.file_name().into_string().ok()?;
-            let stem = name.strip_suffix(suffix)?;
-            (stem.len() == 8 && stem.bytes().all(|b| b.is_ascii_digit()))
-                .then(|| stem.parse().ok())
-                .flatten()
-        })
-        .collect();
-    ids.sort_unstable();
-    Ok(ids)
 }
 
 // ---------------------------------------------------------------------------------------------

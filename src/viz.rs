@@ -301,7 +301,8 @@ mod tests {
 pub struct OverviewInputs<'a> {
     /// The scene folder (`blended_images/`, `cams/`, `rendered_depth_maps/`, `occlusion/`).
     pub scene: &'a Path,
-    /// The `vismvs-infer` output folder (official layout, plus `%08d_flow3_uncert_%08d.pfm`).
+    /// The `vismvs-infer` output folder ([`crate::io::OutputNames`]: official layout, plus the
+    /// pair uncertainty maps).
     pub pred: &'a Path,
     /// Reference views, one row each.
     pub views: &'a [usize],
@@ -332,10 +333,11 @@ fn resample_nearest(map: &Map, width: usize, height: usize) -> Map {
 }
 
 /// The demo's `overview.png`: per reference view a row of reference image | GT depth | predicted
-/// depth | error (in depth intervals) | confidence (stage-3 prob) | pair uncertainty S of the first
-/// source | the GT occlusion mask of that source (white = visible).
+/// depth | error (in depth intervals) | confidence (last-stage prob) | pair uncertainty S of the
+/// first source | the GT occlusion mask of that source (white = visible).
 pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Result<()> {
     use crate::io::{cam::read_cam, image::read_rgb, pfm::read_pfm_map};
+    let names = crate::io::OutputNames::detect(inputs.pred)?;
     let mut rows = Vec::new();
     for &view in inputs.views {
         let img_path = find_image(&inputs.scene.join("blended_images"), view).ok_or_else(|| {
@@ -351,8 +353,8 @@ pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Resu
                 .scene
                 .join(format!("rendered_depth_maps/{view:08}.pfm")),
         )?;
-        let pred = read_pfm_map(&inputs.pred.join(format!("{view:08}_flow3.pfm")))?;
-        let prob = read_pfm_map(&inputs.pred.join(format!("{view:08}_flow3_prob.pfm")))?;
+        let pred = read_pfm_map(&names.depth(view))?;
+        let prob = read_pfm_map(&names.prob(view, names.stages()))?;
         let gt = resample_nearest(&gt_full, pred.width, pred.height);
         let (lo, hi) = quantiles(&gt.data, |d| d > 0.0, 0.02, 0.98).unwrap_or((0.0, 1.0));
         let depth_bar = |title: &str, m: &Map| Panel {
@@ -414,9 +416,7 @@ pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Resu
         let pair = crate::io::pair::read_pair(&inputs.scene.join("cams/pair.txt"))?;
         let sources = pair.sources_of(view).unwrap_or(&[]);
         if let Some((src, uncert, mask)) = sources.iter().find_map(|&(src, _)| {
-            let u = inputs
-                .pred
-                .join(format!("{view:08}_flow3_uncert_{src:08}.pfm"));
+            let u = names.uncertainty(view, src);
             let m = inputs
                 .scene
                 .join(format!("occlusion/{view:08}_{src:08}.png"));

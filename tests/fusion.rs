@@ -3,7 +3,7 @@ use std::path::Path;
 
 use rand::{Rng, SeedableRng};
 use vismvsnet::fusion::{fuse, FusionConfig, ViewFiles};
-use vismvsnet::io::{cam, pair, pfm, ply, Map};
+use vismvsnet::io::{cam, pair, pfm, ply, Map, OutputNames};
 use vismvsnet::metrics::{point_metrics, PointMetricsConfig};
 use vismvsnet::synth::{render_scene, SceneConfig};
 
@@ -33,7 +33,7 @@ fn infer_layout(scene: &Path, out: &Path, noisy: &[usize], sigma: f64) -> usize 
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     for e in &pairs.entries {
         let i = e.ref_id;
-        let f = ViewFiles::new(out, i);
+        let f = ViewFiles::new(&OutputNames::new(out, 3), i);
         let mut depth =
             pfm::read_pfm_map(&scene.join(format!("rendered_depth_maps/{i:08}.pfm"))).unwrap();
         if noisy.contains(&i) {
@@ -236,10 +236,10 @@ fn bad_input_is_reported() {
     let data = dir.path().join("infer");
     infer_layout(&scene, &data, &[], 0.0);
     let pairs = pair::read_pair(&scene.join("cams/pair.txt")).unwrap();
-    let f2 = ViewFiles::new(&data, 2);
+    let f2 = ViewFiles::new(&OutputNames::new(&data, 3), 2);
     pfm::write_pfm_map(&f2.probs[1], &Map::filled(80, 64, 1.0)).unwrap();
-    std::fs::remove_file(ViewFiles::new(&data, 4).depth).unwrap();
-    std::fs::remove_file(ViewFiles::new(&data, 6).image).unwrap();
+    std::fs::remove_file(ViewFiles::new(&OutputNames::new(&data, 3), 4).depth).unwrap();
+    std::fs::remove_file(ViewFiles::new(&OutputNames::new(&data, 3), 6).image).unwrap();
     let fused = fuse(&data, &pairs, &FusionConfig::default()).unwrap();
     let skipped: Vec<usize> = fused.summary.skipped.iter().map(|s| s.0).collect();
     assert_eq!(skipped, vec![2, 4]);
@@ -258,7 +258,7 @@ fn bad_input_is_reported() {
 
     // Nothing passes the photometric filter: an empty cloud, reported, written as a valid PLY.
     for e in &pairs.entries {
-        let f = ViewFiles::new(&data, e.ref_id);
+        let f = ViewFiles::new(&OutputNames::new(&data, 3), e.ref_id);
         if f.depth.exists() {
             pfm::write_pfm_map(&f.probs[2], &Map::filled(160, 128, 0.5)).unwrap();
         }
@@ -281,6 +281,15 @@ fn bad_input_is_reported() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "{stderr}");
     assert!(stderr.contains("empty"), "{stderr}");
+    // Each skipped view and its reason reach the terminal.
+    assert!(
+        stderr.contains("view 2 skipped") && stderr.contains("00000002_flow2_prob.pfm"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("view 4 skipped") && stderr.contains("00000004_flow3.pfm"),
+        "{stderr}"
+    );
 
     // No view at all: an error naming the folder, no panic.
     let nothing = dir.path().join("nothing");
@@ -289,7 +298,8 @@ fn bad_input_is_reported() {
         .err()
         .unwrap();
     assert!(
-        format!("{err}").contains("no view could be loaded"),
+        format!("{err}").contains("not an inference output folder")
+            && format!("{err}").contains("nothing"),
         "{err}"
     );
 }

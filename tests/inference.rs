@@ -524,3 +524,44 @@ fn the_general_layout_reads_the_depth_range_as_the_official_loader_with_the_inte
     assert_eq!(g_range, b_range);
     assert_eq!(g_depth, b_depth);
 }
+
+#[test]
+fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 16);
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    std::fs::write(data.join("blended_images/00000001.jpg"), b"not an image").unwrap();
+    let out = tmp.path().join("out");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+        .args(["--layout", "blended", "--num-src", "2", "--threads", "1"])
+        .args([
+            "--depth-nums",
+            "8,4,4",
+            "--views",
+            "0,1",
+            "--previews",
+            "false",
+        ])
+        .arg("--data")
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&ckpt)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "some view failed: {stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("view 00000001 FAILED"))
+        .unwrap_or_else(|| panic!("no failure line: {stderr}"));
+    assert!(line.contains("00000001.jpg"), "{line}");
+    // The defaulted model config is a warning on the terminal too.
+    assert!(
+        stderr.contains("warning: model config: default"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("1 view(s) failed: 00000001"), "{stderr}");
+    assert_eq!(read_summary(&out).views_failed[0].view, 1);
+}

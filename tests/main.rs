@@ -11,6 +11,7 @@ mod io;
 mod metrics;
 mod model;
 mod parity;
+mod pipeline;
 mod synth;
 mod training;
 

@@ -165,11 +165,32 @@ fn depth_evaluation_of_a_synthetic_scene() {
     std::fs::write(pred.join("00000002_flow3.pfm"), b"Pf\n").unwrap();
     let r = evaluate_depth(&pred, &scene, &DepthEvalConfig::default()).unwrap();
     assert_eq!(r.views.len(), 3);
+    assert_eq!(r.skipped.len(), 1, "{:?}", r.skipped);
     assert!(
-        r.notes.iter().any(|n| n.contains("00000002_flow3.pfm")),
+        r.skipped[0].0 == 2 && r.skipped[0].1.contains("00000002_flow3.pfm"),
         "{:?}",
-        r.notes
+        r.skipped
     );
+    // The binary prints the skipped view and why on stderr, and keeps it in the JSON.
+    let json = pred.join("eval.json");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+        .args(["depth", "--pred"])
+        .arg(&pred)
+        .arg("--gt")
+        .arg(&scene)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("view 00000002 skipped") && stderr.contains("00000002_flow3.pfm"),
+        "{stderr}"
+    );
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(j["skipped"][0][0], 2, "{j}");
 }
 
 /// The points binary writes a table, the JSON and the error-coloured PLY.

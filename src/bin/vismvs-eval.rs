@@ -28,9 +28,10 @@ enum What {
         /// Multiplies the cam files' depth interval.
         #[arg(long, default_value_t = 1.0)]
         interval_scale: f64,
-        /// Pair uncertainty file names ({ref}, {src} become 8-digit ids).
-        #[arg(long, default_value = "{ref:08}_flow3_uncert_{src:08}.pfm")]
-        uncert_pattern: String,
+        /// Pair uncertainty file names ({ref}, {src} become 8-digit ids) [default: the folder's
+        /// own, {ref:08}_flowN_uncert_{src:08}.pfm for an N-stage network].
+        #[arg(long)]
+        uncert_pattern: Option<String>,
         /// Write the report as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -134,7 +135,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             );
             for v in &r.views {
                 for (stage, m) in &v.stages {
-                    let au = if *stage == 3 {
+                    let au = if *stage == r.stages {
                         v.auroc.map_or("-".into(), |x| format!("{x:.4}"))
                     } else {
                         String::new()
@@ -153,6 +154,9 @@ fn run(a: Args) -> anyhow::Result<()> {
             }
             if let Some(au) = r.mean_auroc {
                 println!("mean AUROC of the pair uncertainty for occlusion: {au:.4}");
+            }
+            for (id, why) in &r.skipped {
+                eprintln!("warning: view {id:08} skipped: {why}");
             }
             for n in &r.notes {
                 eprintln!("note: {n}");

@@ -10,7 +10,8 @@ use vismvsnet::fusion::{fuse, FusionConfig};
 #[derive(Parser)]
 #[command(version)]
 struct Args {
-    /// The inference output folder (%08d_flow3.pfm, %08d_flow{1,2,3}_prob.pfm, cam_%08d_flow3.txt, %08d.jpg).
+    /// The inference output folder of an N-stage network (%08d_flowN.pfm,
+    /// %08d_flow{1..N}_prob.pfm, cam_%08d_flowN.txt, %08d.jpg; N found in the folder).
     #[arg(long)]
     data: PathBuf,
     /// The pair list (which views are fused and their sources).
@@ -19,8 +20,8 @@ struct Args {
     /// The fused cloud.
     #[arg(long)]
     out: PathBuf,
-    /// Strict lower bounds of the stage 1, 2, 3 probability maps.
-    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.8, 0.7, 0.8])]
+    /// Strict lower bounds of the stage 1, 2, 3 probability maps (N < 3 stages: the last N).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.8, 0.7, 0.8])]
     prob_thresholds: Vec<f32>,
     /// Consistent source views a pixel needs.
     #[arg(long, default_value_t = 3)]
@@ -57,13 +58,15 @@ fn main() {
 
 fn run(a: Args) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
+    let prob_thresholds: [f32; 3] = a.prob_thresholds.as_slice().try_into().map_err(|_| {
+        anyhow::anyhow!(
+            "--prob-thresholds takes 3 comma-separated values (stages 1, 2, 3), got {:?}",
+            a.prob_thresholds
+        )
+    })?;
     let pairs = vismvsnet::io::pair::read_pair(&a.pair)?;
     let cfg = FusionConfig {
-        prob_thresholds: [
-            a.prob_thresholds[0],
-            a.prob_thresholds[1],
-            a.prob_thresholds[2],
-        ],
+        prob_thresholds,
         min_consistent: a.min_consistent,
         sources: a.sources,
         pixel_threshold: a.pixel_threshold,

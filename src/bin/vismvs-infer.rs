@@ -56,17 +56,30 @@ fn main_inner(a: Args) -> anyhow::Result<bool> {
                 d.sources.len()
             ));
         }
+        // On stderr whether or not the bar is drawn (a hidden bar prints nothing).
         Event::ViewFailed(f) => {
             bar.inc(u64::from(bar.position() < bar.length().unwrap_or(0)));
-            bar.println(format!("view {:08} FAILED: {}", f.view, f.reason));
+            bar.suspend(|| eprintln!("view {:08} FAILED: {}", f.view, f.reason));
         }
-        Event::Warning(w) => bar.println(format!("warning: {w}")),
+        Event::Warning(w) => bar.suspend(|| eprintln!("warning: {w}")),
     })
     .with_context(|| format!("inference into {} failed", cfg.out.display()))?;
     bar.finish_and_clear();
     let spv = summary
         .seconds_per_view
         .map_or("-".to_string(), |s| format!("{s:.2}"));
+    if !summary.views_failed.is_empty() {
+        eprintln!(
+            "{} view(s) failed: {}",
+            summary.views_failed.len(),
+            summary
+                .views_failed
+                .iter()
+                .map(|f| format!("{:08}", f.view))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     println!(
         "{} of {} views done, {} skipped (complete), {} failed; {spv} s/view; peak RSS {:.2} GiB; {}",
         summary.views_done,

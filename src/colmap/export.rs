@@ -51,7 +51,8 @@ pub struct MvsLayout {
 }
 
 /// The layouts [`MvsLayout::detect`] knows: name and `{}`-templates (8-digit view id) for the
-/// cam, depth and image files, relative to the folder.
+/// cam, depth and image files, relative to the folder; `{n}` is the stage count of an inference
+/// output folder ([`crate::io::OutputNames`]).
 pub const LAYOUTS: [(&str, &str, &str, &str); 3] = [
     (
         "BlendedMVS scene (ground truth)",
@@ -61,8 +62,8 @@ pub const LAYOUTS: [(&str, &str, &str, &str); 3] = [
     ),
     (
         "inference output (test.py names)",
-        "cam_{}_flow3.txt",
-        "{}_flow3.pfm",
+        "cam_{}_flow{n}.txt",
+        "{}_flow{n}.pfm",
         "{}.jpg",
     ),
     (
@@ -78,6 +79,16 @@ impl MvsLayout {
     /// file names); every view must then have its cam and image.
     pub fn detect(dir: &Path) -> Result<MvsLayout> {
         for (name, cam, depth, image) in LAYOUTS {
+            let (cam, depth) = if depth.contains("{n}") {
+                let Ok(names) = crate::io::OutputNames::detect(dir) else {
+                    continue;
+                };
+                let n = names.stages().to_string();
+                (cam.replace("{n}", &n), depth.replace("{n}", &n))
+            } else {
+                (cam.to_string(), depth.to_string())
+            };
+            let (cam, depth) = (cam.as_str(), depth.as_str());
             let ids = ids_matching(dir, depth)?;
             if ids.is_empty() {
                 continue;
@@ -111,7 +122,7 @@ impl MvsLayout {
         Err(Error::invalid(
             dir,
             format!(
-                "no depth maps found; known layouts ({{}} = 8-digit view id): {}",
+                "no depth maps found; known layouts ({{}} = 8-digit view id, {{n}} = stage count): {}",
                 known.join("; ")
             ),
         ))
@@ -516,6 +527,24 @@ mod tests {
             [3, 12]
         );
         assert!(layout.name.starts_with("BlendedMVS"));
+
+        // The inference output of a one-stage network: flow1 names.
+        let out = tempfile::tempdir().unwrap();
+        for f in [
+            "cam_00000005_flow1.txt",
+            "00000005_flow1.pfm",
+            "00000005.jpg",
+        ] {
+            std::fs::write(out.path().join(f), "").unwrap();
+        }
+        let layout = MvsLayout::detect(out.path()).unwrap();
+        assert!(layout.name.starts_with("inference output"));
+        assert_eq!(layout.views.len(), 1);
+        assert_eq!(layout.views[0].depth, out.path().join("00000005_flow1.pfm"));
+        assert_eq!(
+            layout.views[0].cam,
+            out.path().join("cam_00000005_flow1.txt")
+        );
     }
 
     #[test]

@@ -8,8 +8,9 @@
 //! passes live in a scratch folder behind an LRU cache ([`store`]), so memory does not grow with
 //! the number of views.
 //!
-//! Input layout (the inference output, reference §6), per view `i`: `%08d_flow3.pfm` (depth),
-//! `%08d_flow{1,2,3}_prob.pfm`, `cam_%08d_flow3.txt` (camera at depth resolution), `%08d.jpg`.
+//! Input layout (the inference output, [`crate::io::OutputNames`]), per view `i` of an N-stage
+//! network: `%08d_flowN.pfm` (depth), `%08d_flow{1..N}_prob.pfm`, `cam_%08d_flowN.txt` (camera at
+//! depth resolution), `%08d.jpg`; N is read from the folder ([`OutputNames::detect`]).
 pub mod cloud;
 pub mod consistency;
 pub mod store;
@@ -22,14 +23,15 @@ use serde::Serialize;
 use crate::camera::Camera;
 use crate::io::pair::PairList;
 use crate::io::ply::PointCloud;
-use crate::io::Map;
+use crate::io::{Map, OutputNames};
 use crate::{Error, Result};
 pub use consistency::{geometric_pass, ConsistencyThresholds, PassKind, SourceView};
 
 /// Fusion settings. `Default` holds the official values (reference §7).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FusionConfig {
-    /// Strict lower bounds for the stage 1, 2, 3 probability maps.
+    /// Strict lower bounds for the stage 1, 2, 3 probability maps. A network of N < 3 stages
+    /// uses the last N (so the final stage always gets the last bound: 0.8 for one stage).
     pub prob_thresholds: [f32; 3],
     /// Consistent source views a pixel needs (official `vthresh - 1` = 3).
     pub min_consistent: usize,
@@ -68,24 +70,24 @@ impl Default for FusionConfig {
 /// The files of view `id` in an inference output folder.
 #[derive(Debug, Clone)]
 pub struct ViewFiles {
-    /// `%08d_flow3.pfm`.
+    /// `%08d_flowN.pfm`.
     pub depth: PathBuf,
-    /// `%08d_flow{1,2,3}_prob.pfm`.
-    pub probs: [PathBuf; 3],
-    /// `cam_%08d_flow3.txt`.
+    /// `%08d_flow{1..N}_prob.pfm`, stage 1 first.
+    pub probs: Vec<PathBuf>,
+    /// `cam_%08d_flowN.txt`.
     pub camera: PathBuf,
     /// `%08d.jpg`.
     pub image: PathBuf,
 }
 
 impl ViewFiles {
-    /// The official names in `dir`.
-    pub fn new(dir: &Path, id: usize) -> Self {
+    /// The files of view `id` under `names`.
+    pub fn new(names: &OutputNames, id: usize) -> Self {
         ViewFiles {
-            depth: dir.join(format!("{id:08}_flow3.pfm")),
-            probs: [1, 2, 3].map(|s| dir.join(format!("{id:08}_flow{s}_prob.pfm"))),
-            camera: dir.join(format!("cam_{id:08}_flow3.txt")),
-            image: dir.join(format!("{id:08}.jpg")),
+            depth: names.depth(id),
+            probs: names.probs(id),
+            camera: names.cam(id),
+            image: names.image(id),
         }
     }
 }
@@ -181,6 +183,17 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
     if let Some(m) = &cfg.masks_dir {
         std::fs::create_dir_all(m).map_err(|e| Error::io(m, e))?;
     }
+    let names = OutputNames::detect(data)?;
+    if names.stages() > cfg.prob_thresholds.len() {
+        return Err(Error::invalid(
+            data,
+            format!(
+                "outputs of a {}-stage network, but fusion has probability thresholds for {} stages",
+                names.stages(),
+                cfg.prob_thresholds.len()
+            ),
+        ));
+    }
     let store = store::DepthStore::new(&scratch, cfg.cache_views);
     let mut summary = FusionSummary::default();
 
@@ -188,7 +201,7 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
     let loaded: Vec<(usize, Result<LoadedView>)> = pairs
         .entries
         .par_iter()
-        .map(|e| (e.ref_id, load_view(data, e.ref_id, cfg, &store)))
+        .map(|e| (e.ref_id, load_view(&names, e.ref_id, cfg, &store)))
         .collect();
     let mut views: Vec<LoadedView> = Vec::new();
     for (id, r) in loaded {
@@ -293,7 +306,7 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
             if let Some(dir) = &cfg.masks_dir {
                 write_mask(dir, v.id, "final", v, &out.depth)?;
             }
-            let files = ViewFiles::new(data, v.id);
+            let files = ViewFiles::new(&names, v.id);
             let mut warnings = Vec::new();
             let image = match crate::io::image::read_rgb(&files.image) {
                 Ok(img) => Some(img),
@@ -358,12 +371,12 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
 /// Loads view `id`, checks its files against each other, applies the photometric filter and
 /// stores the filtered depth as pass 0.
 fn load_view(
-    data: &Path,
+    names: &OutputNames,
     id: usize,
     cfg: &FusionConfig,
     store: &store::DepthStore,
 ) -> Result<LoadedView> {
-    let files = ViewFiles::new(data, id);
+    let files = ViewFiles::new(names, id);
     let (camera, _) = crate::io::cam::read_cam(&files.camera)?;
     if !camera.intrinsic_is_invertible() {
         return Err(Error::invalid(
@@ -395,7 +408,8 @@ fn load_view(
                 ),
             ));
         }
-        let t = cfg.prob_thresholds[stage];
+        // The last N thresholds for N stages (checked in `fuse`).
+        let t = cfg.prob_thresholds[cfg.prob_thresholds.len() - files.probs.len() + stage];
         for (d, p) in depth.data.iter_mut().zip(&prob.data) {
             // Strict `>` as the official filter; NaN fails it.
             if p.partial_cmp(&t) != Some(std::cmp::Ordering::Greater) {
