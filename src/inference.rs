@@ -849,8 +849,7 @@ impl<'a> Datasets<'a> {
             return self.base.get(index);
         };
         let image = self.base.files(index)?.image;
-        let (w, h) = image::image_dimensions(&image)
-            .map_err(|e| Error::invalid(&image, format!("not a readable JPEG/PNG image: {e}")))?;
+        let (w, h) = crate::io::image::dimensions(&image)?;
         let (w, h) = (w as usize, h as usize);
         let ds = match self.by_size.entry((w, h)) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),

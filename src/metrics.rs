@@ -339,7 +339,7 @@ fn evaluate_view_inner(
             continue;
         }
         let u = crate::io::pfm::read_pfm_map(&up)?;
-        let occ = image::open(&occ_path)
+        let occ = image::load_from_memory(&crate::io::read_bytes(&occ_path)?)
             .map_err(|e| Error::invalid(&occ_path, format!("cannot read the occlusion mask: {e}")))?
             .to_luma8();
         let occ_small = resize_nearest(

@@ -434,9 +434,7 @@ pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Resu
                     unit: "log σ".into(),
                 }),
             });
-            let m = image::open(&mask)
-                .map_err(|e| Error::invalid(&mask, format!("not an image: {e}")))?
-                .to_rgb8();
+            let m = read_rgb(&mask)?;
             row.push(Panel {
                 title: format!("GT visible in src {src}"),
                 image: m,

@@ -575,3 +575,124 @@ fn image_network_layout_values_and_inverse() {
     assert_eq!(io::network_to_rgb(&t).unwrap(), img);
     assert!(io::network_to_rgb(&t.get(0)).is_err());
 }
+
+/// A TIFF block holding only the EXIF orientation tag (0x0112, SHORT) = `n`.
+fn exif_orientation(n: u16) -> Vec<u8> {
+    let mut t = b"II*\0".to_vec();
+    t.extend_from_slice(&8u32.to_le_bytes()); // the IFD follows the header
+    t.extend_from_slice(&1u16.to_le_bytes()); // one entry
+    t.extend_from_slice(&0x0112u16.to_le_bytes());
+    t.extend_from_slice(&3u16.to_le_bytes()); // SHORT
+    t.extend_from_slice(&1u32.to_le_bytes()); // count
+    t.extend_from_slice(&n.to_le_bytes());
+    t.extend_from_slice(&[0, 0]); // value padding
+    t.extend_from_slice(&0u32.to_le_bytes()); // no next IFD
+    t
+}
+
+/// A 7x4 JPEG of distinct colours, with the EXIF orientation `n` if given.
+fn tiny_jpeg(n: Option<u16>) -> Vec<u8> {
+    use image::ImageEncoder;
+    let img = image::RgbImage::from_fn(7, 4, |x, y| {
+        image::Rgb([(x * 36) as u8, (y * 80) as u8, ((x + y) * 20) as u8])
+    });
+    let mut bytes = Vec::new();
+    let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90);
+    if let Some(n) = n {
+        enc.set_exif_metadata(exif_orientation(n)).unwrap();
+    }
+    enc.write_image(img.as_raw(), 7, 4, image::ExtendedColorType::Rgb8)
+        .unwrap();
+    bytes
+}
+
+/// The EXIF transform of orientation `n` applied to `s` by index arithmetic (EXIF 2.3, tag
+/// 0x0112; cv2's `ExifTransform`): the pixel of the displayed image at (x, y).
+fn oriented(s: &image::RgbImage, n: u16) -> image::RgbImage {
+    let (w, h) = (s.width(), s.height());
+    let turned = n >= 5;
+    let (dw, dh) = if turned { (h, w) } else { (w, h) };
+    image::RgbImage::from_fn(dw, dh, |x, y| {
+        let (sx, sy) = match n {
+            1 => (x, y),
+            2 => (w - 1 - x, y),
+            3 => (w - 1 - x, h - 1 - y),
+            4 => (x, h - 1 - y),
+            5 => (y, x),
+            6 => (y, h - 1 - x),
+            7 => (w - 1 - y, h - 1 - x),
+            8 => (w - 1 - y, x),
+            _ => unreachable!(),
+        };
+        *s.get_pixel(sx, sy)
+    })
+}
+
+#[test]
+fn images_apply_all_eight_exif_orientations() {
+    let dir = tmpdir();
+    let plain = io::image::read_rgb(&write(dir.path(), "plain.jpg", &tiny_jpeg(None))).unwrap();
+    assert_eq!(plain.dimensions(), (7, 4));
+    for n in 1..=8 {
+        let p = write(dir.path(), &format!("o{n}.jpg"), &tiny_jpeg(Some(n)));
+        let got = io::image::read_rgb(&p).unwrap();
+        let want = oriented(&plain, n);
+        assert_eq!(got.dimensions(), want.dimensions(), "orientation {n}");
+        assert!(got == want, "orientation {n}: pixels differ");
+        assert_eq!(
+            io::image::dimensions(&p).unwrap(),
+            want.dimensions(),
+            "orientation {n}"
+        );
+    }
+}
+
+#[test]
+fn images_are_decoded_by_content_not_by_extension() {
+    let dir = tmpdir();
+    let img = image::RgbImage::from_fn(5, 3, |x, y| image::Rgb([x as u8 * 50, y as u8 * 90, 7]));
+    // A PNG named .jpg (and a JPEG named .png) read as what they are.
+    let png = dir.path().join("real.png");
+    io::write_rgb(&png, &img).unwrap();
+    let disguised = write(dir.path(), "disguised.jpg", &std::fs::read(&png).unwrap());
+    assert!(io::image::read_rgb(&disguised).unwrap() == img);
+    assert_eq!(io::image::dimensions(&disguised).unwrap(), (5, 3));
+    let jpeg = write(dir.path(), "jpeg.png", &tiny_jpeg(None));
+    assert_eq!(io::image::read_rgb(&jpeg).unwrap().dimensions(), (7, 4));
+    // Neither: an error naming the file.
+    let junk = write(dir.path(), "junk.jpg", b"GIF89a? no");
+    assert_err(io::image::read_rgb(&junk), &junk, &["not a readable"]);
+    assert_err(io::image::dimensions(&junk), &junk, &["not a readable"]);
+}
+
+#[test]
+fn jpeg_pixels_are_cv2s() {
+    // tests/jpeg: JPEGs and the pixels cv2.imread decodes from them (tests/jpeg/make_fixtures.py).
+    let dir = crate::common::root().join("tests/jpeg");
+    let mut other_decoder_differs = 0;
+    for name in [
+        "baseline_420_q75",
+        "progressive_420_q90",
+        "baseline_444_q95",
+    ] {
+        let jpg = dir.join(format!("{name}.jpg"));
+        let cv2 = image::open(dir.join(format!("{name}.cv2.png")))
+            .unwrap()
+            .into_rgb8();
+        let ours = io::image::read_rgb(&jpg).unwrap();
+        assert_eq!(ours.dimensions(), cv2.dimensions(), "{name}");
+        let worst = ours
+            .as_raw()
+            .iter()
+            .zip(cv2.as_raw())
+            .map(|(a, b)| a.abs_diff(*b))
+            .max();
+        assert_eq!(worst, Some(0), "{name}: pixels differ from cv2's");
+        // The fixtures tell decoders apart: the image crate's own JPEG decoder differs.
+        let zune = image::load_from_memory(&std::fs::read(&jpg).unwrap())
+            .unwrap()
+            .into_rgb8();
+        other_decoder_differs += usize::from(zune != cv2);
+    }
+    assert!(other_decoder_differs >= 2, "{other_decoder_differs}");
+}

@@ -4,7 +4,8 @@
 //! `[3, H, W]` in **BGR** order, `(x / 255 - mean) / (std + 1e-8)` with ImageNet statistics in BGR order.
 use std::path::Path;
 
-use image::{GrayImage, ImageEncoder, RgbImage};
+use image::metadata::Orientation;
+use image::{GrayImage, ImageDecoder, ImageEncoder, RgbImage};
 use tch::{Kind, Tensor};
 
 use crate::io::{atomic_write, read_bytes};
@@ -15,16 +16,91 @@ pub const MEAN_BGR: [f32; 3] = [0.406, 0.456, 0.485];
 /// ImageNet standard deviation, BGR order.
 pub const STD_BGR: [f32; 3] = [0.225, 0.224, 0.229];
 
-/// Reads a JPEG or PNG file as 8-bit RGB; the format is taken from the content, not the extension.
+/// Reads a JPEG or PNG file as 8-bit RGB the way `cv2.imread` does (docs/inference.md, "Images"):
+/// the format is taken from the content, not the extension (a PNG named `.jpg` reads), JPEGs are
+/// decoded by libjpeg-turbo's decoder (the same pixels as cv2), and the EXIF orientation is
+/// applied.
 pub fn read_rgb(path: &Path) -> Result<RgbImage> {
     decode_rgb_bytes(&read_bytes(path)?, path)
 }
 
+fn unreadable(origin: &Path, e: impl std::fmt::Display) -> Error {
+    Error::invalid(origin, format!("not a readable JPEG/PNG image: {e}"))
+}
+
+/// A decoder for `bytes`, the format guessed from the content.
+fn decoder_of<'a>(bytes: &'a [u8], origin: &Path) -> Result<impl ImageDecoder + 'a> {
+    image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| unreadable(origin, e))?
+        .into_decoder()
+        .map_err(|e| unreadable(origin, e))
+}
+
+/// Whether `bytes` start like a JPEG file (SOI and the next marker).
+fn is_jpeg(bytes: &[u8]) -> bool {
+    bytes.starts_with(&[0xFF, 0xD8, 0xFF])
+}
+
+/// A JPEG decoded by libjpeg-turbo's code (mozjpeg) to RGB, as cv2 decodes it: accurate integer
+/// IDCT, fancy upsampling; a truncated file gives what libjpeg recovers, as in cv2.
+fn decode_jpeg(bytes: &[u8], origin: &Path) -> Result<RgbImage> {
+    // libjpeg's fatal errors unwind out of the C code (mozjpeg's error manager, no panic hook).
+    let decoded = std::panic::catch_unwind(|| -> std::io::Result<(usize, usize, Vec<u8>)> {
+        let d = mozjpeg::Decompress::new_mem(bytes)?;
+        let (w, h) = d.size();
+        let mut rgb = d.rgb()?;
+        let rows: Vec<[u8; 3]> = rgb.read_scanlines()?;
+        rgb.finish()?;
+        Ok((w, h, rows.concat()))
+    });
+    let (w, h, data) = match decoded {
+        Ok(Ok(v)) => v,
+        Ok(Err(e)) => return Err(unreadable(origin, e)),
+        Err(payload) => {
+            let msg = payload
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "libjpeg error".into());
+            return Err(unreadable(origin, msg));
+        }
+    };
+    RgbImage::from_raw(w as u32, h as u32, data)
+        .ok_or_else(|| unreadable(origin, format!("libjpeg gave too few pixels for {w}x{h}")))
+}
+
 /// [`read_rgb`] on bytes already in memory; `origin` names them in errors.
 pub fn decode_rgb_bytes(bytes: &[u8], origin: &Path) -> Result<RgbImage> {
-    let img = image::load_from_memory(bytes)
-        .map_err(|e| Error::invalid(origin, format!("not a readable JPEG/PNG image: {e}")))?;
+    let mut decoder = decoder_of(bytes, origin);
+    // A broken orientation tag is ignored, as cv2 does.
+    let orientation = match &mut decoder {
+        Ok(d) => d.orientation().unwrap_or(Orientation::NoTransforms),
+        Err(_) => Orientation::NoTransforms,
+    };
+    let mut img = if is_jpeg(bytes) {
+        image::DynamicImage::ImageRgb8(decode_jpeg(bytes, origin)?)
+    } else {
+        image::DynamicImage::from_decoder(decoder?).map_err(|e| unreadable(origin, e))?
+    };
+    img.apply_orientation(orientation);
     Ok(img.into_rgb8())
+}
+
+/// `(width, height)` of an image file as [`read_rgb`] returns it (orientation applied), from its
+/// header only.
+pub fn dimensions(path: &Path) -> Result<(u32, u32)> {
+    let bytes = read_bytes(path)?;
+    let mut decoder = decoder_of(&bytes, path)?;
+    let (w, h) = decoder.dimensions();
+    let turned = matches!(
+        decoder.orientation().unwrap_or(Orientation::NoTransforms),
+        Orientation::Rotate90
+            | Orientation::Rotate270
+            | Orientation::Rotate90FlipH
+            | Orientation::Rotate270FlipH
+    );
+    Ok(if turned { (h, w) } else { (w, h) })
 }
 
 enum Encoding {
