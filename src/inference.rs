@@ -440,60 +440,13 @@ pub fn test_stages(model: &ModelConfig, depth_nums: Option<&[i64]>) -> Result<Ve
         .collect())
 }
 
-/// The file names of one view's outputs. `stages` = number of stages (the `flowN` suffix of the
-/// final maps).
-#[derive(Debug, Clone)]
-pub struct OutputNames {
-    out: PathBuf,
-    stages: usize,
-}
+pub use crate::io::OutputNames;
 
 impl OutputNames {
-    /// Names in `out` for a network of `stages` stages.
-    pub fn new(out: &Path, stages: usize) -> Self {
-        OutputNames {
-            out: out.to_path_buf(),
-            stages,
-        }
-    }
-    /// `%08d.jpg`.
-    pub fn image(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}.jpg"))
-    }
-    /// `cam_%08d_flowN.txt`.
-    pub fn cam(&self, v: usize) -> PathBuf {
-        self.out.join(format!("cam_{v:08}_flow{}.txt", self.stages))
-    }
-    /// `%08d_flowN.pfm`.
-    pub fn depth(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_flow{}.pfm", self.stages))
-    }
-    /// `%08d_flow{stage}_prob.pfm`, stage 1-based.
-    pub fn prob(&self, v: usize, stage: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_flow{stage}_prob.pfm"))
-    }
-    /// `%08d_flowN_uncert_%08d.pfm`.
-    pub fn uncertainty(&self, v: usize, src: usize) -> PathBuf {
-        self.out
-            .join(format!("{v:08}_flow{}_uncert_{src:08}.pfm", self.stages))
-    }
-    /// `%08d_depth.png`.
-    pub fn depth_preview(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_depth.png"))
-    }
-    /// `%08d_conf.png`.
-    pub fn conf_preview(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}_conf.png"))
-    }
-    /// `%08d.geometric.bin`.
-    pub fn colmap(&self, v: usize) -> PathBuf {
-        self.out.join(format!("{v:08}.geometric.bin"))
-    }
-
     /// Every file the settings ask for, the depth map last (it is written last).
     pub fn required(&self, cfg: &InferConfig, v: usize, sources: &[usize]) -> Vec<PathBuf> {
         let mut files = vec![self.image(v), self.cam(v)];
-        files.extend((1..=self.stages).map(|k| self.prob(v, k)));
+        files.extend(self.probs(v));
         if cfg.write_uncertainty {
             files.extend(sources.iter().map(|&s| self.uncertainty(v, s)));
         }
@@ -607,7 +560,18 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
     let mut vs = tch::nn::VarStore::new(device);
     let net = VisMvsNet::new(&vs.root(), &model_cfg);
     net.check_stages(&stages)?;
-    crate::checkpoint::load_weights(&mut vs, &cfg.checkpoint)?;
+    crate::checkpoint::load_weights(&mut vs, &cfg.checkpoint).map_err(|e| match e {
+        // Weights of another cascade are the usual cause: say which config was assumed.
+        Error::Checkpoint { path, msg }
+            if !model_source.ends_with(".yaml") && msg.starts_with("does not match") =>
+        {
+            Error::Checkpoint {
+                path,
+                msg: format!("{msg}; the model config is the {model_source}"),
+            }
+        }
+        e => e,
+    })?;
     let names = OutputNames::new(&out, stages.len());
     let depth_scale = stages.last().expect("validated").feature_scale;
 
@@ -885,8 +849,7 @@ impl<'a> Datasets<'a> {
             return self.base.get(index);
         };
         let image = self.base.files(index)?.image;
-        let (w, h) = image::image_dimensions(&image)
-            .map_err(|e| Error::invalid(&image, format!("not a readable JPEG/PNG image: {e}")))?;
+        let (w, h) = crate::io::image::dimensions(&image)?;
         let (w, h) = (w as usize, h as usize);
         let ds = match self.by_size.entry((w, h)) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),

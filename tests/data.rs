@@ -511,13 +511,9 @@ fn skip_invalid_skips_warns_and_counts() {
     let dir = tmpdir();
     let root = blended_root(dir.path());
     std::fs::remove_file(root.join("s0/cams/00000005_cam.txt")).unwrap();
-    let ds = Arc::new(
-        MvsDataset::new(DatasetConfig {
-            skip_invalid: true,
-            ..config(&root)
-        })
-        .unwrap(),
-    );
+    // Skipping is the default, as the official trainer skips what it cannot use.
+    assert!(config(&root).skip_invalid);
+    let ds = Arc::new(MvsDataset::new(config(&root)).unwrap());
     let warned = Arc::new(Mutex::new(Vec::new()));
     let w = warned.clone();
     let mut l = Loader::new(ds, 1, false, 0, 2, false)
@@ -530,6 +526,27 @@ fn skip_invalid_skips_warns_and_counts() {
     assert_eq!(w.len(), 2);
     assert!(w.iter().all(|e| e.contains("00000005_cam.txt")), "{w:?}");
     assert_eq!(l.skipped_samples()[0].ref_id, 4);
+
+    // The strict mode stops at the first bad sample, naming the file.
+    let strict = Arc::new(
+        MvsDataset::new(DatasetConfig {
+            skip_invalid: false,
+            ..config(&root)
+        })
+        .unwrap(),
+    );
+    let mut l = Loader::new(strict, 1, false, 0, 2, false);
+    let mut ok = 0;
+    let e = loop {
+        match l.next() {
+            Some(Ok(_)) => ok += 1,
+            Some(Err(e)) => break e.to_string(),
+            None => panic!("the strict loader skipped the bad samples"),
+        }
+    };
+    assert_eq!(ok, 4, "views 0-3, then view 4's error");
+    assert!(e.contains("00000005_cam.txt"), "{e}");
+    assert_eq!(l.skipped(), 0);
 }
 
 /// Writes `n` views of a small image, cam and (optionally) depth at the given paths.
@@ -636,7 +653,8 @@ fn dtu_tnt_and_general_files_are_found_where_the_official_loaders_look() {
     assert!(s.gt.is_none());
     assert_eq!(s.meta.scene, "intermediate/Lighthouse");
 
-    // General (colmap2mvsnet): <root>/{images,cams,pair.txt}; 4 depth numbers -> interval from max.
+    // General (colmap2mvsnet): <root>/{images,cams,pair.txt}; the cam file's d_min, interval
+    // (times interval_scale) and number, as data/general.py -> load_cam reads them.
     let dir = tmpdir();
     let r = dir.path();
     write_views(
@@ -660,8 +678,29 @@ fn dtu_tnt_and_general_files_are_found_where_the_official_loaders_look() {
     .unwrap();
     assert_eq!(ds.files(0).unwrap().image, r.join("images/00000000.jpg"));
     let s = ds.get(0).unwrap();
+    assert_eq!(s.meta.cameras[0].1, DepthRange::new(2.0, 0.1, 192.0, 8.0));
+    let general = |interval_scale, range_from_max| {
+        let ds = MvsDataset::new(DatasetConfig {
+            resize: Resize::Keep,
+            num_src: 2,
+            interval_scale,
+            range_from_max,
+            ..DatasetConfig::preset(Layout::General, Mode::Test, r)
+        })
+        .unwrap();
+        ds.get(0).unwrap().meta.cameras[0].1
+    };
+    // The interval scale applies whatever the number of depth tokens; max stays the file's.
+    let scaled = general(0.8, false);
     assert_eq!(
-        s.meta.cameras[0].1,
+        (scaled.start, scaled.num, scaled.max),
+        (2.0, Some(192.0), Some(8.0))
+    );
+    assert!((scaled.interval - 0.08).abs() < 1e-15, "{scaled:?}");
+    // range_from_max (the official TnT training loader) recomputes the interval from max and
+    // ignores interval_scale.
+    assert_eq!(
+        general(0.8, true),
         DepthRange::new(2.0, 6.0 / 255.0, 256.0, 8.0)
     );
 }

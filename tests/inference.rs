@@ -260,8 +260,14 @@ fn a_checkpoint_that_does_not_match_the_model_is_an_error_naming_the_tensor() {
     let e = run(&config(&data, &ckpt, &tmp.path().join("out")), &mut |_| {})
         .unwrap_err()
         .to_string();
-    assert!(e.contains("missing tensor stage3."), "{e}");
+    assert!(e.contains("missing: ") && e.contains("(stage3."), "{e}");
     assert!(e.contains("two.safetensors"), "{e}");
+    // Counts and the first few names, not every tensor; and which config was assumed.
+    assert!(e.matches("stage3.").count() <= 4, "{e}");
+    assert!(
+        e.contains("more)") && e.contains("the model config is the default"),
+        "{e}"
+    );
 
     // With the model config beside it, the same weights load and run (2 depth numbers).
     std::fs::write(
@@ -455,4 +461,107 @@ fn demo_checkpoint_is_accurate_on_a_held_out_scene() {
         less3 >= 0.20,
         "<3-interval accuracy {less3:.3} is below the floor 0.20"
     );
+}
+
+/// The scene of [`scene`] copied into the general (colmap2mvsnet) layout:
+/// `images/`, `cams/`, `pair.txt`.
+fn general_copy(blended: &Path, dir: &Path) -> PathBuf {
+    let g = dir.join("general");
+    std::fs::create_dir_all(g.join("images")).unwrap();
+    std::fs::create_dir_all(g.join("cams")).unwrap();
+    for v in 0..VIEWS {
+        let img = format!("{v:08}.jpg");
+        std::fs::copy(
+            blended.join("blended_images").join(&img),
+            g.join("images").join(&img),
+        )
+        .unwrap();
+        let cam = format!("{v:08}_cam.txt");
+        std::fs::copy(blended.join("cams").join(&cam), g.join("cams").join(&cam)).unwrap();
+    }
+    std::fs::copy(blended.join("cams/pair.txt"), g.join("pair.txt")).unwrap();
+    g
+}
+
+#[test]
+fn the_general_layout_reads_the_depth_range_as_the_official_loader_with_the_interval_scale() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 15);
+    let general = general_copy(&data, tmp.path());
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    let (_, file_range) = read_cam(&data.join("cams/00000000_cam.txt")).unwrap();
+    assert!(
+        file_range.num.is_some() && file_range.max.is_some(),
+        "the synthetic cams give all 4 depth numbers: {file_range:?}"
+    );
+    let run_one = |layout, data: &Path, out: &str| {
+        let out = tmp.path().join(out);
+        let cfg = InferConfig {
+            layout,
+            interval_scale: Some(0.8),
+            views: Some(vec![0]),
+            write_uncertainty: false,
+            previews: false,
+            colmap: false,
+            ..config(data, &ckpt, &out)
+        };
+        let s = run_quiet(&cfg);
+        assert_eq!(s.views_done, 1, "{:?}", s.views_failed);
+        let names = OutputNames::new(&out, 3);
+        let (_, written) = read_cam(&names.cam(0)).unwrap();
+        (written, read_pfm_map(&names.depth(0)).unwrap().data)
+    };
+    let (g_range, g_depth) = run_one(Layout::General, &general, "g");
+    // d_min as is, interval x 0.8, number and max from the file (utils/io_utils.py:load_cam).
+    assert_eq!(g_range.start, file_range.start);
+    assert!(
+        (g_range.interval - 0.8 * file_range.interval).abs() <= 1e-12 * file_range.interval,
+        "{g_range:?} vs {file_range:?}"
+    );
+    assert_eq!((g_range.num, g_range.max), (file_range.num, file_range.max));
+    // The same network input as the blended layout of the same files, to the bit.
+    let (b_range, b_depth) = run_one(Layout::Blended, &data, "b");
+    assert_eq!(g_range, b_range);
+    assert_eq!(g_depth, b_depth);
+}
+
+#[test]
+fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 16);
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    std::fs::write(data.join("blended_images/00000001.jpg"), b"not an image").unwrap();
+    let out = tmp.path().join("out");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+        .args(["--layout", "blended", "--num-src", "2", "--threads", "1"])
+        .args([
+            "--depth-nums",
+            "8,4,4",
+            "--views",
+            "0,1",
+            "--previews",
+            "false",
+        ])
+        .arg("--data")
+        .arg(&data)
+        .arg("--checkpoint")
+        .arg(&ckpt)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "some view failed: {stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("view 00000001 FAILED"))
+        .unwrap_or_else(|| panic!("no failure line: {stderr}"));
+    assert!(line.contains("00000001.jpg"), "{line}");
+    // The defaulted model config is a warning on the terminal too.
+    assert!(
+        stderr.contains("warning: model config: default"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("1 view(s) failed: 00000001"), "{stderr}");
+    assert_eq!(read_summary(&out).views_failed[0].view, 1);
 }

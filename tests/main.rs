@@ -3,6 +3,7 @@ mod colmap;
 mod common;
 mod config;
 mod data;
+mod docs;
 mod export;
 mod fusion;
 mod inference;
@@ -10,6 +11,7 @@ mod io;
 mod metrics;
 mod model;
 mod parity;
+mod pipeline;
 mod synth;
 mod training;
 

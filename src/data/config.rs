@@ -91,7 +91,9 @@ pub struct DatasetConfig {
     /// Multiplies the cam file's depth interval (DTU training 1.5, DTU test 0.75).
     pub interval_scale: f64,
     /// For cams with 4 depth numbers, take `interval = (max - min) / (max_d - 1)` and `num = max_d`
-    /// instead of the file's interval and number (the official general loader's `override`).
+    /// instead of the file's interval and number, ignoring `interval_scale` (only the official
+    /// Tanks and Temples *training* loader, `data/tnt_training.py`, reads cams this way; no preset
+    /// sets it).
     pub range_from_max: bool,
     /// How images are resized.
     pub resize: Resize,
@@ -109,7 +111,9 @@ pub struct DatasetConfig {
     pub augment: bool,
     /// Inference: a view with fewer than `num_src` sources uses what it has.
     pub allow_fewer: bool,
-    /// Loader: a bad sample is skipped with a warning and counted instead of being an error.
+    /// Loader: a bad sample (too few sources, depth start <= 0, a missing or broken file, ...) is
+    /// skipped with a warning and counted, as the official trainer skips the samples it cannot
+    /// use (`train.py`: `skip`); `false` is the strict mode, where it stops the run.
     pub skip_invalid: bool,
 }
 
@@ -137,7 +141,7 @@ impl Default for DatasetConfig {
             num_src_min: None,
             augment: true,
             allow_fewer: false,
-            skip_invalid: false,
+            skip_invalid: true,
         }
     }
 }
@@ -205,7 +209,6 @@ impl DatasetConfig {
                 max_d: 256,
                 resize: fixed(1280, 720),
                 crop: None,
-                range_from_max: true,
                 ..base
             },
         }
