@@ -12,11 +12,12 @@ model:
     - {feature_scale: 4, depth_num: 32, interval_scale: 2}
     - {feature_scale: 2, depth_num: 16, interval_scale: 1}
   fusion: visibility
+# data: is not read by --evaluate; it names the same scenes so that the file is a valid config.
 data:
   layout: blended
   root: data/synth_test
   scenes: [scene_000, scene_001, scene_002, scene_003, scene_004, scene_005, scene_006, scene_007]
-  mode: val
+  mode: train
   num_src: 4
   max_d: 128
   resize: {kind: keep}
