@@ -1,7 +1,8 @@
 //! Links the project's libtorch so binaries and tests run with nothing exported.
 //!
 //! torch-sys emits no rpath and rustc links with `--as-needed`, which would drop libtorch_cuda
-//! (and with it CUDA support) from every binary; see ../shared/design/libtorch-setup.md.
+//! (and with it CUDA support) from every binary: so this emits the rpath of `$LIBTORCH/lib` and
+//! links libtorch_cuda with `--no-as-needed` when it exists.
 use std::path::PathBuf;
 
 const EXPECTED: &str = "2.13.0";

@@ -9,12 +9,9 @@ use vismvsnet::{Camera, DepthRange, Error};
 
 /// Official keys without `module.` and without `num_batches_tracked` -> shape.
 fn official_keys() -> BTreeMap<String, Vec<i64>> {
-    let path = "/work/shared/design/state_dict_keys.tsv";
-    let text = std::fs::read_to_string(path)
-        .or_else(|_| {
-            std::fs::read_to_string(super::common::root().join("tests/parity/state_dict_keys.tsv"))
-        })
-        .expect("state_dict_keys.tsv");
+    let path = super::common::root().join("tests/parity/state_dict_keys.tsv");
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut keys = BTreeMap::new();
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
         let mut cols = line.split('\t');

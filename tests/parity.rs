@@ -1,6 +1,6 @@
 //! PyTorch parity: the Rust network against the independent PyTorch reference
 //! (tests/parity/vismvsnet_ref.py) on the fixtures of tests/parity/make_fixtures.py, which this
-//! module runs once into a temporary folder (protocol: /work/notes/parity-protocol.md).
+//! module runs once into a temporary folder.
 //!
 //! The PyTorch side of each case, in short:
 //! ```python

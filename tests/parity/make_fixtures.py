@@ -1,4 +1,4 @@
-"""Write the PyTorch parity fixtures of /work/notes/parity-protocol.md (one sub-folder per case).
+"""Write the PyTorch parity fixtures (one sub-folder per case; the protocol is in tests/parity.rs).
 
     .venv/bin/python tests/parity/make_fixtures.py --out DIR [--case eval_visibility ...]
 

@@ -1,5 +1,6 @@
-"""A compact PyTorch reference of Vis-MVSNet (Zhang et al., BMVC 2020), written from
-/work/shared/design/vis-mvsnet-reference.md (§1-3, quirks of §10), not from the official code.
+"""A compact PyTorch reference of Vis-MVSNet (Zhang et al., BMVC 2020), written from a description of
+what the official implementation computes (its model_cas.py, nn_utils.py and homography.py: network,
+geometry and loss, with the official code's quirks kept), not copied from the official code.
 
 It is the oracle of the Rust parity tests (tests/parity.rs, via make_fixtures.py), so it does things the
 official way even where that is slow: the source feature is repeated D times and warped with one homography per
