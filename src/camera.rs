@@ -1,7 +1,8 @@
 //! Pinhole cameras in the MVSNet convention and the depth range of a reference view.
 //!
 //! Pixel coordinates are continuous with the centre of the top-left pixel at (0.5, 0.5), as the
-//! official homography and COLMAP both read the intrinsics (reference §1.4, §8).
+//! official homography and COLMAP both read the intrinsics (the official `homography.py` and
+//! `colmap2mvsnet.py`).
 use tch::{Kind, Tensor};
 
 /// A 3-vector.
@@ -20,7 +21,8 @@ pub struct Camera {
     pub intrinsic: Mat3,
 }
 
-/// The depth hypotheses of a view as written in its cam file (reference §5.1).
+/// The depth hypotheses of a view as written in its cam file (`load_cam` in the official
+/// `utils/io_utils.py`).
 ///
 /// `num` and `max` are optional because cam files carry 2, 3 or 4 depth numbers;
 /// [`DepthRange::resolve`] fills them the way the official loader does. `num` is a float
@@ -48,7 +50,8 @@ impl DepthRange {
         }
     }
 
-    /// The official loader's reading (reference §5.1): the interval is multiplied by
+    /// The official loader's reading (`load_cam` in the official `utils/io_utils.py`): the interval
+    /// is multiplied by
     /// `interval_scale`; a missing `num` becomes `max_d`; a missing `max` becomes
     /// `start + interval' * (num - 1)`. A `max` given in the file is kept as is.
     pub fn resolve(&self, max_d: usize, interval_scale: f64) -> DepthRange {
@@ -179,7 +182,8 @@ impl Camera {
         det.is_finite() && det.abs() > 1e-12
     }
 
-    /// The official 2x4x4 camera layout (reference §0.1): `[0]` = extrinsic, `[1][:3,:3]` = K,
+    /// The official 2x4x4 camera layout (`load_cam` in the official `utils/io_utils.py`): `[0]` =
+    /// extrinsic, `[1][:3,:3]` = K,
     /// `[1][3]` = (d_min, Δ, d_num, d_max). Returns a float32 tensor `[2, 4, 4]` on the CPU.
     pub fn to_official_tensor(&self, depth: &DepthRange) -> Tensor {
         let mut v = [0f32; 32];

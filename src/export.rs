@@ -3,7 +3,8 @@
 //! tch can save only single-output traces, so the traced function returns one tensor
 //! `[1, 1 + n_stages, h, w]`: the last stage's depth, then every stage's prob map upsampled to the
 //! last stage's resolution (`h, w` = H/2, W/2 for the standard cascade). Inputs are fixed in shape
-//! by the trace: images `[1, N+1, 3, H, W]` (§5.4 normalised, ref first) and cams
+//! by the trace: images `[1, N+1, 3, H, W]` (normalised as the official data loaders do, ref first)
+//! and cams
 //! `[1, N+1, 2, 4, 4]` in the official layout at input resolution.
 use std::path::Path;
 

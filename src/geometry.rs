@@ -1,4 +1,5 @@
-//! Pixel grids and the plane-sweep homography warp (reference §1.4), shared by the model and by
+//! Pixel grids and the plane-sweep homography warp (the official `homography.py` and
+//! `model_cas.py`), shared by the model and by
 //! fusion. Everything here is tensor code (no host round trips), so a traced model keeps the
 //! cameras as inputs.
 //!
@@ -19,7 +20,8 @@ pub fn pixel_grid(h: i64, w: i64, kind: Kind, device: Device) -> Tensor {
 }
 
 /// The intrinsics of `cams` (`[.., 2, 4, 4]`) for features at 1/`scale` of the input:
-/// fx, fy, cx, cy divided by `scale`, as the official `scale_camera` (the skew stays). `[.., 3, 3]`.
+/// fx, fy, cx, cy divided by `scale`, as the official `scale_camera` (the skew stays). `[.., 3,
+/// 3]`.
 pub fn scaled_intrinsics(cams: &Tensor, scale: f64) -> Tensor {
     // Tensor ops only (no host constants), so that a trace keeps the cameras as inputs.
     let k = cams.select(-3, 1).narrow(-2, 0, 3).narrow(-1, 0, 3);
@@ -43,10 +45,13 @@ pub fn depth_start_interval(ref_cam: &Tensor) -> (Tensor, Tensor) {
 /// Normalised sampling coordinates (grid_sample convention, align_corners = false) of the source
 /// pixel that sees each reference pixel at each hypothesis depth.
 ///
-/// `ref_k`, `src_k`: `[B, 3, 3]` intrinsics at the feature resolution; `ref_e`, `src_e`: `[B, 4, 4]`
+/// `ref_k`, `src_k`: `[B, 3, 3]` intrinsics at the feature resolution; `ref_e`, `src_e`: `[B, 4,
+/// 4]`
 /// extrinsics; `depths`: `[B, D, h, w]` hypotheses. Returns `[B, D*h, w, 2]` (x, y), clamped to
-/// ±1.1, without gradient. Implements H(d) = K_s R_s (I - (c_s - c_r) n_r^T / (d + 1e-9)) R_r^T K_r^-1
-/// applied to (x + 0.5, y + 0.5, 1) and divided by (z + 1e-9), normalised by the reference grid size.
+/// ±1.1, without gradient. Implements H(d) = K_s R_s (I - (c_s - c_r) n_r^T / (d + 1e-9)) R_r^T
+/// K_r^-1
+/// applied to (x + 0.5, y + 0.5, 1) and divided by (z + 1e-9), normalised by the reference grid
+/// size.
 pub fn homography_grid(
     ref_k: &Tensor,
     ref_e: &Tensor,
@@ -66,8 +71,11 @@ pub fn homography_grid(
         let r_src = se.narrow(1, 0, 3).narrow(2, 0, 3);
         let t_src = se.narrow(1, 0, 3).narrow(2, 3, 1);
         let r_rel = r_src.matmul(&r_ref.transpose(1, 2)); // [B, 3, 3]
-                                                          // A maps a reference pixel to the source image at infinite depth; b/d adds the parallax
-                                                          // of the baseline: b = K_s R_s (c_r - c_s) = K_s (t_s - R_rel t_r).
+                                                          // A maps a reference pixel to the source
+                                                          // image at infinite depth; b/d adds the
+                                                          // parallax
+                                                          // of the baseline: b = K_s R_s (c_r -
+                                                          // c_s) = K_s (t_s - R_rel t_r).
         let a = sk.matmul(&r_rel).matmul(&rk.inverse()).to_kind(kind);
         let t = sk.matmul(&(t_src - r_rel.matmul(&t_ref))).to_kind(kind); // [B, 3, 1]
         let pix = pixel_grid(h, w, kind, depths.device()); // [3, hw]

@@ -1,4 +1,5 @@
-//! Evaluation: depth maps against ground truth (reference §9), the pair uncertainty as an occlusion
+//! Evaluation: depth maps against ground truth (the official `val.py`), the pair uncertainty as an
+//! occlusion
 //! detector (AUROC), and point clouds against a ground-truth cloud (DTU-style accuracy and
 //! completeness, Tanks-and-Temples-style precision, recall and F-score).
 use std::path::{Path, PathBuf};
@@ -14,7 +15,7 @@ use crate::{Error, Result};
 // ---------------------------------------------------------------------------------------------
 // Depth maps
 
-/// Depth errors of one map, in units of the base depth interval Δ (reference §9).
+/// Depth errors of one map, in units of the base depth interval Δ (the official `val.py`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct DepthMetrics {
     /// Mean `|pred - gt| / Δ` over the valid pixels (NaN when there are none).
@@ -27,7 +28,8 @@ pub struct DepthMetrics {
     pub valid_pixels: usize,
 }
 
-/// The official validation metrics (reference §9) of `pred` against `gt`, both `[H, W]` and of the
+/// The official validation metrics (the official `val.py`) of `pred` against `gt`, both `[H, W]`
+/// and of the
 /// same size (resize the ground truth first with [`resize_bilinear`], as the official code does).
 /// Valid pixels: `d_min <= gt <= d_min + (max_d - 2) * interval`. `interval` is the base Δ
 /// (including any interval scale); `max_d` the number of hypotheses.

@@ -1,4 +1,5 @@
-//! Training (reference §3, §4, §9): the paper's loss and schedule with [`Adam`] on named tensors,
+//! Training (the official `model_cas.py`, `train.py` and `val.py`): the paper's loss and schedule
+//! with [`Adam`] on named tensors,
 //! exactly resumable checkpoints, validation with the official metrics plus the pair uncertainty as
 //! an occlusion detector (AUROC), a CSV log and a PNG of the curves.
 //!
@@ -237,7 +238,7 @@ pub struct StepOutcome {
     pub skipped: bool,
 }
 
-/// The official depth metrics (reference §9), in units of the base interval Δ.
+/// The official depth metrics (the official `val.py`), in units of the base interval Δ.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DepthStats {
     /// Mean |depth − gt| / Δ.
@@ -300,7 +301,7 @@ pub struct Trainer {
 
 impl Trainer {
     /// Builds the network on `device` from the seeded initialisation (Xavier-uniform convs, BN
-    /// 1/0: reference §4), or loads `train.init`.
+    /// 1/0: the official `train.py`), or loads `train.init`.
     pub fn new(cfg: &TrainConfig, device: Device) -> Result<Self> {
         cfg.validate()?;
         tch::manual_seed(cfg.train.seed as i64);

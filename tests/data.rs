@@ -23,7 +23,8 @@ const POINT: [f64; 3] = [1.6, 1.0, PLANE_Z];
 const BG: [u8; 3] = [10, 100, 200];
 const SIGMA: f64 = 3.0;
 
-/// View `i`: R = I, centre at x = -0.25 + 0.1 i, K with f = 100, principal point at the image centre.
+/// View `i`: R = I, centre at x = -0.25 + 0.1 i, K with f = 100, principal point at the image
+/// centre.
 fn camera(i: usize) -> Camera {
     let cx = -0.25 + 0.1 * i as f64;
     Camera::from_rt(
@@ -218,7 +219,8 @@ fn intrinsics_after_resize_and_crop_still_see_the_known_point() {
             let (u, vv, z) = cam.project(POINT);
             assert!((z - PLANE_Z).abs() < 1e-12);
             let (cu, cv) = blob_centroid(&s.images.get(v as i64), s.meta.geometry.resized.height);
-            // The point is off-centre, where a half-pixel slip (align_corners = true, say) moves it by 0.1-0.15 px.
+            // The point is off-centre, where a half-pixel slip (align_corners = true, say) moves it
+            // by 0.1-0.15 px.
             assert!(
                 (cu - u).abs() < 0.05 && (cv - vv).abs() < 0.05,
                 "{:?} view {v}: camera says ({u:.3}, {vv:.3}), image has ({cu:.3}, {cv:.3})",
@@ -350,7 +352,8 @@ fn sources_are_the_first_of_the_pair_list_or_drawn_from_the_top() {
     ] {
         assert!(bad.validate().is_err());
     }
-    // Too few sources: an error naming the pair file, or with allow_fewer in test mode, what there is.
+    // Too few sources: an error naming the pair file, or with allow_fewer in test mode, what there
+    // is.
     let ds = MvsDataset::new(DatasetConfig {
         num_src: 6,
         ..config(&root)
@@ -723,7 +726,10 @@ fn config_presets_and_unknown_fields() {
     assert_eq!(t.crop, Some(Size::new(1600, 1184)));
     let t = DatasetConfig::preset(Layout::Dtu, Mode::Train, "x");
     assert_eq!((t.interval_scale, t.lights.len()), (1.5, 7));
-    assert!(!t.augment, "no augmentation on DTU (reference §4)");
+    assert!(
+        !t.augment,
+        "no augmentation on DTU (the official `train.py`)"
+    );
     let t = DatasetConfig::preset(Layout::Tnt, Mode::Test, "x");
     assert_eq!(
         (t.num_src, t.max_d, t.crop),

@@ -24,7 +24,8 @@ fn small_scene(dir: &Path, seed: u64) -> vismvsnet::synth::SceneSummary {
     render_scene(&cfg, seed, dir).expect("render the synthetic scene")
 }
 
-/// Writes the inference layout (reference §6) into `out` from the scene's ground truth: depth =
+/// Writes the inference layout (the official `test.py`) into `out` from the scene's ground truth:
+/// depth =
 /// GT, every probability map = 1, cams and images copied. Views in `noisy` get their depth
 /// multiplied by `1 + N(0, sigma)` per pixel.
 fn infer_layout(scene: &Path, out: &Path, noisy: &[usize], sigma: f64) -> usize {

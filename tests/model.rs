@@ -10,8 +10,7 @@ use vismvsnet::{Camera, DepthRange, Error};
 /// Official keys without `module.` and without `num_batches_tracked` -> shape.
 fn official_keys() -> BTreeMap<String, Vec<i64>> {
     let path = super::common::root().join("tests/parity/state_dict_keys.tsv");
-    let text = std::fs::read_to_string(&path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut keys = BTreeMap::new();
     for line in text.lines().filter(|l| !l.trim().is_empty()) {
         let mut cols = line.split('\t');

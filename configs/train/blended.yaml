@@ -1,4 +1,5 @@
-# The paper's BlendedMVS training (reference §4): 3 sources, 32/16/8 hypotheses at 4/2/1 intervals,
+# The paper's BlendedMVS training (the official `train.py`): 3 sources, 32/16/8 hypotheses at 4/2/1
+# intervals,
 # visibility fusion, stage weights 0.5/1/2, Adam lr 1e-3 halved at 62.5/75/87.5 % of 80 000 steps
 # of batch 2, 768x576 resized and centre-cropped to 640x512, augmentation on.
 # vismvs-train --config configs/train/blended.yaml [--resume]

@@ -1,4 +1,5 @@
-//! Fuses the depth maps of an inference run into one point cloud (reference §7, docs/fusion.md).
+//! Fuses the depth maps of an inference run into one point cloud (the official `fusion.py`,
+//! docs/fusion.md).
 use std::path::PathBuf;
 
 use anyhow::Context;

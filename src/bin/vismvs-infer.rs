@@ -1,4 +1,4 @@
-//! Depth maps for every reference view of one scene (reference §6, docs/inference.md).
+//! Depth maps for every reference view of one scene (the official `test.py`, docs/inference.md).
 use anyhow::Context;
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};

@@ -1,7 +1,8 @@
-//! COLMAP sparse model -> MVSNet "general" layout (reference §8, colmap2mvsnet.py), with the
+//! COLMAP sparse model -> MVSNet "general" layout (the official `colmap2mvsnet.py`), with the
 //! official depth-range and view-selection rules and these differences:
 //!
-//! * text and binary models; image ids need not be 1..N (the mapping is written to `image_ids.txt`);
+//! * text and binary models; image ids need not be 1..N (the mapping is written to
+//! `image_ids.txt`);
 //! * distorted camera models are refused instead of silently dropping their distortion terms;
 //! * images missing on disk or observing no 3D point are left out and reported, not a crash;
 //! * a view never lists itself and zero-score views are not listed as sources.
@@ -20,7 +21,8 @@ use crate::{Error, Result};
 /// The importer's settings; `Default` holds colmap2mvsnet.py's defaults.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImportOptions {
-    /// Number of depth hypotheses written to the cams; 0 = the inverse-depth rule of §8.
+    /// Number of depth hypotheses written to the cams; 0 = the inverse-depth rule of the official
+    /// `colmap2mvsnet.py`.
     pub max_d: usize,
     /// The depth interval is divided by this (colmap2mvsnet's `--interval_scale`).
     pub interval_scale: f64,
@@ -96,7 +98,8 @@ pub fn inverse_depth_num(d_min: f64, d_max: f64, fx: f64) -> f64 {
     (1.0 / d_min - 1.0 / d_max) / (1.0 / d_min - 1.0 / (d_min + d_min / fx))
 }
 
-/// The depth range of a view from the depths of the sparse points it observes (reference §8):
+/// The depth range of a view from the depths of the sparse points it observes (the official
+/// `colmap2mvsnet.py`):
 /// `d_min`, `d_max` = the elements at `int(0.01 n)` and `int(0.99 n)` of the sorted depths,
 /// `d_num` = `max_d` or [`inverse_depth_num`] when `max_d` is 0, and
 /// `Δ = (d_max − d_min) / (d_num − 1) / interval_scale`. `Err` says why the range is unusable.
@@ -134,7 +137,8 @@ pub fn depth_range(
     Ok(DepthRange::new(d_min, interval, d_num, d_max))
 }
 
-/// The view-selection score of a pair of views over their shared points (reference §8):
+/// The view-selection score of a pair of views over their shared points (the official
+/// `colmap2mvsnet.py`):
 /// `Σ exp(−(θ − θ0)² / (2σ²))`, θ the angle in degrees at the point between the rays to the two
 /// camera centres, σ = σ1 if θ ≤ θ0 else σ2.
 pub fn view_score(
@@ -442,7 +446,8 @@ mod tests {
         );
         assert!((at(25.0) - (-2.0f64).exp()).abs() < 1e-9);
 
-        // Four views on a line looking at the same points: view 0's best source has the angle closest
+        // Four views on a line looking at the same points: view 0's best source has the angle
+        // closest
         // to 5 degrees; the view without shared points is not listed.
         let pts: BTreeMap<u64, Vec3> = [(1, p), (2, [0.5, 0.0, 10.0])].into();
         let h = |t: f64| 10.0 * t.to_radians().tan();

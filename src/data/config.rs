@@ -1,5 +1,6 @@
 //! The data section of a config: which dataset, which views, how images are resized
-//! (reference §4, §5.4, §6). `Default` is the paper's BlendedMVS training set-up.
+//! (the official `train.py`, `test.py` and data loaders). `Default` is the paper's BlendedMVS
+//! training set-up.
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -50,13 +51,15 @@ pub enum Resize {
         /// Rows after resizing.
         height: usize,
     },
-    /// For inference of arbitrary sizes: scale (aspect ratio kept, never enlarged) so that the longer
-    /// side is at most `max_dim`, then centre-crop to a multiple of `multiple` (or, with `pad`, pad the
+    /// For inference of arbitrary sizes: scale (aspect ratio kept, never enlarged) so that the
+    /// longer
+    /// side is at most `max_dim`, then centre-crop to a multiple of `multiple` (or, with `pad`, pad
+    /// the
     /// right and bottom with zeros up to one). The [`super::Sample`] records which.
     FitMultiple {
         /// Longest side after scaling.
         max_dim: usize,
-        /// The network needs multiples of 16 (reference §1.12).
+        /// The network needs multiples of 16 (the official `model_cas.py`).
         multiple: usize,
         /// Pad up instead of cropping down.
         #[serde(default)]
@@ -86,7 +89,8 @@ pub struct DatasetConfig {
     pub mode: Mode,
     /// Source views per sample.
     pub num_src: usize,
-    /// Depth hypotheses when the cam file gives no number (and the loss's range, reference §3).
+    /// Depth hypotheses when the cam file gives no number (and the loss's range, as in the official
+    /// `model_cas.py`).
     pub max_d: usize,
     /// Multiplies the cam file's depth interval (DTU training 1.5, DTU test 0.75).
     pub interval_scale: f64,
@@ -99,7 +103,8 @@ pub struct DatasetConfig {
     pub resize: Resize,
     /// Centre crop after resizing (with `Fixed` or `Keep`).
     pub crop: Option<Size>,
-    /// Training: draw `num_src` sources at random from the first `random_sources_from` of the pair list.
+    /// Training: draw `num_src` sources at random from the first `random_sources_from` of the pair
+    /// list.
     pub random_sources: bool,
     /// The pool for `random_sources` (the pair list's top 10).
     pub random_sources_from: usize,
@@ -107,7 +112,7 @@ pub struct DatasetConfig {
     /// `num_src_min..=num_src` (so one run sees two-view stereo and many-view fusion alike);
     /// `None` = always `num_src`. Needs batch size 1 (a batch holds one source count).
     pub num_src_min: Option<usize>,
-    /// Training: random contrast, brightness and motion blur per image (reference §4).
+    /// Training: random contrast, brightness and motion blur per image (the official `train.py`).
     pub augment: bool,
     /// Inference: a view with fewer than `num_src` sources uses what it has.
     pub allow_fewer: bool,
@@ -147,7 +152,8 @@ impl Default for DatasetConfig {
 }
 
 impl DatasetConfig {
-    /// The official settings of one dataset and mode (reference §4, §6, §9): BlendedMVS
+    /// The official settings of one dataset and mode (the official `train.py`, `test.py` and
+    /// `val.py`): BlendedMVS
     /// train/val, DTU train (interval 1.5, 800x600 -> 640x512, all 7 lights) / val (light 3) /
     /// test (5 sources, 256 depths, interval 0.75, 1600x1200 -> 1600x1184), Tanks and Temples
     /// test (7 sources, 256 depths, 1920x1080 -> 1920x1056), general test (4 sources, 256

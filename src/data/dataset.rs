@@ -79,7 +79,8 @@ pub struct Sample {
     pub meta: SampleMeta,
     /// `[V+1, 3, H, W]` float, reference first, BGR, ImageNet-normalised.
     pub images: Tensor,
-    /// `[V+1, 2, 4, 4]` float, the official camera layout (reference §0.1).
+    /// `[V+1, 2, 4, 4]` float, the official camera layout (`load_cam` in the official
+    /// `utils/io_utils.py`).
     pub cams: Tensor,
     /// `[1, H, W]` GT depth (0 = invalid), bilinearly resized like the official loader.
     pub gt: Option<Tensor>,
@@ -298,7 +299,8 @@ impl MvsDataset {
         let (source_ids, fewer_sources) =
             self.sources(index, rng.as_mut().filter(|_| random_sources))?;
 
-        // Files: the reference's own, and the sources', where a missing one is the pair file's fault.
+        // Files: the reference's own, and the sources', where a missing one is the pair file's
+        // fault.
         let ref_files = self.view_files(it.scene, it.light, it.ref_id)?;
         let mut files = vec![ref_files.clone()];
         for &s in &source_ids {
@@ -378,7 +380,8 @@ impl MvsDataset {
         };
         let masks = self.read_masks(&it, &source_ids, original)?;
 
-        // Augmentation (training only), on the 8-bit images before normalisation (reference §4).
+        // Augmentation (training only), on the 8-bit images before normalisation (the official
+        // `train.py`).
         let augment = self.cfg.augment && self.cfg.mode == Mode::Train;
         if let (true, Some(rng)) = (augment, rng.as_mut()) {
             let draws = Augmentation::draw_many(rng, images.len());
@@ -443,7 +446,8 @@ impl MvsDataset {
         })
     }
 
-    /// The depth range as the official loader reads it (reference §5.1).
+    /// The depth range as the official loader reads it (`load_cam` in the official
+    /// `utils/io_utils.py`).
     fn resolve_range(&self, r: &DepthRange) -> DepthRange {
         match (self.cfg.range_from_max, r.num, r.max) {
             (true, Some(_), Some(max)) => DepthRange::new(
@@ -528,7 +532,8 @@ fn check_camera(cam: &Camera, path: &Path) -> Result<()> {
     Ok(())
 }
 
-/// A pair list: `pair.txt`, or a JSON list of source lists (DTU's `list/pair.json`, record k = view k).
+/// A pair list: `pair.txt`, or a JSON list of source lists (DTU's `list/pair.json`, record k = view
+/// k).
 fn read_pairs(path: &Path) -> Result<PairList> {
     if path.extension().is_some_and(|e| e == "json") {
         let text = crate::io::read_text(path)?;

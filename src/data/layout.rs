@@ -1,4 +1,5 @@
-//! Folder layouts as data (reference §5.5): where a dataset keeps each view's image, camera,
+//! Folder layouts as data (the official `data/` loaders): where a dataset keeps each view's image,
+//! camera,
 //! depth map, pair list and occlusion masks.
 //!
 //! A path is a template relative to the scene folder. Placeholders: `{scene}`, `{view}` (the view
@@ -22,7 +23,8 @@ pub enum Layout {
     /// DTU in the official Vis-MVSNet layout: `Rectified/scanN/rect_VVV_L_r5000.png`, shared
     /// `Cameras/`, `Depths/scanN/depth_map_VVVV.pfm`.
     Dtu,
-    /// Tanks and Temples: `<root>/{intermediate,advanced}/<scene>/{images,cams_s or cams,pair.txt}`.
+    /// Tanks and Temples: `<root>/{intermediate,advanced}/<scene>/{images,cams_s or
+    /// cams,pair.txt}`.
     Tnt,
     /// The output of colmap2mvsnet: `<root>/{images,cams,pair.txt}`.
     General,
@@ -57,7 +59,8 @@ pub const DTU_EVAL_SCANS: [u32; 22] = [
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LayoutPaths {
-    /// The scene folder relative to the dataset root (`"{scene}"`, or `""` when the root is the scene).
+    /// The scene folder relative to the dataset root (`"{scene}"`, or `""` when the root is the
+    /// scene).
     pub scene_dir: String,
     /// A view's image.
     pub image: String,
@@ -65,7 +68,8 @@ pub struct LayoutPaths {
     pub cam: String,
     /// A view's ground-truth depth map (PFM), if the layout has one.
     pub depth: Option<String>,
-    /// The scene's pair list (`pair.txt`, or a `.json` list of source lists as in DTU's `list/pair.json`).
+    /// The scene's pair list (`pair.txt`, or a `.json` list of source lists as in DTU's
+    /// `list/pair.json`).
     pub pair: String,
     /// The mask of a reference pixel being visible in source `{src}` (255 visible, 0 not), if any.
     pub occlusion: Option<String>,

@@ -1,8 +1,10 @@
 //! MVS datasets as tensors: one [`MvsDataset`] whose folder layout is data ([`LayoutPaths`], with
 //! presets for BlendedMVS, DTU, Tanks and Temples and colmap2mvsnet output), the official
-//! preprocessing (reference §4, §5.4), and a seeded, multi-threaded [`Loader`].
+//! preprocessing (the official `train.py` and data loaders), and a seeded, multi-threaded
+//! [`Loader`].
 //!
-//! A sample is one reference view with its sources: images `[V+1, 3, H, W]` (BGR, ImageNet-normalised,
+//! A sample is one reference view with its sources: images `[V+1, 3, H, W]` (BGR,
+//! ImageNet-normalised,
 //! reference first), cameras `[V+1, 2, 4, 4]` in the official layout, GT depth `[1, H, W]` and
 //! occlusion masks `[V, 1, H, W]` where the dataset has them. The loader stacks them into a
 //! [`Batch`] with a leading `B`.

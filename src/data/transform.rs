@@ -1,4 +1,5 @@
-//! Preprocessing (reference §4, §5.4): photometric augmentation on the 8-bit image, then
+//! Preprocessing (the official `train.py` and data loaders): photometric augmentation on the 8-bit
+//! image, then
 //! normalisation, bilinear resize and centre crop, with the cameras adjusted to match.
 use image::{GrayImage, RgbImage};
 use rand::Rng;
@@ -198,7 +199,7 @@ pub fn map_to_tensor(map: &crate::io::Map) -> Tensor {
         .to_kind(Kind::Float)
 }
 
-/// The photometric augmentation drawn for one image (reference §4, the official preproc.py).
+/// The photometric augmentation drawn for one image (the official `preproc.py`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Augmentation {
     /// Contrast strength s ~ U[0.3, 1.5]: `(x - 128) * s + 128`.
@@ -344,7 +345,8 @@ pub fn motion_blur_kernel(direction: usize, size: usize) -> Vec<f64> {
     k
 }
 
-/// cv2.filter2D with the motion blur kernel, BORDER_REFLECT_101, rounded to u8. Size 1 is the identity.
+/// cv2.filter2D with the motion blur kernel, BORDER_REFLECT_101, rounded to u8. Size 1 is the
+/// identity.
 pub fn motion_blur(img: &mut RgbImage, direction: usize, size: usize) {
     if size <= 1 {
         return;

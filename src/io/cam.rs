@@ -1,4 +1,4 @@
-//! MVSNet camera text files (reference §5.1):
+//! MVSNet camera text files (`load_cam` in the official `utils/io_utils.py`):
 //!
 //! ```text
 //! extrinsic
@@ -11,7 +11,8 @@
 //! ```
 //!
 //! The file is read as whitespace-separated tokens (so the layout of lines does not matter): the
-//! keyword `extrinsic`, 16 numbers, `intrinsic`, 9 numbers, then 2, 3 or 4 depth numbers, i.e. 29, 30
+//! keyword `extrinsic`, 16 numbers, `intrinsic`, 9 numbers, then 2, 3 or 4 depth numbers, i.e. 29,
+//! 30
 //! or 31 tokens. Any other count is an error, not the official loader's silent all-zero camera.
 use std::io::Write;
 use std::path::Path;

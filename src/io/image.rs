@@ -1,7 +1,8 @@
-//! Images: JPEG/PNG files to and from the network's input layout (reference §5.4).
+//! Images: JPEG/PNG files to and from the network's input layout (the official data loaders).
 //!
 //! The network sees what the official code gets from `cv2.imread` + `image_net_center`: float32
-//! `[3, H, W]` in **BGR** order, `(x / 255 - mean) / (std + 1e-8)` with ImageNet statistics in BGR order.
+//! `[3, H, W]` in **BGR** order, `(x / 255 - mean) / (std + 1e-8)` with ImageNet statistics in BGR
+//! order.
 use std::path::Path;
 
 use image::metadata::Orientation;

@@ -1,4 +1,4 @@
-//! View-selection files `pair.txt` (reference §5.2):
+//! View-selection files `pair.txt` (`load_pair` in the official `utils/io_utils.py`):
 //!
 //! ```text
 //! N

@@ -333,7 +333,8 @@ pub fn in_frame(cam: &Camera, x: Vec3, width: usize, height: usize) -> Option<(f
     (z > 0.0 && u >= 0.0 && v >= 0.0 && u < width as f64 && v < height as f64).then_some((u, v, z))
 }
 
-/// The colmap2mvsnet view-selection score of every ordered pair `[i][j]` (reference §8): over the
+/// The colmap2mvsnet view-selection score of every ordered pair `[i][j]` (the official
+/// `colmap2mvsnet.py`): over the
 /// surface `samples` seen by both views (in frame and unoccluded), the sum of
 /// `exp(-(θ - θ0)² / (2σ²))`, θ the angle in degrees at the point between the rays to the two
 /// centres, θ0 = 5, σ = 1 below θ0 and 10 above. The diagonal is 0.

@@ -1,5 +1,5 @@
 //! The scene generator: occlusion-heavy synthetic scenes with exact ground truth, written in the
-//! BlendedMVS layout (reference §5.5) so that every loader reads them.
+//! BlendedMVS layout (the official `data/` loaders) so that every loader reads them.
 //!
 //! A scene is a closed textured room around 3-10 primitives (boxes at random orientations,
 //! spheres, cylinders), with thin poles or planks between some cameras and the cluster. Materials
@@ -17,7 +17,8 @@
 //! - `blended_images/%08d.jpg` (or `.png`), `cams/%08d_cam.txt` (4-number depth line
 //!   `d_min Δ num d_max`: `d_min = 0.9 *` the minimum (or a chosen percentile) of the true depths,
 //!   `d_max = 1.1 *` their maximum, `Δ = (d_max - d_min) / (num - 1)`), `cams/pair.txt` (top 10
-//!   sources by the colmap2mvsnet score, reference §8), `rendered_depth_maps/%08d.pfm` (float32
+//!   sources by the score of the official `colmap2mvsnet.py`), `rendered_depth_maps/%08d.pfm`
+//! (float32
 //!   z-depth along the optical axis of the pixel-centre ray, 0 where the ray hits nothing);
 //! - `occlusion/%08d_%08d.png` for each reference and each of its top `min(10, N - 1)` sources:
 //!   **255 = the reference pixel's surface point is visible in the source, 0 = it is occluded
@@ -347,7 +348,8 @@ pub struct PrimitiveInfo {
 /// What [`render_scene`] wrote.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SceneSummary {
-    /// The scene directory's name (relative, so the summary does not depend on where it was written).
+    /// The scene directory's name (relative, so the summary does not depend on where it was
+    /// written).
     pub name: String,
     /// The scene's seed.
     pub seed: u64,

@@ -36,7 +36,7 @@ PROB_WINDOW = 2  # prob map: sum of p over bins with |k - E[k]| <= 2
 
 
 class Fusion(enum.Enum):
-    """How the pair latent volumes are fused (§1.9); `variance` is the paper's MVSNet-style baseline."""
+    """How the pair latent volumes are fused (in the official `model_cas.py`); `variance` is the paper's MVSNet-style baseline."""
 
     VISIBILITY = "visibility"  # official mode 'soft': weights exp(-S_i)
     AVERAGE = "average"
@@ -45,7 +45,7 @@ class Fusion(enum.Enum):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Building blocks (§1.1, §1.2)
+# Building blocks (`BasicBlock`, `_make_layer` and `UNet` of the official `nn_utils.py`)
 
 
 def _conv(dim, *args, **kw):
@@ -128,7 +128,7 @@ class UNet(nn.Module):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Network parts (§1.3, §1.5-1.8, §1.10)
+# Network parts (`FeatExt`, `Reg`, `RegPair`, `UncertNet`, `RegFuse` of the official `model_cas.py`)
 
 
 class FeatExt(nn.Module):
@@ -210,7 +210,7 @@ class GNRefine(nn.Module):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Geometry (§1.4)
+# Geometry (the official `homography.py`)
 
 
 def scale_camera(cam, scale):
@@ -292,7 +292,7 @@ def variance_cost(ref_vol, warped_list, groups=GROUPS):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Soft-argmax (§1.7)
+# Soft-argmax (the official `model_cas.py`)
 
 
 def soft_argmax(score, window=None):
@@ -316,7 +316,7 @@ def entropy(p):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Stages and the cascade (§1.9, §1.11)
+# Stages and the cascade (`Model.forward` of the official `model_cas.py`)
 
 
 @dataclass
@@ -441,7 +441,7 @@ class VisMVSNet(nn.Module):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Loss (§3)
+# Loss (the loss of the official `model_cas.py`)
 
 
 def vis_mvsnet_loss(output: ModelOutput, gt, cams, max_d, stage_weights, fusion: Fusion):
