@@ -5,7 +5,7 @@
 # left out of the mean.
 #   bash scripts/bench_infer.sh [OUT_DIR]            (default outputs/bench_infer)
 # Environment: BENCH_SIZES ("640x512 1280x720"), BENCH_SOURCES ("2 4 7 10"), BENCH_VIEWS (3 views
-# per run, the first a warm-up), BENCH_THREADS (2), BENCH_CKPT (default: checkpoints/demo.safetensors
+# per run, the first a warm-up), BENCH_THREADS (2), BENCH_CKPT (default: checkpoints/vismvsnet-synth.safetensors
 # if present, else random weights with the official initialisation, made by the Python reference).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,7 +19,7 @@ mkdir -p "$OUT"
 cargo build --release --bin vismvs-infer --bin vismvs-synth >&2
 BIN=target/release
 
-CKPT=${BENCH_CKPT:-checkpoints/demo.safetensors}
+CKPT=${BENCH_CKPT:-checkpoints/vismvsnet-synth.safetensors}
 if [ ! -f "$CKPT" ]; then
   CKPT="$OUT/random.safetensors"
   if [ ! -f "$CKPT" ]; then
