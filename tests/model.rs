@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use tch::{nn, Device, Kind, Tensor};
 use vismvsnet::checkpoint::{load_weights, save_weights};
 use vismvsnet::model::loss::{loss, LossConfig};
-use vismvsnet::model::{EvalLayout, Fusion, ModelConfig, StageSpec, VisMvsNet};
+use vismvsnet::model::{EvalLayout, Fusion, ModelConfig, Precision, StageSpec, VisMvsNet};
 use vismvsnet::{Camera, DepthRange, Error};
 
 /// Official keys without `module.` and without `num_batches_tracked` -> shape.
@@ -374,4 +374,152 @@ fn config_is_validated_and_serde_round_trips() {
         .unwrap_err()
         .to_string()
         .contains("feature_scale"));
+}
+
+/// bfloat16 inference keeps float32 where the issue asks for it: the features as warped, every
+/// depth, probability and uncertainty map, for the pair fusions and the variance volume, in both
+/// layouts; and it really computes in bfloat16 (the outputs differ from float32, by little: the
+/// close-to-fp32 bound with trained weights is `bf16_inference_stays_close_to_fp32`).
+#[test]
+fn bf16_keeps_the_read_outs_in_float32() {
+    tch::manual_seed(4);
+    let (h, w, n_src) = (64i64, 80i64, 2usize);
+    let images = Tensor::randn([1, n_src as i64 + 1, 3, h, w], (Kind::Float, Device::Cpu));
+    let cams = test_cams(n_src + 1, h, w);
+    for fusion in [Fusion::Visibility, Fusion::Average, Fusion::Variance] {
+        let stages = small_stages(false);
+        let cfg = ModelConfig {
+            stages: stages.clone(),
+            fusion,
+        };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = VisMvsNet::new(&vs.root(), &cfg);
+        assert_eq!(net.precision(), Precision::Fp32, "the default");
+        for layout in [EvalLayout::Contiguous, EvalLayout::ChannelsLast] {
+            net.set_eval_layout(layout);
+            let mut run = |p: Precision| {
+                net.set_precision(p);
+                tch::no_grad(|| net.forward_with_features_t(&images, &cams, &stages, false))
+            };
+            let (fp32, bf16) = (run(Precision::Fp32), run(Precision::Bf16));
+            let what = format!("{fusion:?}, {layout:?}");
+            let mut maps = vec![(&bf16.depth, &fp32.depth)];
+            maps.extend(bf16.probs.iter().zip(&fp32.probs));
+            for (a, b) in bf16.stages.iter().zip(&fp32.stages) {
+                maps.push((&a.depth, &b.depth));
+                maps.push((&a.prob, &b.prob));
+                for (p, q) in a.pairs.iter().zip(&b.pairs) {
+                    maps.push((&p.depth, &q.depth));
+                    maps.push((&p.log_uncertainty, &q.log_uncertainty));
+                }
+            }
+            let features = bf16.features.as_ref().unwrap();
+            for f in features {
+                assert_eq!(f.kind(), Kind::Float, "{what}: features");
+            }
+            for (i, (a, _)) in maps.iter().enumerate() {
+                assert_eq!(a.kind(), Kind::Float, "{what}: map {i}");
+            }
+            // bfloat16 features differ from float32 ones by its rounding: 8 significant bits,
+            // compounded over the 2D UNet's layers; 5 % of the largest value is 12 ulps.
+            for (a, b) in features.iter().zip(fp32.features.as_ref().unwrap()) {
+                let scale = f64::try_from(b.abs().max()).unwrap();
+                let d = f64::try_from((a - b).abs().max()).unwrap();
+                assert!(d > 0.0, "{what}: the features did not change: no bfloat16?");
+                assert!(d < 0.05 * scale, "{what}: features off by {d} of {scale}");
+            }
+            let d = f64::try_from((&bf16.depth - &fp32.depth).abs().max()).unwrap();
+            assert!(d > 0.0, "{what}: the depth did not change: no bfloat16?");
+        }
+    }
+}
+
+/// With the trained demo checkpoint on a small held-out scene (160x128, 2 sources, seed 16_016,
+/// never seen in training), bfloat16 inference scores what float32 does: the <1 and <3 interval
+/// accuracy against the ground truth within 0.02 of float32's (the issue asks 0.01 over ten
+/// views, scripts/bench_precision.sh; one small view has ~5000 pixels, so its shares move more).
+/// Measured 2026-12-16: <1 0.0736 -> 0.0719, <3 0.2342 -> 0.2307. The raw depths agree less:
+/// 75 % of the pixels within one interval of float32 and the final probability map 0.046 apart
+/// on average, because the weak demo network leaves most pixels with a flat distribution, whose
+/// expectation any rounding moves. Their bounds (60 %, 0.08) still catch a broken bfloat16 path:
+/// unrelated depths over 64 hypotheses agree within one interval on a few per cent.
+#[test]
+fn bf16_inference_stays_close_to_fp32() {
+    use vismvsnet::data::Layout;
+    use vismvsnet::inference::{run, InferConfig};
+    use vismvsnet::io::pfm::read_pfm_map;
+    use vismvsnet::metrics::{evaluate_depth, DepthEvalConfig};
+    use vismvsnet::synth::{render_scene, SceneConfig};
+    let tmp = crate::common::tmpdir();
+    let data = tmp.path().join("scene");
+    let scene = SceneConfig {
+        views: 3,
+        width: 160,
+        height: 128,
+        ..SceneConfig::default()
+    };
+    render_scene(&scene, 16_016, &data).unwrap();
+    let infer = |p: Precision| {
+        let out = tmp.path().join(format!("{p:?}"));
+        let s = run(
+            &InferConfig {
+                data: data.clone(),
+                layout: Layout::Blended,
+                checkpoint: crate::common::root().join("checkpoints/demo.safetensors"),
+                out: out.clone(),
+                num_src: Some(2),
+                views: Some(vec![0]),
+                threads: 2,
+                precision: p,
+                previews: false,
+                write_uncertainty: false,
+                ..InferConfig::default()
+            },
+            &mut |_| {},
+        )
+        .unwrap();
+        assert_eq!(s.views_done, 1, "{p:?}: {:?}", s.views_failed);
+        assert_eq!(s.precision, p);
+        out
+    };
+    let (fp32, bf16) = (infer(Precision::Fp32), infer(Precision::Bf16));
+    let accuracy = |out: &std::path::Path| {
+        let r = evaluate_depth(out, &data, &DepthEvalConfig::default()).unwrap();
+        let (_, _, less1, less3, _) = *r.mean.iter().find(|m| m.0 == 3).unwrap();
+        (less1, less3)
+    };
+    let ((a1, a3), (b1, b3)) = (accuracy(&fp32), accuracy(&bf16));
+    let read = |dir: &std::path::Path, name: &str| read_pfm_map(&dir.join(name)).unwrap();
+    let (d32, d16) = (
+        read(&fp32, "00000000_flow3.pfm"),
+        read(&bf16, "00000000_flow3.pfm"),
+    );
+    let (p32, p16) = (
+        read(&fp32, "00000000_flow3_prob.pfm"),
+        read(&bf16, "00000000_flow3_prob.pfm"),
+    );
+    let (_, range) = vismvsnet::io::cam::read_cam(&fp32.join("cam_00000000_flow3.txt")).unwrap();
+    let n = d32.data.len() as f64;
+    let within = d32
+        .data
+        .iter()
+        .zip(&d16.data)
+        .filter(|(a, b)| ((*a - *b) as f64).abs() < range.interval)
+        .count() as f64
+        / n;
+    let prob_diff = p32
+        .data
+        .iter()
+        .zip(&p16.data)
+        .map(|(a, b)| (a - b).abs() as f64)
+        .sum::<f64>()
+        / n;
+    eprintln!(
+        "<1: fp32 {a1:.4} bf16 {b1:.4}; <3: fp32 {a3:.4} bf16 {b3:.4}; \
+         {within:.4} within 1 interval; prob diff {prob_diff:.4}"
+    );
+    assert!((a1 - b1).abs() <= 0.02, "<1 accuracy {a1:.4} -> {b1:.4}");
+    assert!((a3 - b3).abs() <= 0.02, "<3 accuracy {a3:.4} -> {b3:.4}");
+    assert!(within >= 0.6, "only {within:.4} within 1 interval");
+    assert!(prob_diff < 0.08, "prob maps differ by {prob_diff:.4}");
 }

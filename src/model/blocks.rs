@@ -218,7 +218,18 @@ impl Conv {
         )
     }
 
+    /// The weight and bias are cast to the kind of `x` (bfloat16 inference: the variables stay
+    /// float32, the small cast per call is cheaper than keeping a second copy).
     fn apply(&self, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
+        let kind = x.kind();
+        let (cast_w, cast_b);
+        let (weight, bias) = if weight.kind() == kind {
+            (weight, bias)
+        } else {
+            cast_w = weight.to_kind(kind);
+            cast_b = bias.map(|b| b.to_kind(kind));
+            (&cast_w, cast_b.as_ref())
+        };
         if self.should_split(x) {
             return self.forward_split(x, weight, bias);
         }

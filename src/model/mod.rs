@@ -14,7 +14,7 @@ pub mod uncertainty;
 
 use serde::{Deserialize, Serialize};
 use tch::nn;
-use tch::Tensor;
+use tch::{Kind, Tensor};
 
 use crate::geometry;
 use crate::{Error, Result};
@@ -48,6 +48,34 @@ impl Fusion {
     /// Whether the loss has the pair uncertainty term.
     pub fn has_uncertainty_loss(self) -> bool {
         self == Fusion::Visibility
+    }
+}
+
+/// The arithmetic precision of eval-mode inference (training is always in the variables' kind).
+///
+/// With [`Precision::Bf16`] the convolutions of the feature net and of the 3D regularisers run in
+/// bfloat16 (weights cast per call, BatchNorm folded in float32 first); everything whose rounding
+/// moves the depth stays in float32: the features as stored and warped (the homography, its
+/// sampling grid and the bilinear sampling), the group correlation (rounded to bfloat16 once, as
+/// the regulariser's input), the fused-volume sums, the soft-argmax, the probability maps, the
+/// entropy and the uncertainty net. docs/inference.md has the measurements.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Precision {
+    /// float32 everywhere (the official code).
+    #[default]
+    Fp32,
+    /// bfloat16 convolutions, float32 geometry and read-outs.
+    Bf16,
+}
+
+impl Precision {
+    /// The kind of the convolution inputs for eval-mode activations of kind `kind`.
+    pub fn conv_kind(self, kind: Kind) -> Kind {
+        match self {
+            Precision::Fp32 => kind,
+            Precision::Bf16 => Kind::BFloat16,
+        }
     }
 }
 
@@ -205,6 +233,7 @@ pub struct VisMvsNet {
     _refine: SobelFilters,
     cfg: ModelConfig,
     eval_layout: EvalLayout,
+    precision: Precision,
 }
 
 impl VisMvsNet {
@@ -222,6 +251,7 @@ impl VisMvsNet {
             _refine: SobelFilters::new(&(p / "refine")),
             cfg: cfg.clone(),
             eval_layout: EvalLayout::Auto,
+            precision: Precision::Fp32,
         }
     }
 
@@ -229,6 +259,16 @@ impl VisMvsNet {
     /// float rounding.
     pub fn set_eval_layout(&mut self, layout: EvalLayout) {
         self.eval_layout = layout;
+    }
+
+    /// Sets the eval-mode precision (default [`Precision::Fp32`]); training ignores it.
+    pub fn set_precision(&mut self, precision: Precision) {
+        self.precision = precision;
+    }
+
+    /// The eval-mode precision.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// The config the network was built with.
@@ -300,15 +340,18 @@ impl VisMvsNet {
         // per view scattered between the feature net's temporaries, which would fragment the heap
         // that the cost volumes reuse.
         let cl = self.eval_layout.channels_last_on(images.device());
+        let conv_kind = self.precision.conv_kind(images.kind());
         let mut blocks: Option<[Tensor; 3]> = None;
         for v in 0..n {
-            let view = images.select(1, v);
+            let view = images.select(1, v).to_kind(conv_kind);
             let view = if cl { channels_last(&view) } else { view };
             let f = self.feat_ext.forward_t(&view, false);
+            // The blocks keep the input's kind: the features are warped in float32 whatever
+            // the convolutions ran in (copy_ converts).
             let blocks = blocks.get_or_insert_with(|| {
                 f.each_ref().map(|t| {
                     let z = t.size();
-                    empty(&[n * b, z[1], z[2], z[3]], cl, (t.kind(), t.device()))
+                    empty(&[n * b, z[1], z[2], z[3]], cl, (images.kind(), t.device()))
                 })
             });
             for (block, t) in blocks.iter_mut().zip(&f) {
@@ -331,6 +374,12 @@ impl VisMvsNet {
         }
         let n_views = images.size()[1];
         let feats = self.features(images, train);
+        // The kind of the cost volumes and their regularisers.
+        let volume_kind = if train {
+            images.kind()
+        } else {
+            self.precision.conv_kind(images.kind())
+        };
         let b = images.size()[0];
         let features = keep_features.then(|| feats.each_ref().map(|f| f.contiguous()));
         // Each scale's block is dropped after the last stage that uses it.
@@ -382,6 +431,7 @@ impl VisMvsNet {
                 &stage_cams,
                 &hyp,
                 self.cfg.fusion,
+                volume_kind,
                 train,
             ));
             drop(srcs);

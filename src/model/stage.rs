@@ -3,7 +3,7 @@
 //! pair depth and its log-uncertainty S; fuse the latent volumes; regularise the fused volume
 //! and read the stage depth and its probability map.
 use tch::nn;
-use tch::Tensor;
+use tch::{Kind, Tensor};
 
 use super::blocks::{add, channels_last, empty, is_channels_last};
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
@@ -94,15 +94,18 @@ fn reference_groups(reference: &Tensor) -> Tensor {
 ///
 /// `reference`: `[B, 8, 4, 1, h, w]` from [`reference_groups`]; `src`: `[B, 32, h, w]`
 /// (channels-last in eval: grid_sampler then gathers a source pixel's channels at once); `grid`:
-/// `[B, D*h, w, 2]` from [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]`, channels-last
-/// when `channels_last_out`: per group of 4 channels the sum (not the mean) of reference x warped
-/// source. The hypotheses are warped a few at a time (at most `chunk_bytes` of warped features,
-/// but one hypothesis at least); without gradient the group sums are written straight into the
-/// output, with gradient the chunks are concatenated.
+/// `[B, D*h, w, 2]` from [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]` of `out_kind`,
+/// channels-last when `channels_last_out`: per group of 4 channels the sum (not the mean) of
+/// reference x warped source. The sampling, the products and the sums run in the kind of `src`
+/// (float32 also for bfloat16 inference); only the sums are rounded to `out_kind`. The hypotheses
+/// are warped a few at a time (at most `chunk_bytes` of warped features, but one hypothesis at
+/// least); without gradient the group sums are written straight into the output, with gradient
+/// the chunks are concatenated.
 fn warp_correlate(
     reference: &Tensor,
     src: &Tensor,
     grid: &Tensor,
+    out_kind: Kind,
     channels_last_out: bool,
     chunk_bytes: i64,
 ) -> Tensor {
@@ -123,15 +126,22 @@ fn warp_correlate(
             .view([b, groups, per_group, k, h, w]);
         let product = warped * reference;
         match out {
-            Some(out) => product.sum_intlist_out(&out.narrow(2, d0, k), 2, false, kind),
+            Some(out) if out_kind == kind => {
+                product.sum_intlist_out(&out.narrow(2, d0, k), 2, false, kind)
+            }
+            Some(out) => {
+                let mut slice = out.narrow(2, d0, k);
+                slice.copy_(&product.sum_dim_intlist(2, false, kind));
+                slice
+            }
             None => product.sum_dim_intlist(2, false, kind),
         } // [B, 8, k, h, w]
     };
     let starts = (0..d).step_by(chunk as usize);
     let volume = if src.requires_grad() || reference.requires_grad() {
-        Tensor::cat(&starts.map(|d0| correlate(d0, None)).collect::<Vec<_>>(), 2)
+        Tensor::cat(&starts.map(|d0| correlate(d0, None)).collect::<Vec<_>>(), 2).to_kind(out_kind)
     } else {
-        let out = Tensor::empty([b, groups, d, h, w], (kind, src.device()));
+        let out = Tensor::empty([b, groups, d, h, w], (out_kind, src.device()));
         for d0 in starts {
             let _ = correlate(d0, Some(&out));
         }
@@ -155,14 +165,16 @@ fn hypotheses_per_chunk(features: &Tensor, d: i64, chunk_bytes: i64) -> i64 {
 ///
 /// `reference`: `[B, 32, h, w]`; `src_feats`: per source view `[B, 32, h, w]`; `grid(v, d0, k)`:
 /// view `v`'s sampling grid `[B, k*h, w, 2]` for hypotheses `d0..d0+k` of `d`. Returns
-/// `[B, 8, D, h, w]`, channels-last when `channels_last_out`. The hypotheses go a few at a time
-/// (`chunk_bytes` of warped features per view), so the 32-channel moments exist for one chunk
-/// only; without gradient each chunk's variance is written straight into the output.
+/// `[B, 8, D, h, w]` of `out_kind` (the moments are summed in the features' kind), channels-last
+/// when `channels_last_out`. The hypotheses go a few at a time (`chunk_bytes` of warped features
+/// per view), so the 32-channel moments exist for one chunk only; without gradient each chunk's
+/// variance is written straight into the output.
 fn variance_volume(
     reference: &Tensor,
     src_feats: &[Tensor],
     grid: impl Fn(usize, i64, i64) -> Tensor,
     d: i64,
+    out_kind: Kind,
     channels_last_out: bool,
     chunk_bytes: i64,
 ) -> Tensor {
@@ -196,7 +208,14 @@ fn variance_volume(
         let mean = sum / n;
         let variance = (sq / n - mean.square()).view([b, groups, c / groups, k, h, w]);
         match out {
-            Some(out) => variance.mean_out(&out.narrow(2, d0, k), 2, false, kind),
+            Some(out) if out_kind == kind => {
+                variance.mean_out(&out.narrow(2, d0, k), 2, false, kind)
+            }
+            Some(out) => {
+                let mut slice = out.narrow(2, d0, k);
+                slice.copy_(&variance.mean_dim(2, false, kind));
+                slice
+            }
             None => variance.mean_dim(2, false, kind),
         } // [B, 8, k, h, w]
     };
@@ -207,7 +226,8 @@ fn variance_volume(
                 .map(|d0| chunk_variance(d0, None))
                 .collect::<Vec<_>>(),
             2,
-        );
+        )
+        .to_kind(out_kind);
         if channels_last_out {
             channels_last(&volume)
         } else {
@@ -217,7 +237,7 @@ fn variance_volume(
         let out = empty(
             &[b, groups, d, h, w],
             channels_last_out,
-            (kind, reference.device()),
+            (out_kind, reference.device()),
         );
         for d0 in starts {
             let _ = chunk_variance(d0, Some(&out));
@@ -246,6 +266,10 @@ impl Stage {
     }
 
     /// `ref_feat` `[B, 32, h, w]`, `src_feats` one `[B, 32, h, w]` per source view.
+    /// `volume_kind`: the kind the cost volumes are regularised in (bfloat16 inference); the
+    /// warping, the fused-volume sums and every read-out (depth, probability, uncertainty) stay in
+    /// the features' kind.
+    #[allow(clippy::too_many_arguments)]
     pub fn forward_t(
         &self,
         ref_feat: &Tensor,
@@ -253,8 +277,10 @@ impl Stage {
         cams: &StageCameras,
         hyp: &Hypotheses,
         fusion: Fusion,
+        volume_kind: Kind,
         train: bool,
     ) -> StageOutput {
+        let kind = ref_feat.kind();
         let s = ref_feat.size();
         let (b, h, w) = (s[0], s[2], s[3]);
         let depths = hyp.depths(b, h, w); // [B, D, h, w]
@@ -267,7 +293,15 @@ impl Stage {
         let cl = is_channels_last(ref_feat);
         let mut pairs = Vec::new();
         let fused = if fusion == Fusion::Variance {
-            variance_volume(ref_feat, src_feats, grid, hyp.num, cl, WARP_CHUNK_BYTES)
+            variance_volume(
+                ref_feat,
+                src_feats,
+                grid,
+                hyp.num,
+                volume_kind,
+                cl,
+                WARP_CHUNK_BYTES,
+            )
         } else {
             let mut acc = match fusion {
                 Fusion::Visibility => Accumulator::Weighted(None),
@@ -279,11 +313,18 @@ impl Stage {
             // training BatchNorm's batch statistics are per pair, as in the official code.
             let ref_groups = reference_groups(ref_feat);
             for (v, src) in src_feats.iter().enumerate() {
-                let latent = self.reg.forward_t(
-                    &warp_correlate(&ref_groups, src, &grid(v, 0, hyp.num), cl, WARP_CHUNK_BYTES),
-                    train,
+                let volume = warp_correlate(
+                    &ref_groups,
+                    src,
+                    &grid(v, 0, hyp.num),
+                    volume_kind,
+                    cl,
+                    WARP_CHUNK_BYTES,
                 );
-                let (prob, expectation) = soft_argmax(&self.reg_pair.forward(&latent));
+                let latent = self.reg.forward_t(&volume, train);
+                drop(volume);
+                let (prob, expectation) =
+                    soft_argmax(&self.reg_pair.forward(&latent).to_kind(kind));
                 let depth = expectation * &hyp.interval + &hyp.start; // [B, 1, h, w]
                 let log_uncertainty = self.uncert_net.forward_t(&entropy(&prob), train);
                 drop(prob);
@@ -297,13 +338,14 @@ impl Stage {
                                 (a, ws + weight)
                             }
                             Some((a, ws)) => (a + latent * &weight, ws + weight),
+                            // latent · weight is of the weight's (the features') kind.
                             None => (latent * &weight, weight),
                         }))
                     }
                     Accumulator::Sum(sum, n) => Accumulator::Sum(
                         Some(match sum {
                             Some(sum) => add(sum, &latent),
-                            None => latent,
+                            None => latent.to_kind(kind),
                         }),
                         n,
                     ),
@@ -334,7 +376,10 @@ impl Stage {
             }
         }; // [B, 8, D, h, w]
         drop(depths);
-        let score = self.reg_fuse.forward_t(&fused, train);
+        let score = self
+            .reg_fuse
+            .forward_t(&fused.to_kind(volume_kind), train)
+            .to_kind(kind);
         drop(fused);
         let (prob, expectation) = soft_argmax(&score);
         let prob = prob_map(&prob, &expectation);
@@ -351,6 +396,24 @@ mod tests {
     use super::super::feature::FEATURE_CHANNELS;
     use super::*;
     use tch::{Device, Kind};
+
+    /// `got` is bfloat16 and equals the float32 `want` rounded once: within half a bfloat16 ulp
+    /// (8 significant bits: at most 2^-8 of the value, at the bottom of a binade) plus the float32 noise of the sums (2e-5 of the largest
+    /// value). Had the sampling or
+    /// the products run in bfloat16, sums with cancellation would be off by many ulps.
+    fn assert_rounded_once(got: &Tensor, want: &Tensor, what: &str) {
+        assert_eq!(got.kind(), Kind::BFloat16, "{what}");
+        let err = (got.to_kind(Kind::Float) - want).abs();
+        let noise = 2e-5 * f64::try_from(want.abs().max()).unwrap();
+        let bound = want.abs() * 2f64.powi(-8) + noise;
+        let worst = f64::try_from((&err - &bound).max()).unwrap();
+        assert!(worst <= 0.0, "{what}: {worst} past half an ulp");
+        // Not float32 in disguise: some values did round.
+        assert!(
+            f64::try_from(err.max()).unwrap() > 1e-4,
+            "{what}: nothing rounded"
+        );
+    }
 
     /// Chunk sizes for the tests: one chunk, and 2 hypotheses per chunk (5 = 2 + 2 + 1).
     fn chunkings(features: &Tensor) -> [i64; 2] {
@@ -384,6 +447,7 @@ mod tests {
                         &reference_groups(&reference),
                         &channels_last(&src),
                         &grid,
+                        Kind::Float,
                         cl,
                         chunk_bytes,
                     )
@@ -395,11 +459,30 @@ mod tests {
                     diff < 1e-5,
                     "no grad, channels-last {cl}, {chunk_bytes} B: {diff}"
                 );
+                let got = tch::no_grad(|| {
+                    warp_correlate(
+                        &reference_groups(&reference),
+                        &channels_last(&src),
+                        &grid,
+                        Kind::BFloat16,
+                        cl,
+                        chunk_bytes,
+                    )
+                });
+                assert_eq!(got.is_contiguous(), !cl);
+                assert_rounded_once(&got, &plain, &format!("{cl}, {chunk_bytes} B"));
             }
         }
         let r = reference.set_requires_grad(true);
         let s = src.set_requires_grad(true);
-        let got = warp_correlate(&reference_groups(&r), &s, &grid, false, chunks[1]);
+        let got = warp_correlate(
+            &reference_groups(&r),
+            &s,
+            &grid,
+            Kind::Float,
+            false,
+            chunks[1],
+        );
         let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
         assert!(diff < 1e-5, "with grad: {diff}");
         let weights = Tensor::randn([b, VOLUME_CHANNELS, d, h, w], opts);
@@ -452,16 +535,20 @@ mod tests {
         for chunk_bytes in chunks {
             for cl in [false, true] {
                 let srcs_cl: Vec<Tensor> = srcs.iter().map(channels_last).collect();
-                let got = tch::no_grad(|| {
-                    variance_volume(
-                        &channels_last(&reference),
-                        &srcs_cl,
-                        grid,
-                        d,
-                        cl,
-                        chunk_bytes,
-                    )
-                });
+                let run = |kind| {
+                    tch::no_grad(|| {
+                        variance_volume(
+                            &channels_last(&reference),
+                            &srcs_cl,
+                            grid,
+                            d,
+                            kind,
+                            cl,
+                            chunk_bytes,
+                        )
+                    })
+                };
+                let got = run(Kind::Float);
                 assert_eq!(got.size(), [b, VOLUME_CHANNELS, d, h, w]);
                 assert_eq!(got.is_contiguous(), !cl);
                 let diff = f64::try_from((&got - &want).abs().max()).unwrap();
@@ -469,12 +556,15 @@ mod tests {
                     diff < 1e-5 * scale,
                     "no grad, channels-last {cl}, {chunk_bytes} B: {diff} of {scale}"
                 );
+                let got = run(Kind::BFloat16);
+                assert_eq!(got.is_contiguous(), !cl);
+                assert_rounded_once(&got, &want, &format!("variance, {cl}, {chunk_bytes} B"));
             }
         }
         let leaves = |t: &Tensor| t.detach().set_requires_grad(true);
         let (r, ss): (Tensor, Vec<Tensor>) =
             (leaves(&reference), srcs.iter().map(leaves).collect());
-        let got = variance_volume(&r, &ss, grid, d, false, chunks[1]);
+        let got = variance_volume(&r, &ss, grid, d, Kind::Float, false, chunks[1]);
         let diff = f64::try_from((&got - &want).abs().max()).unwrap();
         assert!(diff < 1e-5 * scale, "with grad: {diff} of {scale}");
         let weights = Tensor::randn([b, VOLUME_CHANNELS, d, h, w], opts);
