@@ -3,7 +3,8 @@
 //! tests/parity/bench_ref.py: median_s, runs_s, peak_rss_gib and the settings.
 //!
 //!     cargo run --release --example bench_model -- --inputs I.safetensors --weights W.safetensors \
-//!         --depth-nums 64,32,16 [--train] [--fusion variance] [--threads 2] [--repeats 3]
+//!         --depth-nums 64,32,16 [--train] [--fusion variance] [--precision bf16] [--threads 2] \
+//!         [--repeats 3]
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -12,7 +13,7 @@ use clap::Parser;
 use tch::{nn, Device, Tensor};
 use vismvsnet::checkpoint::load_weights;
 use vismvsnet::model::loss::{loss, LossConfig};
-use vismvsnet::model::{Fusion, ModelConfig, StageSpec, VisMvsNet};
+use vismvsnet::model::{Fusion, ModelConfig, Precision, StageSpec, VisMvsNet};
 
 #[derive(Parser)]
 struct Args {
@@ -31,6 +32,9 @@ struct Args {
     /// Fusion mode, as in the model config: visibility, average, max_pool or variance.
     #[arg(long, default_value = "visibility", value_parser = parse_fusion)]
     fusion: Fusion,
+    /// Eval precision: fp32 or bf16.
+    #[arg(long, value_enum, default_value = "fp32")]
+    precision: Precision,
     #[arg(long, default_value_t = 2)]
     threads: usize,
     #[arg(long, default_value_t = 3)]
@@ -60,7 +64,8 @@ fn main() -> Result<()> {
         fusion: args.fusion,
     };
     let mut vs = nn::VarStore::new(Device::Cpu);
-    let net = VisMvsNet::new(&vs.root(), &cfg);
+    let mut net = VisMvsNet::new(&vs.root(), &cfg);
+    net.set_precision(args.precision);
     load_weights(&mut vs, &args.weights)?;
     let max_d = stages[0].depth_num * stages[0].interval_scale as i64;
     let lcfg = LossConfig {
@@ -100,6 +105,7 @@ fn main() -> Result<()> {
             "stages": stages.iter().map(|s| (s.feature_scale, s.depth_num, s.interval_scale)).collect::<Vec<_>>(),
             "threads": args.threads,
             "fusion": args.fusion,
+            "precision": args.precision,
         })
     );
     Ok(())

@@ -30,7 +30,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::data::{DatasetConfig, Layout, Mode, MvsDataset, Resize, Sample, Size};
 use crate::io::{ColmapArray, Map, PairEntry, PairList};
-use crate::model::{ModelConfig, StageSpec, VisMvsNet};
+use crate::model::{ModelConfig, Precision, StageSpec, VisMvsNet};
 use crate::viz::{colorize, ColorMap};
 use crate::{Error, Result};
 
@@ -139,6 +139,8 @@ pub struct InferConfig {
     pub device: DeviceKind,
     /// libtorch intra-op threads on the CPU (0 = libtorch's default, the core count).
     pub threads: usize,
+    /// Arithmetic precision of the network (model::Precision; default fp32).
+    pub precision: Precision,
     /// Write the last stage's pair log-uncertainty maps.
     pub write_uncertainty: bool,
     /// Write the colourised depth and confidence PNGs.
@@ -166,6 +168,7 @@ impl Default for InferConfig {
             shard: None,
             device: DeviceKind::Cpu,
             threads: 0,
+            precision: Precision::Fp32,
             write_uncertainty: true,
             previews: true,
             colmap: false,
@@ -556,6 +559,9 @@ pub struct Summary {
     pub device: String,
     /// libtorch threads.
     pub threads: usize,
+    /// The network's precision.
+    #[serde(default)]
+    pub precision: Precision,
     /// The shard, if any.
     pub shard: Option<Shard>,
     /// Per computed view.
@@ -605,7 +611,8 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
     let (model_cfg, model_source) = model_config_for(&cfg.checkpoint)?;
     let stages = test_stages(&model_cfg, cfg.depth_nums.as_deref())?;
     let mut vs = tch::nn::VarStore::new(device);
-    let net = VisMvsNet::new(&vs.root(), &model_cfg);
+    let mut net = VisMvsNet::new(&vs.root(), &model_cfg);
+    net.set_precision(cfg.precision);
     net.check_stages(&stages)?;
     crate::checkpoint::load_weights(&mut vs, &cfg.checkpoint)?;
     let names = OutputNames::new(&out, stages.len());
@@ -618,6 +625,15 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
     }
     if !model_source.ends_with(".yaml") {
         let w = format!("model config: {model_source}");
+        warn(w, progress, &mut warnings);
+    }
+    if cfg.precision == Precision::Bf16
+        && device == Device::Cpu
+        && !crate::runtime::cpu_has_native_bf16()
+    {
+        let w = "precision bf16: this CPU has no AVX-512 BF16, libtorch's bfloat16 convolutions \
+                 run many times slower than fp32 here (docs/inference.md)"
+            .to_string();
         warn(w, progress, &mut warnings);
     }
 
@@ -781,6 +797,7 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
             d => format!("{d:?}").to_lowercase(),
         },
         threads: tch::get_num_threads() as usize,
+        precision: cfg.precision,
         shard: cfg.shard,
         views: done,
         warnings,
@@ -1112,6 +1129,9 @@ pub struct InferArgs {
     /// libtorch threads on the CPU (0 = all cores).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// fp32 or bf16 (bfloat16 convolutions; fast only on GPUs and CPUs with AVX-512 BF16 or AMX).
+    #[arg(long)]
+    pub precision: Option<Precision>,
     /// Write the pair uncertainty maps (default true).
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
     pub write_uncertainty: Option<bool>,
@@ -1141,6 +1161,7 @@ impl InferArgs {
             pad,
             device,
             threads,
+            precision,
             write_uncertainty,
             previews,
             colmap
