@@ -2,7 +2,7 @@
 use std::path::Path;
 
 use rand::{Rng, SeedableRng};
-use vismvsnet::fusion::{fuse, FusionConfig, ViewFiles};
+use vismvsnet::fusion::{fuse, fuse_to_ply, FusionConfig, ViewFiles};
 use vismvsnet::io::{cam, pair, pfm, ply, Map};
 use vismvsnet::metrics::{point_metrics, PointMetricsConfig};
 use vismvsnet::synth::{render_scene, SceneConfig};
@@ -292,4 +292,49 @@ fn bad_input_is_reported() {
         format!("{err}").contains("no view could be loaded"),
         "{err}"
     );
+}
+
+/// The streamed fusion (`fuse_to_ply`, what `vismvs-fuse` runs) writes the bytes that writing
+/// the in-memory cloud of `fuse` gives, with the same summary, for noisy views (points from some
+/// views only), with one view's image missing (grey points and its warning) and with voxels (the
+/// in-memory path); its scratch files are gone afterwards.
+#[test]
+fn streamed_fusion_writes_the_in_memory_cloud() {
+    let dir = tmpdir();
+    let scene = dir.path().join("scene");
+    small_scene(&scene, 5);
+    let data = dir.path().join("infer");
+    let noisy: Vec<usize> = vec![1, 4, 7];
+    infer_layout(&scene, &data, &noisy, 0.03);
+    std::fs::remove_file(ViewFiles::new(&data, 2).image).unwrap();
+    let pairs = pair::read_pair(&scene.join("cams/pair.txt")).unwrap();
+    let scratch = dir.path().join("scratch");
+    for voxel in [None, Some(0.05)] {
+        let cfg = FusionConfig {
+            voxel,
+            scratch_dir: Some(scratch.clone()),
+            ..FusionConfig::default()
+        };
+        let fused = fuse(&data, &pairs, &cfg).unwrap();
+        assert!(fused.cloud.points.len() > 1000, "{voxel:?}");
+        let memory = dir.path().join("memory.ply");
+        ply::write_ply(&memory, &fused.cloud).unwrap();
+        let streamed = dir.path().join("streamed.ply");
+        let summary = fuse_to_ply(&data, &pairs, &cfg, &streamed).unwrap();
+        assert!(
+            std::fs::read(&memory).unwrap() == std::fs::read(&streamed).unwrap(),
+            "{voxel:?}: the streamed PLY differs"
+        );
+        assert_eq!(
+            serde_json::to_value(&summary).unwrap(),
+            serde_json::to_value(&fused.summary).unwrap(),
+            "{voxel:?}"
+        );
+        assert!(summary
+            .warnings
+            .iter()
+            .any(|w| w.contains("view 2: no colours")));
+        let left: Vec<_> = std::fs::read_dir(&scratch).unwrap().collect();
+        assert!(left.is_empty(), "{voxel:?}: scratch files left: {left:?}");
+    }
 }

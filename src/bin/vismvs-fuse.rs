@@ -3,7 +3,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
-use vismvsnet::fusion::{fuse, FusionConfig};
+use vismvsnet::fusion::{fuse_to_ply, FusionConfig};
 
 /// Filter the depth maps photometrically and geometrically and merge them into a binary PLY
 /// (xyz, normal, rgb).
@@ -73,9 +73,9 @@ fn run(a: Args) -> anyhow::Result<()> {
         cache_views: a.cache_views,
         scratch_dir: None,
     };
-    let fused = fuse(&a.data, &pairs, &cfg).context("fusion failed")?;
-    vismvsnet::io::ply::write_ply(&a.out, &fused.cloud)?;
-    let s = &fused.summary;
+    // Streamed into the file: memory holds a few views' points, not the cloud.
+    let summary = fuse_to_ply(&a.data, &pairs, &cfg, &a.out).context("fusion failed")?;
+    let s = &summary;
     println!(
         "{:>8} {:>9} {:>7} {:>7} {:>7} {:>9} {:>5}",
         "view", "pixels", "photo", "geo", "final", "points", "srcs"

@@ -89,6 +89,19 @@ impl Transfer {
     }
 }
 
+/// `x.floor()` for |x| < 2^52 (here x >= -0.5, inside an image), without the libm call that
+/// `f64::floor` is on x86-64 without SSE4.1 (6 % of the fusion's time): the truncation, one less
+/// where it rounded up.
+#[inline(always)]
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
 /// The source depth at continuous pixel `(u, v)`: bilinear when the four neighbours all have a
 /// depth, otherwise the nearest pixel's depth when it has one. `None` outside the image.
 #[inline(always)]
@@ -100,8 +113,8 @@ fn sample_depth(src: &SourceView, u: f64, v: f64) -> Option<f64> {
     }
     let x = u - 0.5;
     let y = v - 0.5;
-    let x0 = x.floor();
-    let y0 = y.floor();
+    let x0 = floor(x);
+    let y0 = floor(y);
     let fx = x - x0;
     let fy = y - y0;
     let last_x = src.width as isize - 1;
@@ -228,6 +241,31 @@ mod tests {
         let k = [[100.0, 0.0, 32.0], [0.0, 100.0, 24.0], [0.0, 0.0, 1.0]];
         let r = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         Camera::from_rt(r, [tx, 0.0, 0.0], k)
+    }
+
+    /// The inline floor is `f64::floor` on both sides of zero, on and between integers.
+    #[test]
+    fn floor_equals_the_libm_floor() {
+        for x in [
+            -0.5,
+            -0.25,
+            -0.0,
+            0.0,
+            0.3,
+            1.0,
+            1.999_999_9,
+            2.0,
+            799.5,
+            1e9 + 0.5,
+        ] {
+            assert_eq!(floor(x), x.floor(), "{x}");
+            assert_eq!(floor(-x), (-x).floor(), "{}", -x);
+        }
+        let mut x = -3.0;
+        while x < 3.0 {
+            assert_eq!(floor(x), x.floor(), "{x}");
+            x += 0.0625;
+        }
     }
 
     /// The transfer agrees with unproject + project of the camera type.

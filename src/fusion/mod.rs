@@ -151,31 +151,199 @@ struct LoadedView {
     photometric: usize,
 }
 
-/// Fuses the inference output in `data` with the views and sources of `pairs`.
+/// The views after the three geometric passes: their final depths are pass [`FINAL_PASS`] of
+/// `store`.
+struct Filtered {
+    views: Vec<LoadedView>,
+    source_lists: Vec<Vec<usize>>,
+    geometric: Vec<usize>,
+    /// Points of each view (pixels surviving the check).
+    points: Vec<usize>,
+    store: store::DepthStore,
+    summary: FusionSummary,
+    _scratch: Option<tempfile::TempDir>,
+}
+
+/// The store pass holding the final (checked) depths.
+const FINAL_PASS: usize = 3;
+
+/// Fuses the inference output in `data` with the views and sources of `pairs`, in memory.
 ///
 /// A view whose files are missing or inconsistent (a probability map of another size than the
 /// depth map, a broken PFM) is skipped with its reason in [`FusionSummary::skipped`]; it then
 /// serves as a source for no one. Fails only when no view at all can be loaded or the scratch
-/// folder cannot be written.
+/// folder cannot be written. [`fuse_to_ply`] writes the same cloud without holding it.
 pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion> {
+    let f = filter(data, pairs, cfg)?;
+    let per_view: Vec<Result<(PointCloud, Vec<String>)>> = (0..f.views.len())
+        .into_par_iter()
+        .map(|k| view_cloud(data, &f, k))
+        .collect();
+    let mut summary = f.summary.clone();
+    let mut merged = PointCloud {
+        points: Vec::new(),
+        normals: Some(Vec::new()),
+        colors: Some(Vec::new()),
+    };
+    for (k, r) in per_view.into_iter().enumerate() {
+        let (c, w) = r?;
+        summary.warnings.extend(w);
+        summary.views.push(f.view_summary(k));
+        cloud::append(&mut merged, c);
+    }
+    drop(f);
+    summary.points_before_voxel = merged.points.len();
+    if let Some(size) = cfg.voxel {
+        merged = cloud::voxel_down_sample(&merged, size);
+    }
+    summary.points = merged.points.len();
+    if summary.points == 0 {
+        summary
+            .warnings
+            .push("no point survived the filters: the cloud is empty".to_string());
+    }
+    Ok(Fusion {
+        cloud: merged,
+        summary,
+    })
+}
+
+/// [`fuse`] straight into the binary PLY `out` (written atomically, the same bytes as
+/// [`crate::io::ply::write_ply`] of [`fuse`]'s cloud): the views are back-projected a few at a
+/// time and appended in pair-list order, so memory holds the points of those views only, never
+/// the whole cloud. With `cfg.voxel` the cloud is needed whole and is built in memory.
+pub fn fuse_to_ply(
+    data: &Path,
+    pairs: &PairList,
+    cfg: &FusionConfig,
+    out: &Path,
+) -> Result<FusionSummary> {
+    if cfg.voxel.is_some() {
+        let fused = fuse(data, pairs, cfg)?;
+        crate::io::ply::write_ply(out, &fused.cloud)?;
+        return Ok(fused.summary);
+    }
+    let f = filter(data, pairs, cfg)?;
+    let total: usize = f.points.iter().sum();
+    let mut summary = f.summary.clone();
+    // Enough views in flight to keep every worker busy, few enough to bound the memory.
+    let batch = 2 * rayon::current_num_threads().max(1);
+    let mut failed: Option<crate::Error> = None;
+    crate::io::atomic_write(out, |w| {
+        use std::io::Write;
+        w.write_all(cloud::ply_header(total, true, true).as_bytes())?;
+        for first in (0..f.views.len()).step_by(batch) {
+            let last = (first + batch).min(f.views.len());
+            let encoded: Vec<Result<(Vec<u8>, Vec<String>)>> = (first..last)
+                .into_par_iter()
+                .map(|k| {
+                    let (c, warnings) = view_cloud(data, &f, k)?;
+                    Ok((cloud::ply_records(&c), warnings))
+                })
+                .collect();
+            for (k, r) in (first..last).zip(encoded) {
+                match r {
+                    Ok((bytes, warnings)) => {
+                        w.write_all(&bytes)?;
+                        summary.warnings.extend(warnings);
+                        summary.views.push(f.view_summary(k));
+                    }
+                    Err(e) => {
+                        failed = Some(e);
+                        return Err(std::io::Error::other("a view failed"));
+                    }
+                }
+            }
+        }
+        Ok(())
+    })
+    .map_err(|e| failed.take().unwrap_or(e))?;
+    summary.points_before_voxel = total;
+    summary.points = total;
+    if total == 0 {
+        summary
+            .warnings
+            .push("no point survived the filters: the cloud is empty".to_string());
+    }
+    Ok(summary)
+}
+
+impl Drop for Filtered {
+    fn drop(&mut self) {
+        self.store
+            .drop_pass(FINAL_PASS, self.views.iter().map(|v| v.id));
+    }
+}
+
+impl Filtered {
+    fn view_summary(&self, k: usize) -> ViewSummary {
+        let v = &self.views[k];
+        ViewSummary {
+            view: v.id,
+            pixels: v.pixels,
+            photometric: v.photometric,
+            geometric: self.geometric[k],
+            points: self.points[k],
+            sources_used: self.source_lists[k].len(),
+        }
+    }
+}
+
+/// The points of view `k` of `f` (its final depth back-projected, coloured from its image) and
+/// the warnings about it.
+fn view_cloud(data: &Path, f: &Filtered, k: usize) -> Result<(PointCloud, Vec<String>)> {
+    let v = &f.views[k];
+    let depth = f.store.get(FINAL_PASS, v.id)?;
+    let files = ViewFiles::new(data, v.id);
+    let mut warnings = Vec::new();
+    let image = match crate::io::image::read_rgb(&files.image) {
+        Ok(img) => Some(img),
+        Err(e) => {
+            warnings.push(format!("view {}: no colours ({e}); points are grey", v.id));
+            None
+        }
+    };
+    let depth = Map {
+        width: v.width,
+        height: v.height,
+        data: depth.to_vec(),
+    };
+    Ok((
+        cloud::back_project(&v.camera, &depth, image.as_ref()),
+        warnings,
+    ))
+}
+
+/// Loads and photometrically filters every view, then runs the three geometric passes; the
+/// final depths end in `store` pass [`FINAL_PASS`].
+fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered> {
+    if let Some(size) = cfg.voxel {
+        if !(size > 0.0 && size.is_finite()) {
+            return Err(Error::Msg(format!(
+                "voxel size {size} is not a positive number"
+            )));
+        }
+    }
     if !data.is_dir() {
         return Err(Error::invalid(
             data,
             "not a folder (expected the inference output)",
         ));
     }
-    let scratch_tmp;
+    let mut scratch_tmp = None;
     let scratch = match &cfg.scratch_dir {
         Some(d) => {
             std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
             d.clone()
         }
         None => {
-            scratch_tmp = tempfile::Builder::new()
+            let t = tempfile::Builder::new()
                 .prefix("vismvs-fuse-")
                 .tempdir()
                 .map_err(|e| Error::io(std::env::temp_dir(), e))?;
-            scratch_tmp.path().to_path_buf()
+            let p = t.path().to_path_buf();
+            scratch_tmp = Some(t);
+            p
         }
     };
     if let Some(m) = &cfg.masks_dir {
@@ -277,7 +445,8 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
         store.drop_pass(pass - 1, views.iter().map(|v| v.id));
     }
 
-    let per_view: Vec<Result<(PointCloud, Vec<String>)>> = (0..views.len())
+    // Pass 3 only checks: the surviving depths are the cloud.
+    let points: Vec<Result<usize>> = (0..views.len())
         .into_par_iter()
         .map(|k| {
             let out = run_pass(
@@ -289,69 +458,23 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
                 &thresholds,
                 PassKind::Check,
             )?;
-            let v = &views[k];
             if let Some(dir) = &cfg.masks_dir {
-                write_mask(dir, v.id, "final", v, &out.depth)?;
+                write_mask(dir, views[k].id, "final", &views[k], &out.depth)?;
             }
-            let files = ViewFiles::new(data, v.id);
-            let mut warnings = Vec::new();
-            let image = match crate::io::image::read_rgb(&files.image) {
-                Ok(img) => Some(img),
-                Err(e) => {
-                    warnings.push(format!("view {}: no colours ({e}); points are grey", v.id));
-                    None
-                }
-            };
-            let depth = Map {
-                width: v.width,
-                height: v.height,
-                data: out.depth,
-            };
-            Ok((
-                cloud::back_project(&v.camera, &depth, image.as_ref()),
-                warnings,
-            ))
+            store.put(FINAL_PASS, views[k].id, &out.depth)?;
+            Ok(out.depth.iter().filter(|&&d| d > 0.0).count())
         })
         .collect();
+    let points = points.into_iter().collect::<Result<Vec<_>>>()?;
     store.drop_pass(2, views.iter().map(|v| v.id));
-
-    let mut merged = PointCloud {
-        points: Vec::new(),
-        normals: Some(Vec::new()),
-        colors: Some(Vec::new()),
-    };
-    for (k, r) in per_view.into_iter().enumerate() {
-        let (c, w) = r?;
-        let v = &views[k];
-        summary.warnings.extend(w);
-        summary.views.push(ViewSummary {
-            view: v.id,
-            pixels: v.pixels,
-            photometric: v.photometric,
-            geometric: geometric[k],
-            points: c.points.len(),
-            sources_used: source_lists[k].len(),
-        });
-        cloud::append(&mut merged, c);
-    }
-    summary.points_before_voxel = merged.points.len();
-    if let Some(size) = cfg.voxel {
-        if !(size > 0.0 && size.is_finite()) {
-            return Err(Error::Msg(format!(
-                "voxel size {size} is not a positive number"
-            )));
-        }
-        merged = cloud::voxel_down_sample(&merged, size);
-    }
-    summary.points = merged.points.len();
-    if summary.points == 0 {
-        summary
-            .warnings
-            .push("no point survived the filters: the cloud is empty".to_string());
-    }
-    Ok(Fusion {
-        cloud: merged,
+    Ok(Filtered {
+        views,
+        source_lists,
+        geometric,
+        points,
+        store,
         summary,
+        _scratch: scratch_tmp,
     })
 }
 
