@@ -8,13 +8,19 @@
 # with page decay off, src/runtime.rs),
 # which perf-anchors.md measured to be worth ~2x to either. Takes several minutes.
 #   usage: scripts/bench_model.sh [OUT.md]
-#   env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10"), PROFILE (release; "dev" reuses the test build: all the
-#   time is spent inside libtorch, whose wrapper is unoptimised in both profiles)
+#   env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10"), SIZE (640x512), PROFILE (release; "dev" reuses the test
+#   build: all the time is spent inside libtorch, whose wrapper is unoptimised in both profiles),
+#   PRECISIONS ("fp32"; "fp32 bf16" adds a Rust bf16 row per eval case, against the same float32 reference),
+#   HIRES (0; 1 adds the Tanks and Temples case, 1920x1056 with 7 sources), TRAIN (1: the training step)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPEATS=${REPEATS:-3}
 THREADS=${THREADS:-2}
 SOURCES=${SOURCES:-"2 4 7 10"}
+SIZE=${SIZE:-640x512}
+PRECISIONS=${PRECISIONS:-fp32}
+HIRES=${HIRES:-0}
+TRAIN=${TRAIN:-1}
 out=${1:-/dev/stdout}
 py=.venv/bin/python
 PROFILE=${PROFILE:-release}
@@ -30,8 +36,8 @@ trap 'rm -rf "$tmp"' EXIT
 export GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736
 
 # The exact inputs and weights bench_ref.py builds (seed 0), written for the Rust side.
-write_inputs() { # num_src depth_nums dir
-    "$py" - "$1" "$2" "$3" <<'PY'
+write_inputs() { # num_src depth_nums dir height width
+    "$py" - "$1" "$2" "$3" "$4" "$5" <<'PY'
 import os, sys
 sys.path.insert(0, "tests/parity")
 import torch
@@ -43,7 +49,7 @@ stages = [[fs, d, s] for fs, d, s in zip((8, 4, 2), depth_nums, (4, 2, 1))]
 gen = torch.Generator().manual_seed(0)
 model = VisMVSNet(stages, Fusion.VISIBILITY)
 randomise_weights(model, gen)
-h, w = 512, 640
+h, w = int(sys.argv[4]), int(sys.argv[5])
 cams = make_cams(gen, stages, h, w, num_src)
 images = smooth_noise(gen, (1, num_src + 1, 3, h, w), (4, 8, 16))
 gt = make_gt(gen, cams, h, w)
@@ -53,36 +59,41 @@ PY
 }
 
 results="$tmp/results.jsonl"
-run_case() { # mode num_src depth_nums
-    local mode=$1 n=$2 d=$3 dir="$tmp/$1-$2"
+run_case() { # mode num_src depth_nums WxH
+    local mode=$1 n=$2 d=$3 w=${4%x*} h=${4#*x} dir="$tmp/$1-$2-$4"
     mkdir -p "$dir"
-    write_inputs "$n" "$d" "$dir"
-    local flag=()
-    [ "$mode" = train ] && flag=(--train)
-    echo "bench: $mode, $n sources, $d ..." >&2
+    write_inputs "$n" "$d" "$dir" "$h" "$w"
+    local flag=() precisions=$PRECISIONS
+    [ "$mode" = train ] && flag=(--train) && precisions=fp32
+    echo "bench: $mode, $n sources, $d, ${w}x$h, reference ..." >&2
     local rust ref
-    rust=$("$bench" --inputs "$dir/inputs.safetensors" --weights "$dir/weights.safetensors" --depth-nums "$d" \
+    ref=$("$py" tests/parity/bench_ref.py --height "$h" --width "$w" --num-src "$n" --depth-nums "$d" \
         --threads "$THREADS" --repeats "$REPEATS" "${flag[@]}")
-    ref=$("$py" tests/parity/bench_ref.py --height 512 --width 640 --num-src "$n" --depth-nums "$d" \
-        --threads "$THREADS" --repeats "$REPEATS" "${flag[@]}")
-    echo "{\"rust\": $rust, \"ref\": $ref}" >> "$results"
+    for p in $precisions; do
+        echo "bench: $mode, $n sources, $d, ${w}x$h, Rust $p ..." >&2
+        rust=$("$bench" --inputs "$dir/inputs.safetensors" --weights "$dir/weights.safetensors" --depth-nums "$d" \
+            --threads "$THREADS" --repeats "$REPEATS" --precision "$p" "${flag[@]}")
+        echo "{\"rust\": $rust, \"ref\": $ref}" >> "$results"
+    done
 }
 
-for n in $SOURCES; do run_case eval "$n" 64,32,16; done
-run_case train 3 32,16,8
+for n in $SOURCES; do run_case eval "$n" 64,32,16 "$SIZE"; done
+[ "$HIRES" = 1 ] && run_case eval 7 64,32,16 1920x1056
+[ "$TRAIN" = 1 ] && run_case train 3 32,16,8 "$SIZE"
 
 "$py" - "$results" "$THREADS" "$REPEATS" > "$out" <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
-print(f"640x512, {sys.argv[2]} threads, median of {sys.argv[3]} runs, both sides keep freed memory (reference: GLIBC_TUNABLES, Rust: jemalloc)\n")
-print("| mode | sources | D | Rust s | ref s | time ratio | Rust peak RSS GiB | ref peak RSS GiB | RSS ratio |")
-print("|---|---|---|---|---|---|---|---|---|")
+print(f"{sys.argv[2]} threads, median of {sys.argv[3]} runs, both sides keep freed memory (reference: GLIBC_TUNABLES, Rust: jemalloc); the reference is float32\n")
+print("| mode | size | sources | D | Rust precision | Rust s | ref s | time ratio | Rust peak RSS GiB | ref peak RSS GiB | RSS ratio |")
+print("|---|---|---|---|---|---|---|---|---|---|---|")
 for r in rows:
     a, b = r["rust"], r["ref"]
     d = "/".join(str(s[1]) for s in a["stages"])
-    print(f"| {a['mode']} | {a['num_src']} | {d} | {a['median_s']:.2f} | {b['median_s']:.2f} | {a['median_s'] / b['median_s']:.2f} "
+    print(f"| {a['mode']} | {a['width']}x{a['height']} | {a['num_src']} | {d} | {a.get('precision', 'fp32')} | {a['median_s']:.2f} | {b['median_s']:.2f} | {a['median_s'] / b['median_s']:.2f} "
           f"| {a['peak_rss_gib']:.2f} | {b['peak_rss_gib']:.2f} | {a['peak_rss_gib'] / b['peak_rss_gib']:.2f} |")
-ev = [r["rust"] for r in rows if r["rust"]["mode"] == "eval"]
+ev = [r["rust"] for r in rows if r["rust"]["mode"] == "eval" and r["rust"].get("precision", "fp32") == "fp32"
+      and (r["rust"]["width"], r["rust"]["height"]) == (rows[0]["rust"]["width"], rows[0]["rust"]["height"])]
 if len(ev) >= 2:
     print(f"\nRust peak RSS, most vs fewest sources: {ev[-1]['peak_rss_gib'] / ev[0]['peak_rss_gib']:.2f}x "
           f"({ev[-1]['num_src']} vs {ev[0]['num_src']} sources)")

@@ -632,7 +632,7 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
         && !crate::runtime::cpu_has_native_bf16()
     {
         let w = "precision bf16: this CPU has no AVX-512 BF16, libtorch's bfloat16 convolutions \
-                 run many times slower than fp32 here (docs/inference.md)"
+                 run many times slower than fp32 here (docs/performance.md)"
             .to_string();
         warn(w, progress, &mut warnings);
     }

@@ -108,8 +108,8 @@ mod tests {
 
 /// Whether this CPU computes bfloat16 natively (AVX-512 BF16; every CPU with AMX has it too).
 /// Without it libtorch's bfloat16 convolutions leave oneDNN for a generic path: on an AVX2-only
-/// CPU (AMD EPYC, 2 threads) a 3D convolution took 30-65x as long as in float32
-/// (docs/inference.md). Always true off x86-64, where this is not known.
+/// CPU (AMD EPYC, 2 threads) one convolution took 8-78x as long as in float32 and the whole
+/// network 65x at 320x256 (docs/performance.md). Always true off x86-64, where this is not known.
 pub fn cpu_has_native_bf16() -> bool {
     #[cfg(target_arch = "x86_64")]
     {

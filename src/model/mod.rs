@@ -58,7 +58,7 @@ impl Fusion {
 /// moves the depth stays in float32: the features as stored and warped (the homography, its
 /// sampling grid and the bilinear sampling), the group correlation (rounded to bfloat16 once, as
 /// the regulariser's input), the fused-volume sums, the soft-argmax, the probability maps, the
-/// entropy and the uncertainty net. docs/inference.md has the measurements.
+/// entropy and the uncertainty net. docs/performance.md has the measurements.
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Precision {
