@@ -83,11 +83,16 @@ fn entropy(prob: &Tensor) -> Tensor {
 }
 
 /// The reference features `[B, 32, h, w]` as `[B, 8, 4, 1, h, w]`: the 8 correlation groups of
-/// 4 channels, broadcast over hypotheses. Made once per stage for all source views.
+/// 4 channels, broadcast over hypotheses. Made once per stage for all source views, always
+/// NCHW-contiguous: grid_sampler's warped features are, and a channels-last reference made their
+/// product a strided, unvectorised loop (20 % of the time at 1920x1056 with 7 sources, perf;
+/// docs/performance.md). The values are the same in either layout.
 fn reference_groups(reference: &Tensor) -> Tensor {
     let s = reference.size();
     let groups = VOLUME_CHANNELS;
-    reference.reshape([s[0], groups, s[1] / groups, 1, s[2], s[3]])
+    reference
+        .contiguous()
+        .reshape([s[0], groups, s[1] / groups, 1, s[2], s[3]])
 }
 
 /// The source features warped to every hypothesis and correlated with the reference in groups.
