@@ -189,7 +189,8 @@ fn variance_volume(
     let kind = reference.kind();
     let n = (src_feats.len() + 1) as f64;
     let chunk = hypotheses_per_chunk(reference, d, chunk_bytes);
-    let reference = reference.unsqueeze(2); // [B, 32, 1, h, w]
+    // NCHW like the warped features, so that the sums run vectorised (see reference_groups).
+    let reference = reference.contiguous().unsqueeze(2); // [B, 32, 1, h, w]
     let ref_sq = reference.square();
     let grad = reference.requires_grad() || src_feats.iter().any(Tensor::requires_grad);
     let chunk_variance = |d0: i64, out: Option<&Tensor>| {
