@@ -3,7 +3,7 @@
 # settings (3 prob thresholds, 10 sources, 3 consistent, 1 px, 1 %).
 # The depth maps are the exact GT of a synthetic DTU-like scene (49 views on a spherical cap,
 # rendered at 800x592 directly), the prob maps are 1, cams and images are copied: the layout of
-# the inference output (reference §6). The scene is rendered once and kept in $WORK.
+# the inference output (the official `test.py`). The scene is rendered once and kept in $WORK.
 #   scripts/bench_fusion.sh            # build, render if needed, fuse, score against gt/points.ply
 #   THREADS=1 EVAL=0 scripts/bench_fusion.sh
 #   STAGES=1 scripts/bench_fusion.sh    # the names of a one-stage network's output

@@ -6,7 +6,7 @@
 # Each measurement is a fresh process (peak RSS includes one warm-up run), median of $REPEATS runs.
 # Both sides keep freed memory (GLIBC_TUNABLES below for Python's glibc malloc; the Rust binary uses jemalloc
 # with page decay off, src/runtime.rs),
-# which perf-anchors.md measured to be worth ~2x to either. Takes several minutes.
+# which is worth ~2x to either (docs/performance.md). Takes several minutes.
 #   usage: scripts/bench_model.sh [OUT.md]
 #   env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10"), SIZE (640x512), PROFILE (release; "dev" reuses the test
 #   build: all the time is spent inside libtorch, whose wrapper is unoptimised in both profiles),

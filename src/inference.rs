@@ -1,4 +1,5 @@
-//! Depth inference over one scene (reference §6): per reference view, the official output files
+//! Depth inference over one scene (the official `test.py`): per reference view, the official output
+//! files
 //! plus the final-stage pair uncertainties, quick-look PNGs and optional COLMAP depth maps.
 //!
 //! Per reference view `i` (with `n` = the number of stages, 3 for the paper's network) in `out`:
@@ -34,7 +35,7 @@ use crate::model::{ModelConfig, Precision, StageSpec, VisMvsNet};
 use crate::viz::{colorize, ColorMap};
 use crate::{Error, Result};
 
-/// The network needs image sides that are multiples of this (reference §1.12).
+/// The network needs image sides that are multiples of this (the official `model_cas.py`).
 pub const SIZE_MULTIPLE: usize = 16;
 
 /// Where the network runs.
@@ -192,7 +193,7 @@ pub enum SizePlan {
     },
 }
 
-/// What a layout uses when the config leaves a field out (reference §6).
+/// What a layout uses when the config leaves a field out (the official `test.py`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LayoutPreset {
     /// Source views.

@@ -2,7 +2,7 @@
 //!
 //! Memory: libtorch allocates and frees large tensors all the time. With glibc's defaults each
 //! one is a fresh `mmap` whose pages fault in again, which halves CPU throughput
-//! (perf-anchors.md); keeping freed memory in glibc's heap fixes that but fragments it (peak RSS
+//! (docs/performance.md); keeping freed memory in glibc's heap fixes that but fragments it (peak RSS
 //! grew 1.27x from 2 to 10 source views at 640x512). With the default `jemalloc` feature the whole
 //! process, libtorch included, allocates from jemalloc (unprefixed `malloc`; large blocks from the
 //! ordinary arenas, `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for

@@ -1,4 +1,5 @@
-//! Geometric consistency of a reference depth map against its source depth maps (reference §7.4),
+//! Geometric consistency of a reference depth map against its source depth maps (the official
+//! `fusion.py`),
 //! and the three depth updates built on it (median, average, check only).
 //!
 //! For every reference pixel with a depth, the 3D point is projected into each source, the source
@@ -9,7 +10,7 @@ use rayon::prelude::*;
 
 use crate::camera::{mat_mul, mat_vec, transpose, Camera, Mat3, Vec3};
 
-/// What a geometric pass writes into the depth map of the reference (reference §7.5-7.7).
+/// What a geometric pass writes into the depth map of the reference (the official `fusion.py`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PassKind {
     /// The median of the reference depth and the consistent re-projected source depths.

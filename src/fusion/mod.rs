@@ -1,4 +1,5 @@
-//! Depth-map fusion into one point cloud (reference §7; where and why we differ: docs/fusion.md).
+//! Depth-map fusion into one point cloud (the official `fusion.py`; where and why we differ:
+//! docs/fusion.md).
 //!
 //! Per reference view: a photometric filter on the three stage probability maps, then three
 //! geometric passes against its top source views (median, average, check only), each applied to
@@ -27,7 +28,7 @@ use crate::io::{Map, OutputNames};
 use crate::{Error, Result};
 pub use consistency::{geometric_pass, ConsistencyThresholds, PassKind, SourceView};
 
-/// Fusion settings. `Default` holds the official values (reference §7).
+/// Fusion settings. `Default` holds the official values (the official `fusion.py`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FusionConfig {
     /// Strict lower bounds for the stage 1, 2, 3 probability maps. A network of N < 3 stages

@@ -1,4 +1,5 @@
-//! Building blocks shared by the 2D feature net and the 3D regularisers (reference §1.0-1.2):
+//! Building blocks shared by the 2D feature net and the 3D regularisers (the official
+//! `nn_utils.py`):
 //! bias-free convolutions, BatchNorm, the ResNet BasicBlock, `_make_layer` and the generic UNet.
 //!
 //! Every block works for 2D (NCHW) and 3D (NCDHW) inputs alike: [`Dim`] only decides the kernel
@@ -118,7 +119,7 @@ impl Dim {
 /// A bias-free convolution or transposed convolution with a square/cubic kernel.
 ///
 /// Weight layout is PyTorch's: `[out, in, k..]`, transposed `[in, out, k..]`. Initialised
-/// xavier-uniform as the official training script does (reference §4).
+/// xavier-uniform as the official training script does (the official `train.py`).
 #[derive(Debug)]
 pub struct Conv {
     /// The weight tensor (a VarStore variable named `weight`).
@@ -257,7 +258,7 @@ impl Conv {
     }
 
     /// libtorch runs a batch-1 3D (transposed) convolution on the CPU on oneDNN only when
-    /// N·C·D·H > 20480, otherwise on a native path 6-10x slower (perf-anchors.md). The
+    /// N·C·D·H > 20480, otherwise on a native path 6-10x slower (docs/performance.md). The
     /// 16-channel half-resolution layers of the 3D UNets sit just under that line, so such inputs
     /// are cut into two halves along H (with the rows each half's outputs need) and run as a
     /// batch of 2: the same arithmetic, on the fast path.
@@ -361,7 +362,8 @@ impl BatchNorm {
     }
 }
 
-/// The ResNet BasicBlock (reference §1.1): conv3x3(stride) -> BN -> ReLU -> conv3x3 -> BN,
+/// The ResNet BasicBlock (`BasicBlock` and `_make_layer` in the official `nn_utils.py`):
+/// conv3x3(stride) -> BN -> ReLU -> conv3x3 -> BN,
 /// plus the input (or its 1x1 `downsample` projection), then ReLU.
 #[derive(Debug)]
 pub struct BasicBlock {
@@ -432,7 +434,8 @@ impl Layer {
 }
 
 /// One decoder level: deconv (x2) -> concat with the skip -> conv -> optional res blocks.
-/// No BN or activation after the deconv or the post-concat conv (reference §1.2).
+/// No BN or activation after the deconv or the post-concat conv (`UNet` in the official
+/// `nn_utils.py`).
 #[derive(Debug)]
 struct DecoderLevel {
     upsample: Conv,
@@ -440,7 +443,8 @@ struct DecoderLevel {
     refine: Option<Layer>,
 }
 
-/// The generic UNet of the official code (reference §1.2), with its module names
+/// The generic UNet of the official code (`UNet` in the official `nn_utils.py`), with its module
+/// names
 /// `{prefix}{scale}_{index}` under `enc_blocks` and `dec_blocks`.
 #[derive(Debug)]
 pub struct UNet {

@@ -1,4 +1,5 @@
-//! `FeatExt` (reference §1.3): a 5x5/s2 stem, a 2D ResNet-UNet and three bias-free 3x3 heads
+//! `FeatExt` (the official `model_cas.py`): a 5x5/s2 stem, a 2D ResNet-UNet and three bias-free 3x3
+//! heads
 //! giving 32-channel features at 1/8, 1/4 and 1/2 of the input resolution.
 use tch::nn;
 use tch::Tensor;

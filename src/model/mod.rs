@@ -1,7 +1,8 @@
-//! The Vis-MVSNet network (reference §1): [`FeatExt`] features, then a cascade
+//! The Vis-MVSNet network (the official `model_cas.py`): [`FeatExt`] features, then a cascade
 //! of [`Stage`]s, each refining the previous depth around its upsampled estimate.
 //!
-//! VarStore paths are the official state_dict keys without `module.` (`feat_ext.unet.enc_blocks.2d2_0.0.conv1.weight`,
+//! VarStore paths are the official state_dict keys without `module.`
+//! (`feat_ext.unet.enc_blocks.2d2_0.0.conv1.weight`,
 //! `stage1.reg.unet...`, `refine.sobel_conv.weight`); BatchNorm has no `num_batches_tracked`.
 //! The stage module of config entry k (0-based) is `stage{k+1}`.
 pub mod blocks;
@@ -106,7 +107,8 @@ impl StageSpec {
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
-    /// The cascade, coarse to fine (default: the training cascade (8, 32, 4), (4, 16, 2), (2, 8, 1)).
+    /// The cascade, coarse to fine (default: the training cascade (8, 32, 4), (4, 16, 2), (2, 8,
+    /// 1)).
     pub stages: Vec<StageSpec>,
     /// Fusion of the pair volumes (default: visibility).
     pub fusion: Fusion,
@@ -299,7 +301,8 @@ impl VisMvsNet {
         Ok(())
     }
 
-    /// images `[B, V+1, 3, H, W]` (ref first, §5.4 normalised, H and W multiples of 16), cams
+    /// images `[B, V+1, 3, H, W]` (ref first, the official data loaders normalised, H and W
+    /// multiples of 16), cams
     /// `[B, V+1, 2, 4, 4]` official layout at input resolution. `stages` may differ from the
     /// config's in depth_num and interval_scale, not in count or feature scales (panics otherwise:
     /// see [`VisMvsNet::check_stages`]).

@@ -1,4 +1,5 @@
-//! The frozen Sobel filters of the official Gauss-Newton refinement (`GNRefine`, reference §1.11).
+//! The frozen Sobel filters of the official Gauss-Newton refinement (`GNRefine`, `Model.forward` in
+//! the official `model_cas.py`).
 //! The refinement is disabled in the official model (the final depth is stage 3's), so these
 //! filters are never applied; they exist so that official checkpoints load strictly.
 use tch::nn;

@@ -1,4 +1,5 @@
-//! The 3D cost-volume regularisers of a stage (reference §1.5, §1.6, §1.10): `reg` (pair volume
+//! The 3D cost-volume regularisers of a stage (`Reg` in the official `model_cas.py`, `RegPair` in
+//! the official `model_cas.py`, `RegFuse` in the official `model_cas.py`): `reg` (pair volume
 //! -> 8-channel latent), `reg_pair` (latent -> pair score) and `reg_fuse` (fused volume -> score).
 use tch::nn;
 use tch::Tensor;

@@ -1,4 +1,5 @@
-//! One cascade stage (reference §1.4-1.10): per source view, warp its features onto the
+//! One cascade stage (the official `model_cas.py` and `homography.py`): per source view, warp its
+//! features onto the
 //! reference's depth hypotheses, correlate in 8 groups, regularise to a latent volume, read the
 //! pair depth and its log-uncertainty S; fuse the latent volumes; regularise the fused volume
 //! and read the stage depth and its probability map.
@@ -404,7 +405,8 @@ mod tests {
     use tch::{Device, Kind};
 
     /// `got` is bfloat16 and equals the float32 `want` rounded once: within half a bfloat16 ulp
-    /// (8 significant bits: at most 2^-8 of the value, at the bottom of a binade) plus the float32 noise of the sums (2e-5 of the largest
+    /// (8 significant bits: at most 2^-8 of the value, at the bottom of a binade) plus the float32
+    /// noise of the sums (2e-5 of the largest
     /// value). Had the sampling or
     /// the products run in bfloat16, sums with cancellation would be off by many ulps.
     fn assert_rounded_once(got: &Tensor, want: &Tensor, what: &str) {

@@ -1,4 +1,5 @@
-//! `UncertNet` (reference §1.8): from the entropy of a pair's depth distribution to its
+//! `UncertNet` (the official `model_cas.py`): from the entropy of a pair's depth distribution to
+//! its
 //! log-uncertainty S (head 0) and the unused occlusion logit (head 1).
 use tch::nn;
 use tch::Tensor;
