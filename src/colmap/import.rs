@@ -2,7 +2,7 @@
 //! official depth-range and view-selection rules and these differences:
 //!
 //! * text and binary models; image ids need not be 1..N (the mapping is written to
-//! `image_ids.txt`);
+//!   `image_ids.txt`);
 //! * distorted camera models are refused instead of silently dropping their distortion terms;
 //! * images missing on disk or observing no 3D point are left out and reported, not a crash;
 //! * a view never lists itself and zero-score views are not listed as sources.

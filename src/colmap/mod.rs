@@ -2,8 +2,7 @@
 //!
 //! * [`SparseModel`] reads and writes COLMAP sparse models (text and binary, [`text`], [`binary`]);
 //! * [`import_sparse`] turns a sparse model of undistorted (PINHOLE / SIMPLE_PINHOLE) images into
-//! the
-//!   MVSNet "general" layout (`images/%08d.jpg`, `cams/%08d_cam.txt`, `pair.txt`), computing depth
+//!   the MVSNet "general" layout (`images/%08d.jpg`, `cams/%08d_cam.txt`, `pair.txt`), computing depth
 //!   ranges and view selection as the official `colmap2mvsnet.py` does;
 //! * [`export_workspace`] writes depth maps of an MVSNet-layout folder as a COLMAP dense workspace
 //!   (`stereo/depth_maps/*.geometric.bin`, normal maps, sparse model, images) for `colmap

@@ -18,8 +18,7 @@
 //!   `d_min Δ num d_max`: `d_min = 0.9 *` the minimum (or a chosen percentile) of the true depths,
 //!   `d_max = 1.1 *` their maximum, `Δ = (d_max - d_min) / (num - 1)`), `cams/pair.txt` (top 10
 //!   sources by the score of the official `colmap2mvsnet.py`), `rendered_depth_maps/%08d.pfm`
-//! (float32
-//!   z-depth along the optical axis of the pixel-centre ray, 0 where the ray hits nothing);
+//!   (float32 z-depth along the optical axis of the pixel-centre ray, 0 where the ray hits nothing);
 //! - `occlusion/%08d_%08d.png` for each reference and each of its top `min(10, N - 1)` sources:
 //!   **255 = the reference pixel's surface point is visible in the source, 0 = it is occluded
 //!   there, falls outside the source image, or the reference pixel has no depth**;

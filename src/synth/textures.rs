@@ -341,12 +341,8 @@ impl Texture {
         let mut out = [0.0; 3];
         let mut used = 0.0;
         let size = photo.width as f64;
-        for k in 0..3 {
-            let w = if total > 0.0 {
-                w4[k] / total
-            } else {
-                1.0 / 3.0
-            };
+        for (k, &wk) in w4.iter().enumerate() {
+            let w = if total > 0.0 { wk / total } else { 1.0 / 3.0 };
             if w < 0.01 {
                 continue;
             }
