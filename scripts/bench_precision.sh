@@ -4,14 +4,15 @@
 # bf16 depth is from the fp32 one (share of pixels within 1 interval, mean |difference|).
 # Rerun it with a better checkpoint: CHECKPOINT=path/to/vis.safetensors scripts/bench_precision.sh
 #
-#   env: CHECKPOINT (checkpoints/demo.safetensors), SIZES ("320x256 640x512"), SEED (9001: never a
+#   env: CHECKPOINT (checkpoints/vismvsnet-synth.safetensors), SIZES ("320x256 640x512"), SEED
+# (9001: never a
 #        training seed), VIEWS (10 views per scene), REFS (reference views, "0,1,...,9"; fewer for
 #        a quick run), SOURCES (4), THREADS (2), WORK (target/bench_precision),
 #        PAUSE_TRAINING (1: SIGSTOP a running vismvs-train for the duration, SIGCONT on any exit)
 #   usage: scripts/bench_precision.sh [OUT.md]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-CHECKPOINT=${CHECKPOINT:-checkpoints/demo.safetensors}
+CHECKPOINT=${CHECKPOINT:-checkpoints/vismvsnet-synth.safetensors}
 SIZES=${SIZES:-"320x256 640x512"}
 SEED=${SEED:-9001}
 VIEWS=${VIEWS:-10}

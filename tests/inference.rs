@@ -163,7 +163,8 @@ fn a_corrupted_image_fails_its_view_only_and_is_not_used_as_a_source() {
     let out = tmp.path().join("out");
     let bad = data.join("blended_images/00000001.jpg");
     std::fs::write(&bad, b"\xff\xd8 not really a jpeg").unwrap();
-    // View 2's cam gets a negative depth start: only view 2 fails for it (sources' ranges are unused).
+    // View 2's cam gets a negative depth start: only view 2 fails for it (sources' ranges are
+    // unused).
     let cam2 = data.join("cams/00000002_cam.txt");
     let (c, r) = read_cam(&cam2).unwrap();
     vismvsnet::io::write_cam(
@@ -417,13 +418,14 @@ fn explicit_size_and_max_dim_resize_and_crop_with_the_intrinsics_adjusted() {
     }
 }
 
-/// The shipped demo checkpoint on a held-out scene (a seed the demo training set does not use):
-/// the final depth is within 3 depth intervals of the ground truth on at least 20% of the valid
-/// pixels. Measured 2026-12-12: 33.4% (l1 20.2 intervals); the untrained network scores 2.8% on the
-/// validation scenes (checkpoints/README.md), so the floor separates a trained from a broken network.
+/// The shipped synthetic checkpoint on a held-out scene (a seed the training set does not use):
+/// the final depth is within 3 depth intervals of the ground truth on at least 6 % of the valid
+/// pixels. Measured 2026-12-16 with the step-1000 weights: 11.7 % (l1 42.3 intervals); the
+/// untrained network scored 2.8 % on validation scenes of the plain generator, so the floor
+/// separates a trained from a broken network. Raise it as the shipped checkpoint improves.
 #[test]
-fn demo_checkpoint_is_accurate_on_a_held_out_scene() {
-    let ckpt = crate::common::root().join("checkpoints/demo.safetensors");
+fn synthetic_checkpoint_is_accurate_on_a_held_out_scene() {
+    let ckpt = crate::common::root().join("checkpoints/vismvsnet-synth.safetensors");
     assert!(
         ckpt.is_file(),
         "{} is missing: train it or fetch it first (see checkpoints/README.md)",
@@ -456,10 +458,10 @@ fn demo_checkpoint_is_accurate_on_a_held_out_scene() {
     )
     .unwrap();
     let (_, l1, _, less3, views) = *report.mean.iter().find(|m| m.0 == 3).expect("stage 3");
-    eprintln!("demo checkpoint, held-out scene: l1 {l1:.2} intervals, <3 intervals {less3:.3} ({views} views)");
+    eprintln!("synthetic checkpoint, held-out scene: l1 {l1:.2} intervals, <3 intervals {less3:.3} ({views} views)");
     assert!(
-        less3 >= 0.20,
-        "<3-interval accuracy {less3:.3} is below the floor 0.20"
+        less3 >= 0.06,
+        "<3-interval accuracy {less3:.3} is below the floor 0.06"
     );
 }
 

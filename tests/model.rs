@@ -429,14 +429,14 @@ fn bf16_keeps_the_read_outs_in_float32() {
     }
 }
 
-/// With the trained demo checkpoint on a small held-out scene (160x128, 2 sources, seed 16_016,
-/// never seen in training), bfloat16 inference scores what float32 does: the <1 and <3 interval
+/// With the shipped synthetic checkpoint on a small held-out scene (160x128, 2 sources, seed
+/// 16_016, never seen in training), bfloat16 inference scores what float32 does: the <1 and <3 interval
 /// accuracy against the ground truth within 0.02 of float32's (the issue asks 0.01 over ten
 /// views, scripts/bench_precision.sh; one small view has ~5000 pixels, so its shares move more).
-/// Measured 2026-12-16: <1 0.0736 -> 0.0719, <3 0.2342 -> 0.2307. The raw depths agree less:
-/// 75 % of the pixels within one interval of float32 and the final probability map 0.046 apart
-/// on average, because the weak demo network leaves most pixels with a flat distribution, whose
-/// expectation any rounding moves. Their bounds (60 %, 0.08) still catch a broken bfloat16 path:
+/// Measured 2026-12-16 (step-1000 weights): <1 0.0199 -> 0.0223, <3 0.0719 -> 0.0746. The raw
+/// depths agree less: 69 % of the pixels within one interval of float32 and the final probability
+/// map 0.035 apart on average, because the early network leaves most pixels with a flat
+/// distribution, whose expectation any rounding moves. Their bounds (60 %, 0.08) still catch a broken bfloat16 path:
 /// unrelated depths over 64 hypotheses agree within one interval on a few per cent.
 #[test]
 fn bf16_inference_stays_close_to_fp32() {
@@ -460,7 +460,7 @@ fn bf16_inference_stays_close_to_fp32() {
             &InferConfig {
                 data: data.clone(),
                 layout: Layout::Blended,
-                checkpoint: crate::common::root().join("checkpoints/demo.safetensors"),
+                checkpoint: crate::common::root().join("checkpoints/vismvsnet-synth.safetensors"),
                 out: out.clone(),
                 num_src: Some(2),
                 views: Some(vec![0]),

@@ -12,27 +12,28 @@ model:
   fusion: visibility
 data:
   layout: blended
-  root: data/synth_demo
+  root: data/synth_train
   paths: null
   scenes: []
   scene_list: training_list.txt
   lights: []
   mode: train
-  num_src: 3
+  num_src: 5
   max_d: 128
   interval_scale: 1.0
   range_from_max: false
   resize:
     kind: keep
   crop: null
-  random_sources: false
-  random_sources_from: 10
+  random_sources: true
+  random_sources_from: 5
+  num_src_min: 1
   augment: true
   allow_fewer: false
   skip_invalid: false
 val:
   layout: blended
-  root: data/synth_demo
+  root: data/synth_train
   paths: null
   scenes: []
   scene_list: validation_list.txt
@@ -47,18 +48,19 @@ val:
   crop: null
   random_sources: false
   random_sources_from: 10
+  num_src_min: null
   augment: false
   allow_fewer: false
   skip_invalid: false
 train:
-  run_dir: runs/demo
-  steps: 500
+  run_dir: runs/synth
+  steps: 40000
   batch_size: 1
   learning_rate: 0.001
   lr_milestones:
-  - 0.625
-  - 0.75
-  - 0.875
+  - 0.6
+  - 0.8
+  - 0.9
   lr_factor: 0.5
   betas:
   - 0.9
@@ -69,13 +71,13 @@ train:
   - 0.5
   - 1.0
   - 2.0
-  seed: 1
+  seed: 7
   threads: 2
   device: cpu
   workers: 1
-  checkpoint_every: 20
-  keep_last: 3
-  validate_every: 40
-  val_samples: 12
-  log_every: 5
+  checkpoint_every: 50
+  keep_last: 2
+  validate_every: 250
+  val_samples: 40
+  log_every: 10
   init: null
