@@ -92,28 +92,35 @@ fn gaussian_blur(img: &mut [f64], w: usize, h: usize, sigma: f64) {
     let total: f64 = kernel.iter().sum();
     kernel.iter_mut().for_each(|k| *k /= total);
     let mut tmp = vec![0.0; img.len()];
+    blur_axis(img, &mut tmp, w, h, &kernel, radius, true);
+    blur_axis(&tmp, img, w, h, &kernel, radius, false);
+}
+
+/// One pass of [`gaussian_blur`]: `dst = kernel * src` along x (`horizontal`) or y, edges clamped.
+fn blur_axis(
+    src: &[f64],
+    dst: &mut [f64],
+    w: usize,
+    h: usize,
+    kernel: &[f64],
+    radius: i64,
+    horizontal: bool,
+) {
     let clamp = |v: i64, n: usize| v.clamp(0, n as i64 - 1) as usize;
     for y in 0..h {
         for x in 0..w {
             for c in 0..3 {
-                tmp[(y * w + x) * 3 + c] = kernel
+                dst[(y * w + x) * 3 + c] = kernel
                     .iter()
                     .enumerate()
                     .map(|(k, wt)| {
-                        wt * img[(y * w + clamp(x as i64 + k as i64 - radius, w)) * 3 + c]
-                    })
-                    .sum();
-            }
-        }
-    }
-    for y in 0..h {
-        for x in 0..w {
-            for c in 0..3 {
-                img[(y * w + x) * 3 + c] = kernel
-                    .iter()
-                    .enumerate()
-                    .map(|(k, wt)| {
-                        wt * tmp[(clamp(y as i64 + k as i64 - radius, h) * w + x) * 3 + c]
+                        let o = k as i64 - radius;
+                        let (sx, sy) = if horizontal {
+                            (clamp(x as i64 + o, w), y)
+                        } else {
+                            (x, clamp(y as i64 + o, h))
+                        };
+                        wt * src[(sy * w + sx) * 3 + c]
                     })
                     .sum();
             }
