@@ -37,25 +37,7 @@ export GLIBC_TUNABLES=glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=687194
 
 # The exact inputs and weights bench_ref.py builds (seed 0), written for the Rust side.
 write_inputs() { # num_src depth_nums dir height width
-    "$py" - "$1" "$2" "$3" "$4" "$5" <<'PY'
-import os, sys
-sys.path.insert(0, "tests/parity")
-import torch
-from safetensors.torch import save_file
-from make_fixtures import make_cams, make_gt, randomise_weights, smooth_noise, weights_dict
-from vismvsnet_ref import Fusion, VisMVSNet
-num_src, depth_nums, out = int(sys.argv[1]), [int(x) for x in sys.argv[2].split(",")], sys.argv[3]
-stages = [[fs, d, s] for fs, d, s in zip((8, 4, 2), depth_nums, (4, 2, 1))]
-gen = torch.Generator().manual_seed(0)
-model = VisMVSNet(stages, Fusion.VISIBILITY)
-randomise_weights(model, gen)
-h, w = int(sys.argv[4]), int(sys.argv[5])
-cams = make_cams(gen, stages, h, w, num_src)
-images = smooth_noise(gen, (1, num_src + 1, 3, h, w), (4, 8, 16))
-gt = make_gt(gen, cams, h, w)
-save_file({"images": images.contiguous(), "cams": cams.contiguous(), "gt": gt.contiguous()}, os.path.join(out, "inputs.safetensors"))
-save_file(weights_dict(model), os.path.join(out, "weights.safetensors"))
-PY
+    "$py" tests/parity/write_bench_inputs.py "$1" "$2" "$3" "$4" "$5"
 }
 
 results="$tmp/results.jsonl"

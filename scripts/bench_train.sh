@@ -34,26 +34,8 @@ for size in $SIZES; do
   echo "bench_train: $size: $STEPS training steps" >&2
   $BIN/vismvs-train --config "$tmp/train-$size.yaml" > "$tmp/train-$size.out" 2> "$tmp/train-$size.err"
   echo "bench_train: $size: bench_model --train" >&2
-  "$py" - "$h" "$w" "$tmp/in-$size" <<'PY'
-import os, sys
-sys.path.insert(0, "tests/parity")
-import torch
-from safetensors.torch import save_file
-from make_fixtures import make_cams, make_gt, randomise_weights, smooth_noise, weights_dict
-from vismvsnet_ref import Fusion, VisMVSNet
-h, w, out = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
-os.makedirs(out, exist_ok=True)
-stages = [[8, 32, 4], [4, 16, 2], [2, 8, 1]]
-gen = torch.Generator().manual_seed(0)
-model = VisMVSNet(stages, Fusion.VISIBILITY)
-randomise_weights(model, gen)
-cams = make_cams(gen, stages, h, w, 3)
-images = smooth_noise(gen, (1, 4, 3, h, w), (4, 8, 16))
-gt = make_gt(gen, cams, h, w)
-save_file({"images": images.contiguous(), "cams": cams.contiguous(), "gt": gt.contiguous()}, os.path.join(out, "inputs.safetensors"))
-save_file(weights_dict(model), os.path.join(out, "weights.safetensors"))
-PY
-  bench=$($BIN/../release/examples/bench_model --inputs "$tmp/in-$size/inputs.safetensors" \
+  "$py" tests/parity/write_bench_inputs.py 3 32,16,8 "$tmp/in-$size" "$h" "$w"
+  bench=$($BIN/examples/bench_model --inputs "$tmp/in-$size/inputs.safetensors" \
     --weights "$tmp/in-$size/weights.safetensors" --depth-nums 32,16,8 --threads 2 --repeats "$REPEATS" --train)
   echo "$size|$bench|$(tail -n +1 "$tmp/train-$size.out" | grep -m1 ' s/step')" >> "$rows"
 done
