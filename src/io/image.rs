@@ -124,17 +124,21 @@ fn encoding_of(path: &Path) -> Result<Encoding> {
     }
 }
 
+/// JPEG quality of [`write_rgb`] and [`write_gray`].
+const JPEG_QUALITY: u8 = 95;
+
 fn write_image(
     path: &Path,
     raw: &[u8],
     width: u32,
     height: u32,
     color: image::ExtendedColorType,
+    quality: u8,
 ) -> Result<()> {
     let encoding = encoding_of(path)?;
     atomic_write(path, |w| {
         let result = match encoding {
-            Encoding::Jpeg => image::codecs::jpeg::JpegEncoder::new_with_quality(w, 95)
+            Encoding::Jpeg => image::codecs::jpeg::JpegEncoder::new_with_quality(w, quality)
                 .write_image(raw, width, height, color),
             Encoding::Png => {
                 image::codecs::png::PngEncoder::new(w).write_image(raw, width, height, color)
@@ -146,12 +150,18 @@ fn write_image(
 
 /// Writes an RGB image; JPEG (quality 95) or PNG by the extension of `path`.
 pub fn write_rgb(path: &Path, img: &RgbImage) -> Result<()> {
+    write_rgb_with_quality(path, img, JPEG_QUALITY)
+}
+
+/// [`write_rgb`] with the JPEG quality (1-100) given; PNG ignores it.
+pub fn write_rgb_with_quality(path: &Path, img: &RgbImage, quality: u8) -> Result<()> {
     write_image(
         path,
         img.as_raw(),
         img.width(),
         img.height(),
         image::ExtendedColorType::Rgb8,
+        quality,
     )
 }
 
@@ -163,6 +173,7 @@ pub fn write_gray(path: &Path, img: &GrayImage) -> Result<()> {
         img.width(),
         img.height(),
         image::ExtendedColorType::L8,
+        JPEG_QUALITY,
     )
 }
 

@@ -139,9 +139,8 @@ pub fn place_cameras(
             center[1] + uniform(rng, -0.15, 0.15),
             center[2] + uniform(rng, -0.1, 0.1),
         ];
-        let rot = look_at(eye, target, uniform(rng, -3f64, 3.0).to_radians());
-        let t = scale([dot(rot[0], eye), dot(rot[1], eye), dot(rot[2], eye)], -1.0);
-        cameras.push(Camera::from_rt(rot, t, intrinsic));
+        let roll = uniform(rng, -3f64, 3.0).to_radians();
+        cameras.push(camera_at(eye, target, roll, intrinsic));
         targets.push(target);
     }
     Rig {
@@ -154,7 +153,11 @@ pub fn place_cameras(
 
 /// The camera at `eye` looking at `target`, rolled by `roll` radians.
 fn camera_at(eye: Vec3, target: Vec3, roll: f64, intrinsic: Mat3) -> Camera {
-    let rot = look_at(eye, target, roll);
+    camera_with(look_at(eye, target, roll), eye, intrinsic)
+}
+
+/// The camera with world-to-camera rotation `rot` centred at `eye`.
+fn camera_with(rot: Mat3, eye: Vec3, intrinsic: Mat3) -> Camera {
     let t = scale([dot(rot[0], eye), dot(rot[1], eye), dot(rot[2], eye)], -1.0);
     Camera::from_rt(rot, t, intrinsic)
 }
@@ -277,15 +280,7 @@ fn stereo_rig(rng: &mut impl Rng, n: usize, intrinsic: Mat3) -> Rig {
             eye[1] + baseline * rot[0][1],
             eye[2] + baseline * rot[0][2],
         ];
-        let t = scale(
-            [
-                dot(rot_r[0], eye_r),
-                dot(rot_r[1], eye_r),
-                dot(rot_r[2], eye_r),
-            ],
-            -1.0,
-        );
-        cameras.push(Camera::from_rt(rot_r, t, intrinsic));
+        cameras.push(camera_with(rot_r, eye_r, intrinsic));
         targets.push([
             target[0] + baseline * rot[0][0],
             target[1] + baseline * rot[0][1],

@@ -63,6 +63,9 @@ impl std::fmt::Debug for Photo {
 
 impl Photo {
     /// Reads a photograph (any format the `image` crate decodes; grey is replicated to RGB).
+    /// Decoded by the `image` crate, not [`crate::io::image::read_rgb`] (libjpeg-turbo, as the
+    /// network's inputs): the rendered training set of the shipped checkpoint was made with these
+    /// pixels, and a texture needs no cv2 parity.
     pub fn read(path: &Path) -> crate::Result<Photo> {
         let img = image::ImageReader::open(path)
             .map_err(|e| crate::Error::io(path, e))?
@@ -119,6 +122,14 @@ impl Photo {
             )));
         }
         paths.iter().map(|p| Photo::read(p).map(Arc::new)).collect()
+    }
+
+    /// Whether the photograph is grey (every 97th pixel has equal channels).
+    pub fn is_grey(&self) -> bool {
+        self.pixels
+            .iter()
+            .step_by(97)
+            .all(|p| p[0] == p[1] && p[1] == p[2])
     }
 
     /// Bilinear sample at continuous pixel `(x, y)`, mirrored at the borders (period 2 x size).
@@ -244,17 +255,15 @@ fn dominant_axis(n: Vec3) -> usize {
 impl Texture {
     /// The albedo at point `p` with unit normal `n`, both in the texture's frame.
     pub fn albedo(&self, p: Vec3, n: Vec3) -> Vec3 {
-        if let Pattern::Photo {
-            photo,
-            angle,
-            offset,
-            tint,
-        } = &self.pattern
-        {
-            return self.photo_albedo(photo, *angle, *offset, *tint, p, n);
-        }
         let fine = |s: u64| fbm(self.seed ^ s, p, self.freq * 6.0, 3) - 0.5;
         let t = match &self.pattern {
+            // A photograph is colour already: no palette, no detail overlay.
+            Pattern::Photo {
+                photo,
+                angle,
+                offset,
+                tint,
+            } => return self.photo_albedo(photo, *angle, *offset, *tint, p, n),
             Pattern::Noise => 0.5 + 2.2 * (fbm(self.seed, p, self.freq, self.octaves) - 0.5),
             Pattern::Stripes { dir, warp } => {
                 let x = self.freq * dot(p, *dir) + warp * fbm(self.seed, p, self.freq * 0.5, 2);
@@ -314,7 +323,6 @@ impl Texture {
                     0.9
                 }
             }
-            Pattern::Photo { .. } => unreachable!("handled above"),
         };
         let t = if self.detail > 0.0 {
             t + self.detail * fine(0x5EED)
@@ -448,12 +456,7 @@ impl Texture {
     pub fn random_photo(rng: &mut impl Rng, photos: &[Arc<Photo>], unit: f64) -> Texture {
         let photo = photos[rng.random_range(0..photos.len())].clone();
         let span = uniform(rng, 0.6, 2.5) * unit;
-        let grey = photo
-            .pixels
-            .iter()
-            .step_by(97)
-            .all(|p| p[0] == p[1] && p[1] == p[2]);
-        let tint = if grey {
+        let tint = if photo.is_grey() {
             [
                 uniform(rng, 0.5, 1.0),
                 uniform(rng, 0.5, 1.0),

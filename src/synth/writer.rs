@@ -17,7 +17,7 @@ use super::textures::Pattern;
 use super::{OcclusionStats, PrimitiveInfo, SceneConfig, SceneSummary};
 use crate::camera::{Camera, Vec3};
 use crate::io::cam::write_cam;
-use crate::io::image::{write_gray, write_rgb};
+use crate::io::image::{write_gray, write_rgb_with_quality};
 use crate::io::pair::{write_pair, PairEntry, PairList};
 use crate::io::pfm::write_pfm_map;
 use crate::io::ply::{write_ply, PointCloud};
@@ -169,24 +169,6 @@ fn finish_image(
     let img = RgbImage::from_raw(r.width as u32, r.height as u32, buf)
         .ok_or_else(|| Error::Msg(format!("view {view}: image buffer of the wrong size")))?;
     Ok((img, resp.jpeg_quality))
-}
-
-/// Writes a view's image: JPEG at `quality`, or PNG, by the extension of `path` (atomically).
-fn write_view_image(path: &Path, img: &RgbImage, quality: u8) -> Result<()> {
-    use image::ImageEncoder;
-    if path.extension().and_then(|e| e.to_str()) != Some("jpg") {
-        return write_rgb(path, img);
-    }
-    atomic_write(path, |w| {
-        image::codecs::jpeg::JpegEncoder::new_with_quality(w, quality)
-            .write_image(
-                img.as_raw(),
-                img.width(),
-                img.height(),
-                image::ExtendedColorType::Rgb8,
-            )
-            .map_err(std::io::Error::other)
-    })
 }
 
 /// Surface points for the view-selection score: pixel centres on a grid of about
@@ -429,7 +411,7 @@ pub fn write_scene(
             hash_combine(&[seed, i as u64, 0x5CA1AB1E]),
         );
         let (img, quality) = finish_image(&r, cfg, seed, i)?;
-        write_view_image(
+        write_rgb_with_quality(
             &sub("blended_images").join(format!("{i:08}.{}", cfg.image_format.extension())),
             &img,
             quality,
