@@ -131,17 +131,7 @@ fn warp_correlate(
             .grid_sampler(&grid.narrow(1, d0 * h, k * h), 0, 0, false) // [B, 32, k*h, w]
             .view([b, groups, per_group, k, h, w]);
         let product = warped * reference;
-        match out {
-            Some(out) if out_kind == kind => {
-                product.sum_intlist_out(&out.narrow(2, d0, k), 2, false, kind)
-            }
-            Some(out) => {
-                let mut slice = out.narrow(2, d0, k);
-                slice.copy_(&product.sum_dim_intlist(2, false, kind));
-                slice
-            }
-            None => product.sum_dim_intlist(2, false, kind),
-        } // [B, 8, k, h, w]
+        reduce_group_channels(&product, GroupReduction::Sum, out.map(|o| (o, d0)), kind)
     };
     let starts = (0..d).step_by(chunk as usize);
     let volume = if src.requires_grad() || reference.requires_grad() {
@@ -157,6 +147,41 @@ fn warp_correlate(
         channels_last(&volume)
     } else {
         volume
+    }
+}
+
+/// How [`reduce_group_channels`] reduces a group's channels.
+#[derive(Clone, Copy)]
+enum GroupReduction {
+    Sum,
+    Mean,
+}
+
+/// Reduces `x` `[B, G, C/G, k, h, w]` over each group's channels in `kind`: into hypotheses
+/// `d0..d0+k` of `out` `[B, G, D, h, w]` when given (directly when `out` has `kind`, else rounded
+/// to its kind), or into a new `[B, G, k, h, w]` tensor.
+fn reduce_group_channels(
+    x: &Tensor,
+    how: GroupReduction,
+    out: Option<(&Tensor, i64)>,
+    kind: Kind,
+) -> Tensor {
+    let reduce = |x: &Tensor| match how {
+        GroupReduction::Sum => x.sum_dim_intlist(2, false, kind),
+        GroupReduction::Mean => x.mean_dim(2, false, kind),
+    };
+    let Some((out, d0)) = out else {
+        return reduce(x);
+    };
+    let mut slice = out.narrow(2, d0, x.size()[3]);
+    if out.kind() == kind {
+        match how {
+            GroupReduction::Sum => x.sum_intlist_out(&slice, 2, false, kind),
+            GroupReduction::Mean => x.mean_out(&slice, 2, false, kind),
+        }
+    } else {
+        slice.copy_(&reduce(x));
+        slice
     }
 }
 
@@ -214,17 +239,7 @@ fn variance_volume(
         let (sum, sq) = (sum.expect("a source view"), sq.expect("a source view"));
         let mean = sum / n;
         let variance = (sq / n - mean.square()).view([b, groups, c / groups, k, h, w]);
-        match out {
-            Some(out) if out_kind == kind => {
-                variance.mean_out(&out.narrow(2, d0, k), 2, false, kind)
-            }
-            Some(out) => {
-                let mut slice = out.narrow(2, d0, k);
-                slice.copy_(&variance.mean_dim(2, false, kind));
-                slice
-            }
-            None => variance.mean_dim(2, false, kind),
-        } // [B, 8, k, h, w]
+        reduce_group_channels(&variance, GroupReduction::Mean, out.map(|o| (o, d0)), kind)
     };
     let starts = (0..d).step_by(chunk as usize);
     if grad {
