@@ -99,44 +99,6 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
     }
 }
 
-/// The header of a binary little-endian PLY of `n` points (`x y z` float, then `nx ny nz` float
-/// and `red green blue` uchar when asked), as [`crate::io::ply::write_ply`] writes it.
-pub fn ply_header(n: usize, normals: bool, colors: bool) -> String {
-    let mut header = format!(
-        "ply\nformat binary_little_endian 1.0\nelement vertex {n}\n\
-         property float x\nproperty float y\nproperty float z\n"
-    );
-    if normals {
-        header += "property float nx\nproperty float ny\nproperty float nz\n";
-    }
-    if colors {
-        header += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
-    }
-    header + "end_header\n"
-}
-
-/// The vertex records of `cloud` for the body of a PLY with [`ply_header`]`(n, normals present,
-/// colours present)`: 12, 24 or 27 bytes per point.
-pub fn ply_records(cloud: &PointCloud) -> Vec<u8> {
-    let size =
-        12 + cloud.normals.as_ref().map_or(0, |_| 12) + cloud.colors.as_ref().map_or(0, |_| 3);
-    let mut out = Vec::with_capacity(cloud.points.len() * size);
-    for (i, p) in cloud.points.iter().enumerate() {
-        for v in p {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        if let Some(normals) = &cloud.normals {
-            for v in normals[i] {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-        if let Some(colors) = &cloud.colors {
-            out.extend_from_slice(&colors[i]);
-        }
-    }
-    out
-}
-
 /// Appends `more` to `cloud` (both with normals and colours, or the missing arrays stay missing).
 pub fn append(cloud: &mut PointCloud, more: PointCloud) {
     cloud.points.extend(more.points);
@@ -258,8 +220,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("c.ply");
         crate::io::ply::write_ply(&path, &c).unwrap();
-        let mut streamed = ply_header(c.points.len(), true, true).into_bytes();
-        streamed.extend(ply_records(&c));
+        let mut streamed = crate::io::ply::ply_header(c.points.len(), true, true).into_bytes();
+        streamed.extend(crate::io::ply::ply_records(&c));
         assert_eq!(std::fs::read(&path).unwrap(), streamed);
         // Huge voxels: one per sign quadrant of (x, y) around the optical axis.
         let v = voxel_down_sample(&c, 1e6);

@@ -236,14 +236,14 @@ pub fn fuse_to_ply(
     let mut failed: Option<crate::Error> = None;
     crate::io::atomic_write(out, |w| {
         use std::io::Write;
-        w.write_all(cloud::ply_header(total, true, true).as_bytes())?;
+        w.write_all(crate::io::ply::ply_header(total, true, true).as_bytes())?;
         for first in (0..f.views.len()).step_by(batch) {
             let last = (first + batch).min(f.views.len());
             let encoded: Vec<Result<(Vec<u8>, Vec<String>)>> = (first..last)
                 .into_par_iter()
                 .map(|k| {
                     let (c, warnings) = view_cloud(&f, k)?;
-                    Ok((cloud::ply_records(&c), warnings))
+                    Ok((crate::io::ply::ply_records(&c), warnings))
                 })
                 .collect();
             for (k, r) in (first..last).zip(encoded) {

@@ -36,36 +36,56 @@ pub fn write_ply(path: &Path, cloud: &PointCloud) -> Result<()> {
         return Err(Error::invalid(path, "the colours are not one per point"));
     }
     atomic_write(path, |w| {
-        let mut header = format!(
-            "ply\nformat binary_little_endian 1.0\nelement vertex {n}\n\
-             property float x\nproperty float y\nproperty float z\n"
-        );
-        if cloud.normals.is_some() {
-            header += "property float nx\nproperty float ny\nproperty float nz\n";
+        w.write_all(ply_header(n, cloud.normals.is_some(), cloud.colors.is_some()).as_bytes())?;
+        write_ply_records(w, cloud)
+    })
+}
+
+/// The header of a binary little-endian PLY of `n` points (`x y z` float, then `nx ny nz` float
+/// and `red green blue` uchar when asked), as [`write_ply`] writes it.
+pub fn ply_header(n: usize, normals: bool, colors: bool) -> String {
+    let mut header = format!(
+        "ply\nformat binary_little_endian 1.0\nelement vertex {n}\n\
+         property float x\nproperty float y\nproperty float z\n"
+    );
+    if normals {
+        header += "property float nx\nproperty float ny\nproperty float nz\n";
+    }
+    if colors {
+        header += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
+    }
+    header + "end_header\n"
+}
+
+/// The vertex records of `cloud` for the body of a PLY with [`ply_header`]`(n, normals present,
+/// colours present)`: 12, 24 or 27 bytes per point.
+pub fn ply_records(cloud: &PointCloud) -> Vec<u8> {
+    let size =
+        12 + cloud.normals.as_ref().map_or(0, |_| 12) + cloud.colors.as_ref().map_or(0, |_| 3);
+    let mut out = Vec::with_capacity(cloud.points.len() * size);
+    write_ply_records(&mut out, cloud).expect("writing to a Vec cannot fail");
+    out
+}
+
+/// Writes the records of [`ply_records`] to `w`, one point at a time (no copy of the cloud).
+pub fn write_ply_records(w: &mut impl Write, cloud: &PointCloud) -> std::io::Result<()> {
+    let mut rec = Vec::with_capacity(27);
+    for (i, p) in cloud.points.iter().enumerate() {
+        rec.clear();
+        for v in p {
+            rec.extend_from_slice(&v.to_le_bytes());
         }
-        if cloud.colors.is_some() {
-            header += "property uchar red\nproperty uchar green\nproperty uchar blue\n";
-        }
-        header += "end_header\n";
-        w.write_all(header.as_bytes())?;
-        let mut rec = Vec::with_capacity(27);
-        for i in 0..n {
-            rec.clear();
-            for v in cloud.points[i] {
+        if let Some(normals) = &cloud.normals {
+            for v in normals[i] {
                 rec.extend_from_slice(&v.to_le_bytes());
             }
-            if let Some(normals) = &cloud.normals {
-                for v in normals[i] {
-                    rec.extend_from_slice(&v.to_le_bytes());
-                }
-            }
-            if let Some(colors) = &cloud.colors {
-                rec.extend_from_slice(&colors[i]);
-            }
-            w.write_all(&rec)?;
         }
-        Ok(())
-    })
+        if let Some(colors) = &cloud.colors {
+            rec.extend_from_slice(&colors[i]);
+        }
+        w.write_all(&rec)?;
+    }
+    Ok(())
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
