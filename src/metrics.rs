@@ -52,33 +52,98 @@ pub fn depth_metrics(
         )));
     }
     let d_max = d_min + (max_d - 2.0) * interval;
-    let (mut n, mut sum, mut n1, mut n3) = (0usize, 0f64, 0usize, 0usize);
+    let mut pool = ErrorPool::default();
     for (&p, &g) in pred.data.iter().zip(&gt.data) {
         let g = g as f64;
-        if !(g >= d_min && g <= d_max) {
-            continue;
+        if g >= d_min && g <= d_max {
+            pool.add((p as f64 - g).abs() / interval);
         }
-        let err = (p as f64 - g).abs() / interval;
-        n += 1;
-        // A non-finite prediction counts as a miss with an infinite error.
-        let err = if err.is_finite() { err } else { f64::INFINITY };
-        sum += err;
-        n1 += (err < 1.0) as usize;
-        n3 += (err < 3.0) as usize;
     }
-    let share = |k: usize| {
-        if n == 0 {
-            f64::NAN
-        } else {
-            k as f64 / n as f64
+    Ok(pool.metrics())
+}
+
+/// Depth errors (in Δ) pooled over pixels: the sums behind [`DepthMetrics`], so that pixels of
+/// many maps, or one class of pixels (e.g. those some source cannot see), give one figure.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ErrorPool {
+    n: usize,
+    sum: f64,
+    n1: usize,
+    n3: usize,
+}
+
+impl ErrorPool {
+    /// Adds one pixel's error `|pred - gt| / Δ`; a non-finite error (a non-finite prediction)
+    /// counts as a miss with an infinite error.
+    pub fn add(&mut self, err: f64) {
+        let err = if err.is_finite() { err } else { f64::INFINITY };
+        self.n += 1;
+        self.sum += err;
+        self.n1 += (err < 1.0) as usize;
+        self.n3 += (err < 3.0) as usize;
+    }
+
+    /// Adds the pixels of `other`.
+    pub fn merge(&mut self, other: &ErrorPool) {
+        self.n += other.n;
+        self.sum += other.sum;
+        self.n1 += other.n1;
+        self.n3 += other.n3;
+    }
+
+    /// The pooled metrics (NaN when no pixel was added).
+    pub fn metrics(&self) -> DepthMetrics {
+        let share = |k: usize| {
+            if self.n == 0 {
+                f64::NAN
+            } else {
+                k as f64 / self.n as f64
+            }
+        };
+        DepthMetrics {
+            l1: if self.n == 0 {
+                f64::NAN
+            } else {
+                self.sum / self.n as f64
+            },
+            less1: share(self.n1),
+            less3: share(self.n3),
+            valid_pixels: self.n,
         }
-    };
-    Ok(DepthMetrics {
-        l1: if n == 0 { f64::NAN } else { sum / n as f64 },
-        less1: share(n1),
-        less3: share(n3),
-        valid_pixels: n,
-    })
+    }
+}
+
+/// The errors of `pred` against `gt` (both `[H, W]`, valid pixels as in [`depth_metrics`]) split
+/// by visibility: `[visible, occluded]`, where a pixel is visible when every source's mask
+/// (`[H, W]`, 1 = the source sees the reference pixel, values >= 0.5 count as seen) sees it.
+pub fn visibility_split(
+    pred: &Map,
+    gt: &Map,
+    masks: &[Map],
+    d_min: f64,
+    interval: f64,
+    max_d: f64,
+) -> Result<[ErrorPool; 2]> {
+    let size = (gt.width, gt.height);
+    if let Some(m) = std::iter::once(pred)
+        .chain(masks)
+        .find(|m| (m.width, m.height) != size)
+    {
+        return Err(Error::Msg(format!(
+            "visibility_split: a map is {}x{} but the ground truth {}x{}",
+            m.width, m.height, gt.width, gt.height
+        )));
+    }
+    let d_max = d_min + (max_d - 2.0) * interval;
+    let mut pools = [ErrorPool::default(); 2];
+    for (i, (&p, &g)) in pred.data.iter().zip(&gt.data).enumerate() {
+        let g = g as f64;
+        if g >= d_min && g <= d_max {
+            let seen_by_all = masks.iter().all(|m| m.data[i] >= 0.5);
+            pools[usize::from(!seen_by_all)].add((p as f64 - g).abs() / interval);
+        }
+    }
+    Ok(pools)
 }
 
 /// Bilinear resize with half-pixel centres (PyTorch `interpolate(mode="bilinear",
@@ -608,6 +673,46 @@ pub fn default_error_ply(pred: &Path) -> PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn map(width: usize, data: &[f32]) -> Map {
+        Map {
+            width,
+            height: data.len() / width,
+            data: data.to_vec(),
+        }
+    }
+
+    /// Known answers on a 4x1 map (Δ = 2, range [10, 10 + 6·2]): pixel 3 is out of range, pixel 1
+    /// is hidden from the second source; the two classes together give `depth_metrics`.
+    #[test]
+    fn visibility_split_known_answer() {
+        let gt = map(4, &[10.0, 12.0, 20.0, 30.0]);
+        let pred = map(4, &[11.0, 20.0, 20.0, 0.0]);
+        let seen = map(4, &[1.0; 4]);
+        let hidden = map(4, &[1.0, 0.0, 1.0, 0.0]);
+        let [vis, occ] =
+            visibility_split(&pred, &gt, &[seen.clone(), hidden], 10.0, 2.0, 8.0).unwrap();
+        let (v, o) = (vis.metrics(), occ.metrics());
+        assert_eq!(
+            (v.valid_pixels, v.l1, v.less1, v.less3),
+            (2, 0.25, 1.0, 1.0)
+        );
+        assert_eq!((o.valid_pixels, o.l1, o.less1, o.less3), (1, 4.0, 0.0, 0.0));
+        let mut all = vis;
+        all.merge(&occ);
+        assert_eq!(
+            all.metrics(),
+            depth_metrics(&pred, &gt, 10.0, 2.0, 8.0).unwrap()
+        );
+        // Pixel 3's mask says hidden but it is out of range: no occluded pixel counted for it.
+        let [vis, occ] = visibility_split(&pred, &gt, &[seen], 10.0, 2.0, 8.0).unwrap();
+        assert_eq!(
+            (vis.metrics().valid_pixels, occ.metrics().valid_pixels),
+            (3, 0)
+        );
+        assert!(occ.metrics().l1.is_nan());
+        assert!(visibility_split(&pred, &gt, &[map(2, &[1.0; 4])], 10.0, 2.0, 8.0).is_err());
+    }
 
     #[test]
     fn auroc_known_answers() {

@@ -29,6 +29,7 @@ use tch::{nn, Device, Kind, Tensor};
 
 use crate::data::{DatasetConfig, Loader, Mode, MvsDataset, Position};
 use crate::io::Map;
+use crate::metrics::ErrorPool;
 use crate::model::loss::{loss, LossConfig, LossOutput};
 use crate::model::{ModelConfig, StageSpec, VisMvsNet};
 use crate::optim::{piecewise_lr, scalar, Adam, AdamConfig};
@@ -257,33 +258,63 @@ pub struct Validation {
     /// AUROC of the last stage's log-uncertainty S as a detector of occluded source pixels,
     /// pooled over every source and image with occlusion masks (valid GT pixels only).
     pub auroc: Option<f64>,
+    /// The last stage's depth, pooled over the valid pixels that every source sees (by the
+    /// occlusion masks; None without masks or without such pixels).
+    #[serde(default)]
+    pub visible: Option<DepthStats>,
+    /// The same over the valid pixels that at least one source cannot see.
+    #[serde(default)]
+    pub occluded: Option<DepthStats>,
     /// Images evaluated.
     pub images: usize,
 }
 
 impl Validation {
-    /// A Markdown table: one row per stage, then the AUROC.
+    /// A Markdown table: one row per stage, the last stage split by visibility, then the AUROC.
     pub fn markdown(&self) -> String {
-        let mut s = String::from("| stage | mean L1 (Δ) | < 1 Δ | < 3 Δ |\n|---|---|---|---|\n");
-        for (k, st) in self.stages.iter().enumerate() {
-            s += &format!(
-                "| {} | {:.3} | {:.1} % | {:.1} % |\n",
-                k + 1,
+        let row = |name: &str, st: &DepthStats| {
+            format!(
+                "| {name} | {:.3} | {:.1} % | {:.1} % |\n",
                 st.l1,
                 100.0 * st.less1,
                 100.0 * st.less3
-            );
+            )
+        };
+        let mut s = String::from("| stage | mean L1 (Δ) | < 1 Δ | < 3 Δ |\n|---|---|---|---|\n");
+        for (k, st) in self.stages.iter().enumerate() {
+            s += &row(&(k + 1).to_string(), st);
         }
-        match self.auroc {
-            Some(a) => {
-                s += &format!(
-                    "\nOcclusion AUROC of the last stage's S: {a:.3} ({} images)\n",
-                    self.images
-                )
-            }
-            None => s += &format!("\n({} images, no occlusion masks)\n", self.images),
+        if let Some(v) = &self.visible {
+            s += &row("last, pixels every source sees (pooled)", v);
         }
+        if let Some(o) = &self.occluded {
+            s += &row("last, pixels some source cannot see (pooled)", o);
+        }
+        let masks = self.visible.is_some() || self.occluded.is_some();
+        s += &match (self.auroc, masks) {
+            (Some(a), _) => format!(
+                "\nOcclusion AUROC of the last stage's S: {a:.3} ({} images)\n",
+                self.images
+            ),
+            (None, true) => format!(
+                "\n({} images; no pair uncertainty, no AUROC)\n",
+                self.images
+            ),
+            (None, false) => format!("\n({} images, no occlusion masks)\n", self.images),
+        };
         s
+    }
+}
+
+impl DepthStats {
+    /// The pooled figures, None when the pool is empty.
+    fn pooled(pool: &ErrorPool) -> Option<Self> {
+        let m = pool.metrics();
+        (m.valid_pixels > 0).then_some(DepthStats {
+            l1: m.l1,
+            less1: m.less1,
+            less3: m.less3,
+        })
     }
 }
 
@@ -415,6 +446,7 @@ pub fn validate(
     let mut sums = vec![[0f64; 3]; k];
     let mut counts = vec![0usize; k];
     let (mut scores, mut occluded) = (Vec::new(), Vec::new());
+    let (mut visible, mut occluded_pool) = (ErrorPool::default(), ErrorPool::default());
     for j in 0..take {
         let index = j * n / take;
         let sample = match set.get(index) {
@@ -456,7 +488,7 @@ pub fn validate(
             }
         }
         let last = out.stages.last().expect("at least one stage");
-        if let (Some(occ), false) = (&sample.occlusion, last.pairs.is_empty()) {
+        if let Some(occ) = &sample.occlusion {
             let size = last.depth.size();
             let gt_k = to_map(&gt.upsample_bilinear2d([size[2], size[3]], false, None, None))?;
             let d_max = d_min + (max_d - 2.0) * interval;
@@ -465,13 +497,24 @@ pub fn validate(
                 .iter()
                 .map(|&g| (g as f64) >= d_min && (g as f64) <= d_max)
                 .collect();
-            for (v, pair) in last.pairs.iter().enumerate() {
-                let mask = occ
-                    .get(v as i64)
-                    .unsqueeze(0)
-                    .to_kind(Kind::Float)
-                    .upsample_nearest2d([size[2], size[3]], None, None);
-                let mask = to_map(&mask)?;
+            // [n_src, 1, h, w] at the stage size: 1 where the source sees the reference pixel.
+            let masks = occ
+                .to_kind(Kind::Float)
+                .upsample_nearest2d([size[2], size[3]], None, None);
+            let masks: Vec<Map> = (0..masks.size()[0])
+                .map(|v| to_map(&masks.get(v)))
+                .collect::<Result<_>>()?;
+            let [vis, occ] = crate::metrics::visibility_split(
+                &to_map(&last.depth)?,
+                &gt_k,
+                &masks,
+                d_min,
+                interval,
+                max_d,
+            )?;
+            visible.merge(&vis);
+            occluded_pool.merge(&occ);
+            for (pair, mask) in last.pairs.iter().zip(&masks) {
                 let s_map = to_map(&pair.log_uncertainty)?;
                 for ((&ok, &vis), &s) in valid.iter().zip(&mask.data).zip(&s_map.data) {
                     if ok {
@@ -497,6 +540,8 @@ pub fn validate(
     Ok(Validation {
         stages,
         auroc: crate::metrics::auroc(&scores, &occluded),
+        visible: DepthStats::pooled(&visible),
+        occluded: DepthStats::pooled(&occluded_pool),
         images: take,
     })
 }

@@ -449,3 +449,62 @@ fn kill_and_resume_is_bitwise_equal() {
     assert!(!out.status.success(), "the strict run went through");
     assert!(stderr.contains("_cam.txt"), "{stderr}");
 }
+
+/// `--evaluate W --model-from-weights --json F`: a test config whose own network differs (one
+/// stage) scores a three-stage checkpoint with the checkpoint's network, and the JSON holds the
+/// per-stage figures, the split by visibility (occlusion masks of the synthetic data) and the
+/// AUROC. Without the flag the same call fails (the weights do not fit). `--seed` changes the
+/// run.
+#[test]
+fn evaluate_uses_the_checkpoint_network_and_writes_json() {
+    let tmp = common::tmpdir();
+    let run = tmp.path().join("run");
+    let cfg = tiny_run(tmp.path(), &run, 2);
+    run_ok(train_bin(&cfg, false));
+    let weights = vismvsnet::training::checkpoint_paths(&run, 2).0;
+    let one_stage = std::fs::read_to_string(&cfg).unwrap().replace(
+        "    - {feature_scale: 8, depth_num: 8, interval_scale: 4}\n    \
+         - {feature_scale: 4, depth_num: 8, interval_scale: 2}\n",
+        "",
+    );
+    let one_stage = one_stage.replace("train:\n", "train:\n  stage_weights: [1.0]\n");
+    let test_cfg = tmp.path().join("test.yaml");
+    std::fs::write(&test_cfg, &one_stage).unwrap();
+    let json = tmp.path().join("v.json");
+    let evaluate = |flag: bool| {
+        let mut cmd = train_bin(&test_cfg, false);
+        cmd.arg("--evaluate").arg(&weights).arg("--json").arg(&json);
+        cmd.args(["--val-samples", "0"]);
+        if flag {
+            cmd.arg("--model-from-weights");
+        }
+        cmd
+    };
+    let out = evaluate(false).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("evaluating"),
+        "{stderr}"
+    );
+    run_ok(evaluate(true));
+    let v: vismvsnet::training::Validation =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v.stages.len(), 3);
+    assert_eq!(v.images, 6, "one validation scene of 6 views");
+    let (vis, occ) = (v.visible.unwrap(), v.occluded.unwrap());
+    for st in [vis, occ] {
+        assert!(
+            st.l1.is_finite() && (0.0..=1.0).contains(&st.less3),
+            "{st:?}"
+        );
+    }
+    assert!(v.auroc.is_some());
+
+    let other = tmp.path().join("seed9");
+    let cfg9 = tiny_run(tmp.path(), &other, 2);
+    let mut cmd = train_bin(&cfg9, false);
+    cmd.args(["--seed", "9"]);
+    run_ok(cmd);
+    let w9 = vismvsnet::training::checkpoint_paths(&other, 2).0;
+    assert!(std::fs::read(&w9).unwrap() != std::fs::read(&weights).unwrap());
+}

@@ -1,5 +1,6 @@
 //! Trains Vis-MVSNet: `vismvs-train --config configs/train/blended.yaml [--resume]`.
 //! `--evaluate WEIGHTS|init` only validates (the weights, or the seeded initialisation).
+use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -27,6 +28,9 @@ struct Args {
     /// Overrides train.batch_size.
     #[arg(long)]
     batch_size: Option<usize>,
+    /// Overrides train.seed (initialisation, data order, source draws and augmentation).
+    #[arg(long)]
+    seed: Option<u64>,
     /// Overrides train.threads.
     #[arg(long)]
     threads: Option<usize>,
@@ -46,6 +50,13 @@ struct Args {
     /// Only validate these weights (`init` = the untrained network) and print the table.
     #[arg(long)]
     evaluate: Option<String>,
+    /// With --evaluate: also write the result as JSON to this file.
+    #[arg(long, requires = "evaluate")]
+    json: Option<PathBuf>,
+    /// With --evaluate WEIGHTS: the network (model: section) from the `.yaml` beside the
+    /// weights instead of the config, so one test config scores checkpoints of any variant.
+    #[arg(long, requires = "evaluate")]
+    model_from_weights: bool,
 }
 
 fn main() {
@@ -63,6 +74,7 @@ fn run(args: Args) -> Result<()> {
     t.steps = args.steps.unwrap_or(t.steps);
     t.batch_size = args.batch_size.unwrap_or(t.batch_size);
     t.threads = args.threads.unwrap_or(t.threads);
+    t.seed = args.seed.unwrap_or(t.seed);
     t.val_samples = args.val_samples.unwrap_or(t.val_samples);
     if let Some(init) = args.init {
         t.init = Some(init);
@@ -75,8 +87,30 @@ fn run(args: Args) -> Result<()> {
     }
     if let Some(w) = args.evaluate {
         let weights = (w != "init").then(|| PathBuf::from(&w));
+        if args.model_from_weights {
+            let Some(w) = &weights else {
+                anyhow::bail!("--model-from-weights needs --evaluate WEIGHTS, not init");
+            };
+            let yaml = w.with_extension("yaml");
+            anyhow::ensure!(
+                yaml.is_file(),
+                "--model-from-weights: no {}",
+                yaml.display()
+            );
+            cfg.model = vismvsnet::inference::model_config_for(w)?.0;
+            // One loss weight per stage for a valid config; evaluation computes no loss.
+            let n = cfg.model.stages.len();
+            if cfg.train.stage_weights.len() != n {
+                cfg.train.stage_weights = vec![1.0; n];
+            }
+        }
         let v = training::evaluate(&cfg, weights.as_deref()).context("evaluating")?;
         print!("{}", v.markdown());
+        if let Some(path) = args.json {
+            let text = serde_json::to_string_pretty(&v)?;
+            vismvsnet::io::atomic_write(&path, |f| f.write_all(text.as_bytes()))
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
         return Ok(());
     }
     let s = training::train(&cfg, args.resume).context("training")?;
