@@ -5,12 +5,13 @@
 //! `colmap2mvsnet.py`).
 use tch::{Kind, Tensor};
 
-/// A 3-vector.
-pub type Vec3 = [f64; 3];
-/// A row-major 3x3 matrix.
-pub type Mat3 = [[f64; 3]; 3];
-/// A row-major 4x4 matrix.
-pub type Mat4 = [[f64; 4]; 4];
+use crate::io::Map;
+use crate::linalg::{cross, dot, norm, scale, sub};
+pub use crate::linalg::{Mat3, Mat4, Vec3};
+
+/// Neighbours whose depth differs by more than this share lie across a depth edge: they are not
+/// used for a normal ([`surface_normals`]).
+pub const NORMAL_CONTINUITY: f64 = 0.05;
 
 /// A pinhole camera: world-to-camera extrinsic `[R | t; 0 0 0 1]` and intrinsic `K`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -146,11 +147,16 @@ impl Camera {
 
     /// The world point at depth `depth` (along the optical axis) seen at continuous pixel `(u, v)`.
     pub fn unproject(&self, u: f64, v: f64, depth: f64) -> Vec3 {
+        self.camera_to_world(self.unproject_to_camera(u, v, depth))
+    }
+
+    /// The same point in camera coordinates: `depth · K⁻¹ (u, v, 1)`.
+    pub fn unproject_to_camera(&self, u: f64, v: f64, depth: f64) -> Vec3 {
         let k = &self.intrinsic;
         // Upper-triangular K: solve directly.
         let y = (v - k[1][2]) / k[1][1];
         let x = (u - k[0][2] - k[0][1] * y) / k[0][0];
-        self.camera_to_world([x * depth, y * depth, depth])
+        [x * depth, y * depth, depth]
     }
 
     /// The camera for an image resized by `sx` horizontally and `sy` vertically
@@ -240,60 +246,51 @@ impl Camera {
     }
 }
 
-/// Angle in degrees between two vectors.
-pub fn angle_deg(a: Vec3, b: Vec3) -> f64 {
-    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-    let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
-    (dot / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees()
-}
-
-/// Rotation matrix of the unit quaternion `(w, x, y, z)` (not normalised here).
-pub fn unit_quaternion_to_rotation([w, x, y, z]: [f64; 4]) -> Mat3 {
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
-}
-
-/// `m v`.
-#[inline]
-pub fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    let row = |r: &Vec3| r[0] * v[0] + r[1] * v[1] + r[2] * v[2];
-    [row(&m[0]), row(&m[1]), row(&m[2])]
-}
-
-/// `a b`.
-pub fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut m = [[0.0; 3]; 3];
-    for (i, row) in m.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j];
-        }
-    }
-    m
-}
-
-/// `mᵀ`.
-pub fn transpose(m: &Mat3) -> Mat3 {
-    let mut t = [[0.0; 3]; 3];
-    for (i, row) in m.iter().enumerate() {
-        for (j, v) in row.iter().enumerate() {
-            t[j][i] = *v;
-        }
-    }
-    t
+/// Unit normals of the surface seen in `depth` (`[H, W]` row-major, 0 = no surface), in the
+/// camera frame and facing the camera (COLMAP's convention), one per pixel (None without depth):
+/// the cross product of the horizontal and vertical tangents, each from central differences, or
+/// one-sided ones at the border and at depth edges (a neighbour more than
+/// [`NORMAL_CONTINUITY`] off in depth). A pixel without a usable neighbour in a direction gets
+/// the reversed viewing ray. Pixel centres are at +0.5.
+pub fn surface_normals(camera: &Camera, depth: &Map) -> Vec<Option<Vec3>> {
+    let (w, h) = (depth.width, depth.height);
+    let grid: Vec<Option<Vec3>> = (0..w * h)
+        .map(|i| {
+            let d = depth.data[i] as f64;
+            let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
+            (d > 0.0).then(|| camera.unproject_to_camera(x, y, d))
+        })
+        .collect();
+    (0..w * h)
+        .map(|i| {
+            let c = grid[i]?;
+            let (x, y) = (i % w, i / w);
+            let near =
+                |j: usize| grid[j].filter(|q| (q[2] - c[2]).abs() <= NORMAL_CONTINUITY * c[2]);
+            let tangent = |prev: Option<Vec3>, next: Option<Vec3>| match (prev, next) {
+                (Some(p), Some(n)) => Some(sub(n, p)),
+                (Some(p), None) => Some(sub(c, p)),
+                (None, Some(n)) => Some(sub(n, c)),
+                (None, None) => None,
+            };
+            let tx = tangent(
+                (x > 0).then(|| near(i - 1)).flatten(),
+                (x + 1 < w).then(|| near(i + 1)).flatten(),
+            );
+            let ty = tangent(
+                (y > 0).then(|| near(i - w)).flatten(),
+                (y + 1 < h).then(|| near(i + w)).flatten(),
+            );
+            let to_cam = scale(c, -1.0);
+            let mut n = match (tx, ty) {
+                (Some(a), Some(b)) => cross(a, b),
+                _ => to_cam,
+            };
+            if !(norm(n) > 0.0 && norm(n).is_finite()) {
+                n = to_cam;
+            }
+            let sign = if dot(n, to_cam) < 0.0 { -1.0 } else { 1.0 };
+            Some(scale(n, sign / norm(n).max(f64::MIN_POSITIVE)))
+        })
+        .collect()
 }

@@ -22,6 +22,7 @@ pub mod fusion;
 pub mod geometry;
 pub mod inference;
 pub mod io;
+pub mod linalg;
 pub mod metrics;
 pub mod model;
 pub mod optim;

@@ -3,12 +3,12 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use vismvsnet::camera::angle_deg;
 use vismvsnet::io::cam::read_cam;
 use vismvsnet::io::pair::read_pair;
 use vismvsnet::io::pfm::read_pfm_map;
 use vismvsnet::io::ply::read_ply;
 use vismvsnet::io::Map;
+use vismvsnet::linalg::angle_deg;
 use vismvsnet::synth::{render_dataset, render_scene, CameraLayout, ImageFormat, SceneConfig};
 use vismvsnet::{Camera, DepthRange};
 

@@ -3,7 +3,8 @@
 //! which has its own gauge, with ground-truth cameras.
 use tch::{Kind, Tensor};
 
-use crate::camera::{mat_mul, transpose, Camera, Mat3, Vec3};
+use crate::camera::Camera;
+use crate::linalg::{mat_mul, transpose, Mat3, Vec3};
 use crate::{Error, Result};
 
 /// `x -> scale * rotation * x + translation`.
@@ -165,7 +166,7 @@ fn det(m: &Mat3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::mat_vec;
+    use crate::linalg::mat_vec;
 
     #[test]
     fn recovers_a_known_similarity() {

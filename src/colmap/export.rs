@@ -286,71 +286,18 @@ pub fn export_workspace(
     })
 }
 
-/// The camera-frame point at pixel `(x, y)` of `depth` (pixel centres at +0.5).
-fn back_project(camera: &Camera, x: usize, y: usize, d: f64) -> Vec3 {
-    let k = &camera.intrinsic;
-    let v = (y as f64 + 0.5 - k[1][2]) / k[1][1];
-    let u = (x as f64 + 0.5 - k[0][2] - k[0][1] * v) / k[0][0];
-    [u * d, v * d, d]
-}
-
-/// Unit normals of the surface of `depth` in the camera frame, facing the camera (COLMAP's
-/// convention): the cross product of the horizontal and vertical tangents, each from central
-/// differences, or one-sided ones at depth edges (a neighbour more than 5% off in depth is across
-/// an edge). Pixels without a usable neighbour in a direction get the reversed viewing ray.
-/// Returns `[3, H, W]` planar data.
+/// The normal map COLMAP reads ([`crate::camera::surface_normals`], camera frame, facing the
+/// camera; 0 where there is no depth): `[3, H, W]` planar data.
 pub fn normal_map(camera: &Camera, depth: &Map) -> ColmapArray {
     let (w, h) = (depth.width, depth.height);
     let mut data = vec![0f32; 3 * w * h];
-    let point = |x: usize, y: usize| -> Option<Vec3> {
-        let d = depth.at(x, y) as f64;
-        (d > 0.0).then(|| back_project(camera, x, y, d))
-    };
-    let near = |a: &Vec3, b: &Vec3| (a[2] - b[2]).abs() <= 0.05 * a[2];
-    let tangent = |c: &Vec3, prev: Option<Vec3>, next: Option<Vec3>| -> Option<Vec3> {
-        let prev = prev.filter(|p| near(c, p));
-        let next = next.filter(|p| near(c, p));
-        let (a, b) = match (prev, next) {
-            (Some(p), Some(n)) => (p, n),
-            (None, Some(n)) => (*c, n),
-            (Some(p), None) => (p, *c),
-            (None, None) => return None,
-        };
-        Some([b[0] - a[0], b[1] - a[1], b[2] - a[2]])
-    };
-    for y in 0..h {
-        for x in 0..w {
-            let Some(c) = point(x, y) else { continue };
-            let tx = tangent(
-                &c,
-                (x > 0).then(|| point(x - 1, y)).flatten(),
-                (x + 1 < w).then(|| point(x + 1, y)).flatten(),
-            );
-            let ty = tangent(
-                &c,
-                (y > 0).then(|| point(x, y - 1)).flatten(),
-                (y + 1 < h).then(|| point(x, y + 1)).flatten(),
-            );
-            let mut n = match (tx, ty) {
-                (Some(a), Some(b)) => [
-                    a[1] * b[2] - a[2] * b[1],
-                    a[2] * b[0] - a[0] * b[2],
-                    a[0] * b[1] - a[1] * b[0],
-                ],
-                _ => [-c[0], -c[1], -c[2]],
-            };
-            let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if norm.is_nan() || norm <= 0.0 {
-                n = [-c[0], -c[1], -c[2]];
-            }
-            let norm = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            let facing = if n[0] * c[0] + n[1] * c[1] + n[2] * c[2] > 0.0 {
-                -1.0
-            } else {
-                1.0
-            };
+    for (i, n) in crate::camera::surface_normals(camera, depth)
+        .iter()
+        .enumerate()
+    {
+        if let Some(n) = n {
             for (k, nk) in n.iter().enumerate() {
-                data[k * w * h + y * w + x] = (facing * nk / norm) as f32;
+                data[k * w * h + i] = *nk as f32;
             }
         }
     }

@@ -152,7 +152,7 @@ pub fn view_score(
         .map(|p| {
             let ra = [center_a[0] - p[0], center_a[1] - p[1], center_a[2] - p[2]];
             let rb = [center_b[0] - p[0], center_b[1] - p[1], center_b[2] - p[2]];
-            let theta = crate::camera::angle_deg(ra, rb);
+            let theta = crate::linalg::angle_deg(ra, rb);
             let sigma = if theta <= opts.theta0 {
                 opts.sigma1
             } else {

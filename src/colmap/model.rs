@@ -5,7 +5,8 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use crate::camera::{unit_quaternion_to_rotation, Camera, Mat3, Vec3};
+use crate::camera::Camera;
+use crate::linalg::{unit_quaternion_to_rotation, Mat3, Vec3};
 use crate::{Error, Result};
 
 /// COLMAP's camera models (`colmap/base/camera_models.h`), with their ids in the binary format.

@@ -3,82 +3,31 @@ use std::collections::HashMap;
 
 use image::RgbImage;
 
-use crate::camera::{Camera, Vec3};
+use crate::camera::Camera;
 use crate::io::ply::PointCloud;
 use crate::io::Map;
-
-/// Neighbours whose depth differs by more than this share are taken to lie across a depth edge
-/// and are not used for the normal.
-const NORMAL_CONTINUITY: f64 = 0.05;
+use crate::linalg::{dot, mat_t_vec};
 
 /// Back-projects every pixel of `depth` (`[height, width]`, 0 = no point) through `camera` (at the
 /// depth map's resolution, pixel centres at +0.5). Colours come from `image` sampled at the same
-/// relative position (nearest pixel; grey without an image). Normals come from the depth map's
-/// local surface (central differences, one-sided at edges and holes) and face the camera; a
-/// pixel without a usable neighbour gets the direction to the camera.
+/// relative position (nearest pixel; grey without an image). Normals are
+/// [`crate::camera::surface_normals`] turned into the world frame.
 pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> PointCloud {
     let (w, h) = (depth.width, depth.height);
-    let center = camera.center();
     let n_points = depth.data.iter().filter(|&&d| d > 0.0).count();
     let mut points = Vec::with_capacity(n_points);
     let mut normals = Vec::with_capacity(n_points);
     let mut colors = Vec::with_capacity(n_points);
-    // Every pixel's point once; the normals look at the neighbours.
-    let grid: Vec<Option<(Vec3, f64)>> = (0..w * h)
-        .map(|i| {
-            let d = depth.data[i] as f64;
-            let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
-            (d > 0.0).then(|| (camera.unproject(x, y, d), d))
-        })
-        .collect();
-    let point_at = |x: usize, y: usize| grid[y * w + x];
+    let rotation = camera.rotation();
+    let normals_cam = crate::camera::surface_normals(camera, depth);
     for y in 0..h {
         for x in 0..w {
-            let Some((p, d)) = point_at(x, y) else {
+            let d = depth.data[y * w + x] as f64;
+            let Some(n) = normals_cam[y * w + x] else {
                 continue;
             };
-            let near = |q: Option<(Vec3, f64)>| {
-                q.filter(|(_, dq)| (dq - d).abs() < NORMAL_CONTINUITY * d)
-                    .map(|(q, _)| q)
-            };
-            let left = if x > 0 {
-                near(point_at(x - 1, y))
-            } else {
-                None
-            };
-            let right = if x + 1 < w {
-                near(point_at(x + 1, y))
-            } else {
-                None
-            };
-            let up = if y > 0 {
-                near(point_at(x, y - 1))
-            } else {
-                None
-            };
-            let down = if y + 1 < h {
-                near(point_at(x, y + 1))
-            } else {
-                None
-            };
-            let to_cam = sub(center, p);
-            let tangent = |a: Option<Vec3>, b: Option<Vec3>| match (a, b) {
-                (Some(a), Some(b)) => Some(sub(b, a)),
-                (Some(a), None) => Some(sub(p, a)),
-                (None, Some(b)) => Some(sub(b, p)),
-                (None, None) => None,
-            };
-            let mut n = match (tangent(left, right), tangent(up, down)) {
-                (Some(tx), Some(ty)) => cross(tx, ty),
-                _ => to_cam,
-            };
-            let len = dot(n, n).sqrt();
-            if !(len > 0.0 && len.is_finite()) {
-                n = to_cam;
-            }
-            let len = dot(n, n).sqrt().max(f64::MIN_POSITIVE);
-            let sign = if dot(n, to_cam) < 0.0 { -1.0 } else { 1.0 };
-            let n = [n[0] * sign / len, n[1] * sign / len, n[2] * sign / len];
+            let p = camera.unproject(x as f64 + 0.5, y as f64 + 0.5, d);
+            let n = mat_t_vec(&rotation, n); // camera to world: a direction turns with Rᵀ
             points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
             normals.push([n[0] as f32, n[1] as f32, n[2] as f32]);
             colors.push(match image {
@@ -170,22 +119,6 @@ pub fn voxel_down_sample(cloud: &PointCloud, size: f64) -> PointCloud {
         normals,
         colors,
     }
-}
-
-fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 #[cfg(test)]

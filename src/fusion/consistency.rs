@@ -8,7 +8,8 @@
 //! the reference camera is within `depth_threshold` (relative) of the reference depth.
 use rayon::prelude::*;
 
-use crate::camera::{mat_mul, mat_vec, transpose, Camera, Mat3, Vec3};
+use crate::camera::Camera;
+use crate::linalg::{mat_mul, mat_vec, transpose, Mat3, Vec3};
 
 /// What a geometric pass writes into the depth map of the reference (the official `fusion.py`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -5,10 +5,11 @@ use rand::Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::math::{cross, dot, norm, normalize, scale, sub, uniform};
+use super::math::uniform;
 use super::raycast::CameraCull;
 use super::scene::Scene;
-use crate::camera::{Camera, DepthRange, Mat3, Vec3};
+use crate::camera::{Camera, DepthRange};
+use crate::linalg::{cross, dot, norm, normalize, scale, sub, Mat3, Vec3};
 
 /// How the cameras are arranged.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -274,7 +275,7 @@ fn stereo_rig(rng: &mut impl Rng, n: usize, intrinsic: Mat3) -> Rig {
             uniform(rng, -residual, residual),
             uniform(rng, -residual, residual),
         );
-        let rot_r = crate::camera::mat_mul(&tilt, &rot);
+        let rot_r = crate::linalg::mat_mul(&tilt, &rot);
         let eye_r = [
             eye[0] + baseline * rot[0][0],
             eye[1] + baseline * rot[0][1],

@@ -1,53 +1,10 @@
-//! Small f64 vector helpers and portable randomness for the generator.
+//! Portable randomness for the generator (the vector helpers are in [`crate::linalg`]).
 //!
 //! Transcendental functions go through the `libm` crate (a pure-Rust libm), not the platform's,
 //! so a seed gives the same bytes on every machine; `+ - * / sqrt floor` are exact IEEE ops.
 use rand::Rng;
 
-pub use crate::camera::mat_vec;
-use crate::camera::{mat_mul, unit_quaternion_to_rotation, Mat3, Vec3};
-
-#[inline]
-pub fn add(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-#[inline]
-pub fn sub(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-#[inline]
-pub fn scale(a: Vec3, s: f64) -> Vec3 {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-#[inline]
-pub fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-#[inline]
-pub fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-#[inline]
-pub fn norm(a: Vec3) -> f64 {
-    dot(a, a).sqrt()
-}
-#[inline]
-pub fn normalize(a: Vec3) -> Vec3 {
-    scale(a, 1.0 / norm(a))
-}
-/// `m^T v`.
-#[inline]
-pub fn mat_t_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    [
-        m[0][0] * v[0] + m[1][0] * v[1] + m[2][0] * v[2],
-        m[0][1] * v[0] + m[1][1] * v[1] + m[2][1] * v[2],
-        m[0][2] * v[0] + m[1][2] * v[1] + m[2][2] * v[2],
-    ]
-}
+use crate::linalg::{mat_mul, unit_quaternion_to_rotation, Mat3};
 
 /// A uniform random rotation (Shoemake's quaternion method), as a row-major matrix.
 pub fn random_rotation(rng: &mut impl Rng) -> Mat3 {

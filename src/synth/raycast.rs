@@ -3,10 +3,11 @@
 //! surface from the single ray through the pixel centre.
 use rayon::prelude::*;
 
-use super::math::{add, dot, hash_combine, hash_unit, mat_t_vec, mat_vec, normalize, scale, sub};
+use super::math::{hash_combine, hash_unit};
 use super::scene::{Primitive, Scene, Shape};
 use super::textures::Texture;
-use crate::camera::{Camera, Vec3};
+use crate::camera::Camera;
+use crate::linalg::{add, dot, mat_t_vec, mat_vec, normalize, scale, sub, Vec3};
 
 /// Pixel block size of the [`CameraCull`] tiles.
 pub const CULL_TILE: usize = 16;

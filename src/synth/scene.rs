@@ -5,9 +5,9 @@
 //! World frame: z up, the floor is the plane z = 0, the cluster stands around the origin.
 use rand::Rng;
 
-use super::math::{mat_vec, norm, normalize, random_rotation, rotation_z_then_x, sub, uniform};
+use super::math::{random_rotation, rotation_z_then_x, uniform};
 use super::textures::{MaterialMix, Texture};
-use crate::camera::{Mat3, Vec3};
+use crate::linalg::{mat_vec, norm, normalize, sub, Mat3, Vec3};
 
 /// The solid shape of a primitive, in its local frame (centred at the origin).
 #[derive(Debug, Clone, Copy, PartialEq)]

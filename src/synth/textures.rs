@@ -12,8 +12,8 @@ use std::sync::Arc;
 
 use rand::Rng;
 
-use super::math::{dot, hash64, hash_unit, normalize, scale, uniform};
-use crate::camera::Vec3;
+use super::math::{hash64, hash_unit, uniform};
+use crate::linalg::{dot, normalize, scale, Vec3};
 
 /// The scalar pattern of a texture.
 #[derive(Debug, Clone, PartialEq)]
