@@ -33,7 +33,7 @@ struct Args {
     #[arg(long, default_value = "visibility", value_parser = parse_fusion)]
     fusion: Fusion,
     /// Eval precision: fp32 or bf16.
-    #[arg(long, value_enum, default_value = "fp32")]
+    #[arg(long, default_value = "fp32")]
     precision: Precision,
     #[arg(long, default_value_t = 2)]
     threads: usize,

@@ -6,11 +6,17 @@ use std::path::{Path, PathBuf};
 use tch::nn::VarStore;
 use tch::Device;
 use vismvsnet::data::{Layout, Size};
-use vismvsnet::inference::{cover, run, InferArgs, InferConfig, OutputNames, Shard, Summary};
+use vismvsnet::inference::{cover, run, InferConfig, OutputNames, Shard, Summary};
 use vismvsnet::io::cam::read_cam;
 use vismvsnet::io::pfm::read_pfm_map;
 use vismvsnet::model::{ModelConfig, VisMvsNet};
 use vismvsnet::synth::{render_scene, SceneConfig};
+
+/// The flags of `vismvs-infer` (they live in the binary), compiled here to test how they
+/// resolve.
+#[path = "../src/bin/vismvs-infer/args.rs"]
+mod infer_args;
+use infer_args::InferArgs;
 
 use crate::common::tmpdir;
 

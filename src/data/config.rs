@@ -153,11 +153,14 @@ impl Default for DatasetConfig {
 
 impl DatasetConfig {
     /// The official settings of one dataset and mode (the official `train.py`, `test.py` and
-    /// `val.py`): BlendedMVS
-    /// train/val, DTU train (interval 1.5, 800x600 -> 640x512, all 7 lights) / val (light 3) /
-    /// test (5 sources, 256 depths, interval 0.75, 1600x1200 -> 1600x1184), Tanks and Temples
-    /// test (7 sources, 256 depths, 1920x1080 -> 1920x1056), general test (4 sources, 256
-    /// depths, 1280x720, the README's quick test).
+    /// `val.py`): BlendedMVS train/val, BlendedMVS test (4 sources, 256 depths, longer side 768,
+    /// the low-res set's 768x576), DTU train (interval 1.5, 800x600 -> 640x512, all 7 lights) /
+    /// val (light 3) / test (5 sources, 256 depths, interval 0.75, 1600x1200 -> 1600x1184),
+    /// Tanks and Temples (7 sources, 256 depths, 1920x1080 -> 1920x1056), general (4 sources,
+    /// 256 depths, 1280x720; at test longer side 1280, the README's quick test). The test
+    /// presets are the defaults of [`crate::inference::InferConfig`]; there, a fixed resize with
+    /// a crop becomes cover-and-crop to the crop (the same for the official image size) and a
+    /// fit keeps the sides multiples of 16.
     pub fn preset(layout: Layout, mode: Mode, root: impl Into<PathBuf>) -> Self {
         let base = DatasetConfig {
             layout,
@@ -171,14 +174,28 @@ impl DatasetConfig {
             width: w,
             height: h,
         };
+        let fit = |max_dim| Resize::FitMultiple {
+            max_dim,
+            multiple: 16,
+            pad: false,
+        };
         match (layout, mode) {
             (Layout::Blended, Mode::Train) => DatasetConfig {
                 augment: true,
                 scene_list: Some("training_list.txt".into()),
                 ..base
             },
-            (Layout::Blended, _) => DatasetConfig {
+            (Layout::Blended, Mode::Val) => DatasetConfig {
                 scene_list: Some("validation_list.txt".into()),
+                crop: None,
+                ..base
+            },
+            // Inference takes any image size: the longer side is limited, the rest follows.
+            (Layout::Blended, Mode::Test) => DatasetConfig {
+                scene_list: Some("validation_list.txt".into()),
+                num_src: 4,
+                max_d: 256,
+                resize: fit(768),
                 crop: None,
                 ..base
             },
@@ -208,6 +225,13 @@ impl DatasetConfig {
                 max_d: 256,
                 resize: fixed(1920, 1080),
                 crop: Some(Size::new(1920, 1056)),
+                ..base
+            },
+            (Layout::General, Mode::Test) => DatasetConfig {
+                num_src: 4,
+                max_d: 256,
+                resize: fit(1280),
+                crop: None,
                 ..base
             },
             (Layout::General, _) => DatasetConfig {

@@ -75,6 +75,18 @@ pub struct LayoutPaths {
     pub occlusion: Option<String>,
 }
 
+impl std::str::FromStr for Layout {
+    type Err = Error;
+    /// A layout by its config name: `general`, `blended`, `dtu` or `tnt`.
+    fn from_str(s: &str) -> Result<Self> {
+        crate::config::from_name(s).ok_or_else(|| {
+            Error::Msg(format!(
+                "layout {s:?}: expected one of general, blended, dtu, tnt"
+            ))
+        })
+    }
+}
+
 impl Layout {
     /// The folder layout the official loaders read.
     pub fn paths(self) -> LayoutPaths {

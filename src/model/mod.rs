@@ -60,7 +60,7 @@ impl Fusion {
 /// sampling grid and the bilinear sampling), the group correlation (rounded to bfloat16 once, as
 /// the regulariser's input), the fused-volume sums, the soft-argmax, the probability maps, the
 /// entropy and the uncertainty net. docs/performance.md has the measurements.
-#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Precision {
     /// float32 everywhere (the official code).
@@ -68,6 +68,15 @@ pub enum Precision {
     Fp32,
     /// bfloat16 convolutions, float32 geometry and read-outs.
     Bf16,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = Error;
+    /// `fp32` or `bf16`.
+    fn from_str(s: &str) -> Result<Self> {
+        crate::config::from_name(s)
+            .ok_or_else(|| Error::Msg(format!("precision {s:?}: expected fp32 or bf16")))
+    }
 }
 
 impl Precision {

@@ -2,7 +2,10 @@
 use anyhow::Context;
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use vismvsnet::inference::{run, summary_name, Event, InferArgs};
+use vismvsnet::inference::{run, summary_name, Event};
+
+mod args;
+use args::InferArgs;
 
 /// Infer depth, probability and pair-uncertainty maps in the official output layout.
 /// Re-running skips complete views; --shard I/N splits a scene across jobs.

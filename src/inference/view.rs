@@ -1,0 +1,159 @@
+//! One reference view: checks, the network under no-grad, the maps on the CPU, the files; a
+//! failure (error or panic) is the view's, not the run's.
+use tch::{Device, Kind, Tensor};
+
+use super::network::Network;
+use super::outputs::{write_view, OutputNames, ViewMaps};
+use super::{InferConfig, SIZE_MULTIPLE};
+use crate::data::{Geometry, Sample};
+use crate::io::Map;
+use crate::{Error, Result};
+
+/// What one view produced besides its files.
+pub(super) struct ViewResult {
+    /// Source view ids used.
+    pub sources: Vec<usize>,
+    /// How the reference image was brought to the network size ([`describe`]).
+    pub geometry: String,
+    /// Fewer sources than asked, non-finite depths.
+    pub warnings: Vec<String>,
+}
+
+/// Loads sample `load()`, runs the network and writes the view's files; a panic becomes the
+/// view's error.
+pub(super) fn attempt(
+    load: impl FnOnce() -> Result<Sample>,
+    net: &Network,
+    device: Device,
+    names: &OutputNames,
+    cfg: &InferConfig,
+) -> Result<ViewResult> {
+    let attempt = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        infer_view(net, &load()?, device, names, cfg)
+    }));
+    attempt.unwrap_or_else(|payload| {
+        Err(Error::Msg(format!(
+            "internal error: {}",
+            panic_message(&*payload)
+        )))
+    })
+}
+
+/// Runs the network on one sample and writes its files (the depth map last).
+fn infer_view(
+    net: &Network,
+    sample: &Sample,
+    device: Device,
+    names: &OutputNames,
+    cfg: &InferConfig,
+) -> Result<ViewResult> {
+    let meta = &sample.meta;
+    let mut warnings = Vec::new();
+    if meta.fewer_sources {
+        warnings.push(format!(
+            "{} source view(s) instead of {}",
+            meta.source_ids.len(),
+            cfg.num_src()
+        ));
+    }
+    let size = meta.geometry.size();
+    if size.width % SIZE_MULTIPLE != 0 || size.height % SIZE_MULTIPLE != 0 {
+        return Err(Error::invalid(
+            &meta.image_path,
+            format!(
+                "network input {}x{} is not a multiple of {SIZE_MULTIPLE}",
+                size.width, size.height
+            ),
+        ));
+    }
+    let maps = run_network(net, sample, device, cfg.write_uncertainty)?;
+    let bad = crate::io::count_non_finite(&maps.depth.data);
+    if bad > 0 {
+        warnings.push(format!("{bad} non-finite depth value(s)"));
+    }
+    write_view(names, cfg, sample, &maps, net.depth_scale())?;
+    Ok(ViewResult {
+        sources: meta.source_ids.clone(),
+        geometry: describe(&meta.geometry),
+        warnings,
+    })
+}
+
+/// The network's maps of one sample, on the CPU; nothing of the network's output is kept.
+fn run_network(
+    net: &Network,
+    sample: &Sample,
+    device: Device,
+    with_uncertainty: bool,
+) -> Result<ViewMaps> {
+    let output = tch::no_grad(|| {
+        let images = sample.images.unsqueeze(0).to_device(device); // [1, V+1, 3, H, W]
+        let cams = sample.cams.unsqueeze(0).to_device(device); // [1, V+1, 2, 4, 4]
+        net.net.forward_t(&images, &cams, &net.stages, false)
+    });
+    let depth = to_map(&output.depth)?;
+    let probs = output.probs.iter().map(to_map).collect::<Result<_>>()?;
+    let uncertainties = match output.stages.last() {
+        Some(last) if with_uncertainty => last
+            .pairs
+            .iter()
+            .map(|p| to_map(&p.log_uncertainty))
+            .collect::<Result<_>>()?,
+        _ => Vec::new(),
+    };
+    Ok(ViewMaps {
+        depth,
+        probs,
+        uncertainties,
+    })
+}
+
+/// `[.., h, w]` float tensor (any device) to a [`Map`].
+fn to_map(t: &Tensor) -> Result<Map> {
+    let s = t.size();
+    let (h, w) = (s[s.len() - 2] as usize, s[s.len() - 1] as usize);
+    let data = Vec::<f32>::try_from(
+        t.f_to_device(Device::Cpu)?
+            .f_to_kind(Kind::Float)?
+            .f_contiguous()?
+            .f_view([-1])?,
+    )?;
+    Ok(Map {
+        width: w,
+        height: h,
+        data,
+    })
+}
+
+/// A line saying how the reference image was brought to the network size.
+fn describe(g: &Geometry) -> String {
+    let w = &g.window;
+    let how = if g.padded {
+        "padded with zeros"
+    } else if (w.width, w.height) == (g.resized.width, g.resized.height) {
+        "no crop"
+    } else {
+        "centre-cropped"
+    };
+    format!(
+        "{}x{} resized to {}x{}, window {}x{} at ({}, {}): {how}",
+        g.original.width,
+        g.original.height,
+        g.resized.width,
+        g.resized.height,
+        w.width,
+        w.height,
+        w.x0,
+        w.y0
+    )
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        s.to_string()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "panic".into()
+    }
+}
