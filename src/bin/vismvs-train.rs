@@ -5,7 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use vismvsnet::training::{self, TrainConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+use vismvsnet::training::{self, Event, TrainConfig};
 
 #[derive(Parser)]
 #[command(
@@ -104,7 +105,12 @@ fn run(args: Args) -> Result<()> {
                 cfg.train.stage_weights = vec![1.0; n];
             }
         }
-        let v = training::evaluate(&cfg, weights.as_deref()).context("evaluating")?;
+        let v = training::evaluate(&cfg, weights.as_deref(), &mut |e| {
+            if let Event::ValidationSampleSkipped { index, reason } = e {
+                eprintln!("warning: validation: skipping sample {index}: {reason}");
+            }
+        })
+        .context("evaluating")?;
         print!("{}", v.markdown());
         if let Some(path) = args.json {
             let text = serde_json::to_string_pretty(&v)?;
@@ -113,7 +119,16 @@ fn run(args: Args) -> Result<()> {
         }
         return Ok(());
     }
-    let s = training::train(&cfg, args.resume).context("training")?;
+    let bar = ProgressBar::new(cfg.train.steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg} (eta {eta})")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    let log_every = cfg.train.log_every;
+    let s = training::train(&cfg, args.resume, &mut |e| show(&bar, log_every, e))
+        .context("training")?;
+    bar.finish();
     println!(
         "{} steps ({} this session, {} skipped), {} unusable samples skipped, {:.2} s/step, {:.0} s in all; last weights {}",
         s.steps,
@@ -134,4 +149,69 @@ fn run(args: Args) -> Result<()> {
         print!("{}", v.markdown());
     }
     Ok(())
+}
+
+/// Draws the bar, and prints what it cannot show: on stderr when it is hidden (not a terminal),
+/// with a line every `log_every` steps.
+fn show(bar: &ProgressBar, log_every: usize, e: Event) {
+    // Printed above the bar, or on stderr when there is no bar.
+    let say = |line: &str| {
+        bar.println(line);
+        if bar.is_hidden() {
+            eprintln!("{line}");
+        }
+    };
+    match e {
+        Event::Started { step, .. } => bar.set_position(step as u64),
+        Event::SampleSkipped(s) => bar.suspend(|| {
+            eprintln!(
+                "warning: skipping {} view {}: {}",
+                if s.scene.is_empty() { "." } else { &s.scene },
+                s.ref_id,
+                s.error
+            )
+        }),
+        Event::StepSkipped {
+            step,
+            loss,
+            views,
+            skipped,
+        } => {
+            bar.println(format!(
+                "step {step}: non-finite loss ({loss}) on {views:?}: step skipped ({skipped} so far)"
+            ));
+            if bar.is_hidden() {
+                eprintln!(
+                    "step {step}: non-finite loss on {views:?}: step skipped ({skipped} so far)"
+                );
+            }
+        }
+        Event::StepDone(d) => {
+            let msg = format!(
+                "loss {:.3} lr {:.2e} {:.3} steps/s",
+                d.loss, d.lr, d.steps_per_second
+            );
+            bar.set_position(d.step as u64);
+            bar.set_message(msg.clone());
+            if bar.is_hidden() && log_every > 0 && d.step % log_every == 0 {
+                eprintln!("step {}/{} {msg} ({:.0} s)", d.step, d.steps, d.elapsed_s);
+            }
+        }
+        Event::ValidationSampleSkipped { index, reason } => {
+            bar.suspend(|| eprintln!("warning: validation: skipping sample {index}: {reason}"))
+        }
+        Event::Validated {
+            step, validation, ..
+        } => {
+            let last = validation.stages.last();
+            say(&format!(
+                "validation at step {step}: last-stage L1 {:.3}, <1 {:.1} %, <3 {:.1} %, AUROC {}",
+                last.map_or(f64::NAN, |s| s.l1),
+                100.0 * last.map_or(f64::NAN, |s| s.less1),
+                100.0 * last.map_or(f64::NAN, |s| s.less3),
+                validation.auroc.map_or("-".into(), |a| format!("{a:.3}"))
+            ))
+        }
+        Event::CheckpointWritten { .. } => {}
+    }
 }

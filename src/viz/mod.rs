@@ -11,7 +11,10 @@ use plotters::style::FontStyle;
 use crate::io::Map;
 use crate::{Error, Result};
 
-static FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+mod curves;
+pub use curves::plot_training_curves;
+
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 static FONT_INIT: Once = Once::new();
 
 /// Registers the bundled font as plotters' "sans-serif" (idempotent). Call before drawing text.
