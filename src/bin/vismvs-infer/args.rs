@@ -2,22 +2,42 @@
 use std::path::PathBuf;
 use std::str::FromStr;
 
-use clap::builder::{PossibleValuesParser, TypedValueParser};
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use vismvsnet::data::{Layout, Size};
 use vismvsnet::inference::{DeviceKind, InferConfig, Shard};
 use vismvsnet::model::Precision;
 
-/// One of `names`, read with the library's `FromStr` (clap lists the names in `--help`).
-pub fn one_of<T>(names: &'static [&'static str]) -> impl TypedValueParser<Value = T>
+/// One of the `(name, help)` values, read with the library's `FromStr` (clap lists them in
+/// `--help`).
+pub fn one_of<T>(values: &[(&'static str, &'static str)]) -> impl TypedValueParser<Value = T>
 where
     T: FromStr + Clone + Send + Sync + 'static,
     T::Err: std::fmt::Display,
 {
-    PossibleValuesParser::new(names).map(|s| match s.parse() {
+    let values = values
+        .iter()
+        .map(|&(name, help)| PossibleValue::new(name).help(help));
+    PossibleValuesParser::new(values).map(|s| match s.parse() {
         Ok(v) => v,
         Err(e) => panic!("{s:?} is listed but does not parse: {e}"),
     })
 }
+
+const DEVICES: [(&str, &str); 2] = [
+    ("cpu", "The CPU (libtorch's threads: `threads`)"),
+    (
+        "cuda",
+        "The first CUDA GPU; an error when none is available",
+    ),
+];
+
+const PRECISIONS: [(&str, &str); 2] = [
+    ("fp32", "float32 everywhere (the official code)"),
+    (
+        "bf16",
+        "bfloat16 convolutions, float32 geometry and read-outs",
+    ),
+];
 
 /// Command-line overrides of [`InferConfig`] (flag > config file > preset), for `vismvs-infer`.
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -71,13 +91,13 @@ pub struct InferArgs {
     #[arg(long)]
     pub shard: Option<Shard>,
     /// cpu or cuda.
-    #[arg(long, value_parser = one_of::<DeviceKind>(&["cpu", "cuda"]))]
+    #[arg(long, value_parser = one_of::<DeviceKind>(&DEVICES))]
     pub device: Option<DeviceKind>,
     /// libtorch threads on the CPU (0 = all cores).
     #[arg(long)]
     pub threads: Option<usize>,
     /// fp32 or bf16 (bfloat16 convolutions; fast only on GPUs and CPUs with AVX-512 BF16 or AMX).
-    #[arg(long, value_parser = one_of::<Precision>(&["fp32", "bf16"]))]
+    #[arg(long, value_parser = one_of::<Precision>(&PRECISIONS))]
     pub precision: Option<Precision>,
     /// Write the pair uncertainty maps (default true).
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
