@@ -13,7 +13,7 @@ use clap::Parser;
 use tch::{nn, Device, Tensor};
 use vismvsnet::checkpoint::load_weights;
 use vismvsnet::model::loss::{loss, LossConfig};
-use vismvsnet::model::{Fusion, ModelConfig, Precision, StageSpec, VisMvsNet};
+use vismvsnet::model::{ModelConfig, Precision, StageSpec, VisMvsNet, VolumeFusion};
 
 #[derive(Parser)]
 struct Args {
@@ -31,7 +31,7 @@ struct Args {
     train: bool,
     /// Fusion mode, as in the model config: visibility, average, max_pool or variance.
     #[arg(long, default_value = "visibility", value_parser = parse_fusion)]
-    fusion: Fusion,
+    fusion: VolumeFusion,
     /// Eval precision: fp32 or bf16.
     #[arg(long, default_value = "fp32")]
     precision: Precision,
@@ -41,7 +41,7 @@ struct Args {
     repeats: usize,
 }
 
-fn parse_fusion(s: &str) -> Result<Fusion, String> {
+fn parse_fusion(s: &str) -> Result<VolumeFusion, String> {
     serde_json::from_value(serde_json::Value::String(s.into())).map_err(|e| e.to_string())
 }
 

@@ -124,29 +124,49 @@ pub fn load_weights(vs: &mut tch::nn::VarStore, path: &Path) -> Result<()> {
 
 /// Saves every variable of `vs` (float32, CPU) as safetensors at `path`, atomically.
 pub fn save_weights(vs: &tch::nn::VarStore, path: &Path) -> Result<()> {
-    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    let mut data: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(vars.len());
-    for (name, t) in vars {
-        let t = t
-            .detach()
-            .to_device(tch::Device::Cpu)
-            .to_kind(Kind::Float)
-            .contiguous();
+    let vars: Vec<(String, Tensor)> = vs
+        .variables()
+        .into_iter()
+        .map(|(name, t)| (name, t.detach().to_kind(Kind::Float)))
+        .collect();
+    save_tensors(path, &vars)
+}
+
+/// Saves named tensors as safetensors at `path`, atomically, on the CPU: int64 tensors as I64,
+/// every other kind as F32. The one safetensors writer (weights, training state).
+pub fn save_tensors(path: &Path, tensors: &[(String, Tensor)]) -> Result<()> {
+    let err = |msg: String| checkpoint_err(path, msg);
+    let mut data = Vec::with_capacity(tensors.len());
+    for (name, t) in tensors {
+        let t = t.to_device(tch::Device::Cpu).contiguous();
+        let (dtype, bytes): (Dtype, Vec<u8>) = match t.kind() {
+            Kind::Int64 => (
+                Dtype::I64,
+                Vec::<i64>::try_from(t.view([-1]))?
+                    .iter()
+                    .flat_map(|v| v.to_le_bytes())
+                    .collect(),
+            ),
+            _ => (
+                Dtype::F32,
+                Vec::<f32>::try_from(t.to_kind(Kind::Float).view([-1]))?
+                    .iter()
+                    .flat_map(|v| v.to_le_bytes())
+                    .collect(),
+            ),
+        };
         let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
-        let values = Vec::<f32>::try_from(t.view([-1]))?;
-        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        data.push((name, shape, bytes));
+        data.push((name.clone(), dtype, shape, bytes));
     }
     let views = data
         .iter()
-        .map(|(name, shape, bytes)| {
-            TensorView::new(Dtype::F32, shape.clone(), bytes)
+        .map(|(name, dtype, shape, bytes)| {
+            TensorView::new(*dtype, shape.clone(), bytes)
                 .map(|v| (name.clone(), v))
-                .map_err(|e| checkpoint_err(path, format!("{name}: {e}")))
+                .map_err(|e| err(format!("{name}: {e}")))
         })
         .collect::<Result<Vec<_>>>()?;
-    let encoded = safetensors::serialize(views, &None)
-        .map_err(|e| checkpoint_err(path, format!("serialising: {e}")))?;
+    let encoded =
+        safetensors::serialize(views, &None).map_err(|e| err(format!("serialising: {e}")))?;
     crate::io::atomic_write(path, |w| w.write_all(&encoded))
 }

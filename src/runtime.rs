@@ -120,3 +120,39 @@ pub fn cpu_has_native_bf16() -> bool {
         true
     }
 }
+
+/// Where the network runs (`device:` in the inference and training configs, `--device`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DeviceKind {
+    /// The CPU (libtorch's threads: `threads`; bitwise reproducible with a fixed thread count).
+    #[default]
+    Cpu,
+    /// The first CUDA GPU; an error when none is available.
+    Cuda,
+    /// CUDA when available, else the CPU.
+    Auto,
+}
+
+impl std::str::FromStr for DeviceKind {
+    type Err = crate::Error;
+    /// `cpu`, `cuda` or `auto`.
+    fn from_str(s: &str) -> crate::Result<Self> {
+        crate::config::from_name(s)
+            .ok_or_else(|| crate::Error::Msg(format!("device {s:?}: expected cpu, cuda or auto")))
+    }
+}
+
+impl DeviceKind {
+    /// The libtorch device, or an error when CUDA was asked for and is not available.
+    pub fn device(self) -> crate::Result<tch::Device> {
+        match self {
+            DeviceKind::Cpu => Ok(tch::Device::Cpu),
+            DeviceKind::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
+            DeviceKind::Cuda => Err(crate::Error::Msg(
+                "device cuda: no CUDA device is available to libtorch (use device cpu)".into(),
+            )),
+            DeviceKind::Auto => Ok(tch::Device::cuda_if_available()),
+        }
+    }
+}

@@ -5,7 +5,7 @@ use std::process::Command;
 use tch::{nn, Device, Tensor};
 use vismvsnet::checkpoint::load_weights;
 use vismvsnet::export::stack_outputs;
-use vismvsnet::model::{Fusion, ModelConfig, StageSpec, VisMvsNet};
+use vismvsnet::model::{ModelConfig, StageSpec, VisMvsNet, VolumeFusion};
 
 use super::common;
 use super::parity::{fixtures, read, CaseConfig};
@@ -89,7 +89,7 @@ fn export_rejects_bad_shapes_and_mismatched_stages() {
     let mut vs = nn::VarStore::new(Device::Cpu);
     let cfg = ModelConfig {
         stages: ModelConfig::single_stage(8),
-        fusion: Fusion::Average,
+        fusion: VolumeFusion::Average,
     };
     let net = VisMvsNet::new(&vs.root(), &cfg);
     let dir = common::tmpdir();

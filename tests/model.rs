@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use tch::{nn, Device, Kind, Tensor};
 use vismvsnet::checkpoint::{load_weights, save_weights};
 use vismvsnet::model::loss::{loss, LossConfig};
-use vismvsnet::model::{EvalLayout, Fusion, ModelConfig, Precision, StageSpec, VisMvsNet};
+use vismvsnet::model::{EvalLayout, ModelConfig, Precision, StageSpec, VisMvsNet, VolumeFusion};
 use vismvsnet::{Camera, DepthRange, Error};
 
 /// Official keys without `module.` and without `num_batches_tracked` -> shape.
@@ -97,11 +97,11 @@ fn forward_shapes_for_every_fusion_and_the_single_stage() {
     let cams = test_cams(n_src + 1, h, w);
     let gt = Tensor::full([1, 1, h, w], 3.0, (Kind::Float, Device::Cpu));
     let cases = [
-        (Fusion::Visibility, false),
-        (Fusion::Average, false),
-        (Fusion::MaxPool, false),
-        (Fusion::Variance, false),
-        (Fusion::Visibility, true),
+        (VolumeFusion::Visibility, false),
+        (VolumeFusion::Average, false),
+        (VolumeFusion::MaxPool, false),
+        (VolumeFusion::Variance, false),
+        (VolumeFusion::Visibility, true),
     ];
     for (fusion, single) in cases {
         {
@@ -130,7 +130,11 @@ fn forward_shapes_for_every_fusion_and_the_single_stage() {
                     assert!(p <= 1.0 + 1e-5 && f64::try_from(st.prob.min()).unwrap() >= 0.0);
                     assert_eq!(
                         st.pairs.len(),
-                        if fusion == Fusion::Variance { 0 } else { n_src }
+                        if fusion == VolumeFusion::Variance {
+                            0
+                        } else {
+                            n_src
+                        }
                     );
                     for pair in &st.pairs {
                         assert_eq!(pair.depth.size(), [1, 1, h / s, w / s]);
@@ -152,8 +156,8 @@ fn forward_shapes_for_every_fusion_and_the_single_stage() {
                     let l = loss(&out, &gt, &cams, &cfg, fusion);
                     assert!(f64::try_from(&l.total).unwrap().is_finite(), "{fusion:?}");
                     for s in &l.stages {
-                        assert_eq!(s.pair_l1.is_some(), fusion != Fusion::Variance);
-                        assert_eq!(s.pair_uncert.is_some(), fusion == Fusion::Visibility);
+                        assert_eq!(s.pair_l1.is_some(), fusion != VolumeFusion::Variance);
+                        assert_eq!(s.pair_uncert.is_some(), fusion == VolumeFusion::Visibility);
                     }
                     l.total.backward();
                     let g = vs.variables()["feat_ext.init_conv.0.weight"].grad();
@@ -175,7 +179,7 @@ fn eval_layouts_agree() {
     let cams = test_cams(n_src + 1, h, w);
     assert!(EvalLayout::Auto.channels_last_on(Device::Cpu));
     assert!(!EvalLayout::Auto.channels_last_on(Device::Cuda(0)));
-    for fusion in [Fusion::Visibility, Fusion::Variance] {
+    for fusion in [VolumeFusion::Visibility, VolumeFusion::Variance] {
         let stages = small_stages(false);
         let cfg = ModelConfig {
             stages: stages.clone(),
@@ -241,7 +245,7 @@ fn first_stage_depth_stays_in_the_hypothesis_range() {
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = ModelConfig {
         stages: small_stages(false),
-        fusion: Fusion::Visibility,
+        fusion: VolumeFusion::Visibility,
     };
     let net = VisMvsNet::new(&vs.root(), &cfg);
     let images = Tensor::randn([1, 3, 3, 64, 80], (Kind::Float, Device::Cpu));
@@ -259,7 +263,7 @@ fn checkpoints_round_trip_and_load_strictly() {
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg = ModelConfig {
         stages: ModelConfig::single_stage(16),
-        fusion: Fusion::Visibility,
+        fusion: VolumeFusion::Visibility,
     };
     let _net = VisMvsNet::new(&vs.root(), &cfg);
     save_weights(&vs, &path).unwrap();
@@ -341,7 +345,7 @@ fn checkpoints_round_trip_and_load_strictly() {
 fn config_is_validated_and_serde_round_trips() {
     let cfg = ModelConfig {
         stages: ModelConfig::test_cascade(),
-        fusion: Fusion::MaxPool,
+        fusion: VolumeFusion::MaxPool,
     };
     let json = serde_json::to_string(&cfg).unwrap();
     assert!(json.contains("\"max_pool\""));
@@ -353,7 +357,7 @@ fn config_is_validated_and_serde_round_trips() {
     assert!(serde_json::from_str::<ModelConfig>("{\"fusion\": \"soft\"}").is_err());
     let bad = ModelConfig {
         stages: vec![StageSpec::new(4, 15, 1.0)],
-        fusion: Fusion::Visibility,
+        fusion: VolumeFusion::Visibility,
     };
     assert!(bad
         .validate()
@@ -362,7 +366,7 @@ fn config_is_validated_and_serde_round_trips() {
         .contains("stages[1].depth_num"));
     let bad = ModelConfig {
         stages: vec![StageSpec::new(16, 16, 1.0)],
-        fusion: Fusion::Visibility,
+        fusion: VolumeFusion::Visibility,
     };
     assert!(bad
         .validate()
@@ -381,7 +385,11 @@ fn bf16_keeps_the_read_outs_in_float32() {
     let (h, w, n_src) = (64i64, 80i64, 2usize);
     let images = Tensor::randn([1, n_src as i64 + 1, 3, h, w], (Kind::Float, Device::Cpu));
     let cams = test_cams(n_src + 1, h, w);
-    for fusion in [Fusion::Visibility, Fusion::Average, Fusion::Variance] {
+    for fusion in [
+        VolumeFusion::Visibility,
+        VolumeFusion::Average,
+        VolumeFusion::Variance,
+    ] {
         let stages = small_stages(false);
         let cfg = ModelConfig {
             stages: stages.clone(),

@@ -28,7 +28,7 @@ use std::sync::OnceLock;
 use tch::{nn, Device, Kind, Tensor};
 use vismvsnet::checkpoint::load_weights;
 use vismvsnet::model::loss::{loss, LossConfig, LossOutput};
-use vismvsnet::model::{Fusion, ModelConfig, StageSpec, VisMvsNet};
+use vismvsnet::model::{ModelConfig, StageSpec, VisMvsNet, VolumeFusion};
 
 use super::common;
 
@@ -74,10 +74,10 @@ impl CaseConfig {
     }
     pub fn model_config(&self) -> ModelConfig {
         let fusion = match self.fusion.as_str() {
-            "visibility" => Fusion::Visibility,
-            "average" => Fusion::Average,
-            "maxpool" => Fusion::MaxPool,
-            "variance" => Fusion::Variance,
+            "visibility" => VolumeFusion::Visibility,
+            "average" => VolumeFusion::Average,
+            "maxpool" => VolumeFusion::MaxPool,
+            "variance" => VolumeFusion::Variance,
             other => panic!("unknown fusion {other}"),
         };
         ModelConfig {

@@ -14,7 +14,7 @@ data:
   layout: blended
   root: data/ablation_test
   scenes: [scene_000, scene_001, scene_002, scene_003, scene_004, scene_005, scene_006, scene_007, scene_008, scene_009, scene_010, scene_011, scene_012, scene_013, scene_014, scene_015]
-  mode: val
+  mode: train
   num_src: 4
   max_d: 128
   resize: {kind: keep}

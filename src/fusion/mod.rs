@@ -137,7 +137,7 @@ pub struct FusionSummary {
 }
 
 /// A fused cloud (points, normals, colours) and its summary.
-pub struct Fusion {
+pub struct FusedCloud {
     /// The cloud; empty (but with normal and colour arrays) when nothing survived.
     pub cloud: PointCloud,
     /// What happened.
@@ -178,7 +178,7 @@ const FINAL_PASS: usize = 3;
 /// depth map, a broken PFM) is skipped with its reason in [`FusionSummary::skipped`]; it then
 /// serves as a source for no one. Fails only when no view at all can be loaded or the scratch
 /// folder cannot be written. [`fuse_to_ply`] writes the same cloud without holding it.
-pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion> {
+pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<FusedCloud> {
     let f = filter(data, pairs, cfg)?;
     let per_view: Vec<Result<(PointCloud, Vec<String>)>> = (0..f.views.len())
         .into_par_iter()
@@ -207,7 +207,7 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Fusion>
             .warnings
             .push("no point survived the filters: the cloud is empty".to_string());
     }
-    Ok(Fusion {
+    Ok(FusedCloud {
         cloud: merged,
         summary,
     })

@@ -6,47 +6,14 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
-use tch::Device;
 
 use crate::data::{DatasetConfig, Layout, Mode, Resize, Size};
 use crate::model::Precision;
+use crate::runtime::DeviceKind;
 use crate::{Error, Result};
 
 /// The network needs image sides that are multiples of this (the official `model_cas.py`).
 pub const SIZE_MULTIPLE: usize = 16;
-
-/// Where the network runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum DeviceKind {
-    /// The CPU (libtorch's threads: `threads`).
-    #[default]
-    Cpu,
-    /// The first CUDA GPU; an error when none is available.
-    Cuda,
-}
-
-impl FromStr for DeviceKind {
-    type Err = Error;
-    /// `cpu` or `cuda`.
-    fn from_str(s: &str) -> Result<Self> {
-        crate::config::from_name(s)
-            .ok_or_else(|| Error::Msg(format!("device {s:?}: expected cpu or cuda")))
-    }
-}
-
-impl DeviceKind {
-    /// The libtorch device, or an error when CUDA was asked for and is not available.
-    pub fn device(self) -> Result<Device> {
-        match self {
-            DeviceKind::Cpu => Ok(Device::Cpu),
-            DeviceKind::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-            DeviceKind::Cuda => Err(Error::Msg(
-                "device cuda: no CUDA device is available to libtorch (use --device cpu)".into(),
-            )),
-        }
-    }
-}
 
 /// One part of a scene split across machines: the reference views at positions
 /// `index, index + count, index + 2 count, ...` of the view list.

@@ -38,7 +38,7 @@ mod summary;
 mod view;
 mod views;
 
-pub use config::{DeviceKind, InferConfig, Shard, SizePlan, SIZE_MULTIPLE};
+pub use config::{InferConfig, Shard, SizePlan, SIZE_MULTIPLE};
 pub use network::{model_config_for, test_stages};
 pub use outputs::OutputNames;
 pub use summary::{summary_name, DoneView, FailedView, Summary};

@@ -5,7 +5,7 @@
 //! downsampled GT lies in [d_min, d_min + (max_d − 2)Δ]; stages weighted 0.5 / 1 / 2.
 use tch::Tensor;
 
-use super::{Fusion, ModelOutput};
+use super::{ModelOutput, VolumeFusion};
 use crate::geometry;
 
 /// Loss hyper-parameters.
@@ -72,7 +72,7 @@ pub fn loss(
     gt: &Tensor,
     cams: &Tensor,
     cfg: &LossConfig,
-    fusion: Fusion,
+    fusion: VolumeFusion,
 ) -> LossOutput {
     assert_eq!(
         cfg.stage_weights.len(),

@@ -25,10 +25,11 @@ use feature::FeatExt;
 use refine::SobelFilters;
 use stage::{Hypotheses, Stage, StageCameras};
 
-/// How the per-source latent volumes of a stage are fused (the paper's Table 2 rows).
+/// How the per-source latent volumes of a stage are fused into one cost volume (the paper's
+/// Table 2 rows); not to be confused with [`crate::fusion`], the point-cloud fusion of depth maps.
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[serde(rename_all = "snake_case")]
-pub enum Fusion {
+pub enum VolumeFusion {
     /// V = Σ_i exp(−S_i) V_i / Σ_i exp(−S_i) (the official `soft` mode).
     #[default]
     Visibility,
@@ -41,14 +42,14 @@ pub enum Fusion {
     Variance,
 }
 
-impl Fusion {
+impl VolumeFusion {
     /// Whether the stage runs the pair branch (reg, reg_pair, pair depth, S).
     pub fn has_pairs(self) -> bool {
-        self != Fusion::Variance
+        self != VolumeFusion::Variance
     }
     /// Whether the loss has the pair uncertainty term.
     pub fn has_uncertainty_loss(self) -> bool {
-        self == Fusion::Visibility
+        self == VolumeFusion::Visibility
     }
 }
 
@@ -120,14 +121,14 @@ pub struct ModelConfig {
     /// 1)).
     pub stages: Vec<StageSpec>,
     /// Fusion of the pair volumes (default: visibility).
-    pub fusion: Fusion,
+    pub fusion: VolumeFusion,
 }
 
 impl Default for ModelConfig {
     fn default() -> Self {
         ModelConfig {
             stages: ModelConfig::training_cascade(),
-            fusion: Fusion::Visibility,
+            fusion: VolumeFusion::Visibility,
         }
     }
 }
@@ -217,7 +218,7 @@ pub struct StageOutput {
     pub depth: Tensor,
     /// Probability mass within ±2 bins of the expectation `[B, 1, h, w]`.
     pub prob: Tensor,
-    /// One per source view, in input order (empty for [`Fusion::Variance`]).
+    /// One per source view, in input order (empty for [`VolumeFusion::Variance`]).
     pub pairs: Vec<PairOutput>,
 }
 

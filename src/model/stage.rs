@@ -9,7 +9,7 @@ use tch::{Kind, Tensor};
 use super::blocks::{add, channels_last, empty, is_channels_last};
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
 use super::uncertainty::UncertNet;
-use super::{Fusion, PairOutput, StageOutput};
+use super::{PairOutput, StageOutput, VolumeFusion};
 use crate::geometry;
 
 /// Half-width, in bins, of the window of the probability map.
@@ -298,7 +298,7 @@ impl Stage {
         src_feats: &[Tensor],
         cams: &StageCameras,
         hyp: &Hypotheses,
-        fusion: Fusion,
+        fusion: VolumeFusion,
         volume_kind: Kind,
         train: bool,
     ) -> StageOutput {
@@ -314,7 +314,7 @@ impl Stage {
         // The volumes follow the features' layout (channels-last in eval on the CPU, blocks.rs).
         let cl = is_channels_last(ref_feat);
         let mut pairs = Vec::new();
-        let fused = if fusion == Fusion::Variance {
+        let fused = if fusion == VolumeFusion::Variance {
             variance_volume(
                 ref_feat,
                 src_feats,
@@ -326,10 +326,10 @@ impl Stage {
             )
         } else {
             let mut acc = match fusion {
-                Fusion::Visibility => Accumulator::Weighted(None),
-                Fusion::Average => Accumulator::Sum(None, n_src),
-                Fusion::MaxPool => Accumulator::Max(None),
-                Fusion::Variance => unreachable!("the variance volume is built above"),
+                VolumeFusion::Visibility => Accumulator::Weighted(None),
+                VolumeFusion::Average => Accumulator::Sum(None, n_src),
+                VolumeFusion::MaxPool => Accumulator::Max(None),
+                VolumeFusion::Variance => unreachable!("the variance volume is built above"),
             };
             // One source view at a time: memory stays flat in the number of views, and in
             // training BatchNorm's batch statistics are per pair, as in the official code.

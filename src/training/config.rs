@@ -3,39 +3,12 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use tch::Device;
 
 use crate::data::{DatasetConfig, Mode};
 use crate::model::loss::LossConfig;
 use crate::model::ModelConfig;
+use crate::runtime::DeviceKind;
 use crate::{Error, Result};
-
-/// Where the network runs.
-#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum DeviceChoice {
-    /// The CPU (bitwise reproducible with a fixed thread count).
-    #[default]
-    Cpu,
-    /// The first CUDA device; an error when there is none.
-    Cuda,
-    /// CUDA when available, else the CPU.
-    Auto,
-}
-
-impl DeviceChoice {
-    /// The libtorch device.
-    pub fn resolve(self) -> Result<Device> {
-        match self {
-            DeviceChoice::Cpu => Ok(Device::Cpu),
-            DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-            DeviceChoice::Cuda => Err(Error::Msg(
-                "train.device = cuda, but libtorch sees no CUDA device".into(),
-            )),
-            DeviceChoice::Auto => Ok(Device::cuda_if_available()),
-        }
-    }
-}
 
 /// The `train:` section: optimiser, schedule, loss weights and the run's bookkeeping.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -66,7 +39,7 @@ pub struct TrainOptions {
     /// libtorch threads (0 = one per core).
     pub threads: usize,
     /// Where the network runs.
-    pub device: DeviceChoice,
+    pub device: DeviceKind,
     /// Data-loading threads (0 = load on the training thread).
     pub workers: usize,
     /// Steps between checkpoints (the last step is always saved).
@@ -99,7 +72,7 @@ impl Default for TrainOptions {
             stage_weights: vec![0.5, 1.0, 2.0],
             seed: 0,
             threads: 0,
-            device: DeviceChoice::Cpu,
+            device: DeviceKind::Cpu,
             workers: 2,
             checkpoint_every: 5000,
             keep_last: 3,

@@ -31,7 +31,7 @@ mod session;
 mod trainer;
 mod validation;
 
-pub use config::{DeviceChoice, TrainConfig, TrainOptions};
+pub use config::{TrainConfig, TrainOptions};
 pub use log::{plot_log, LogRow, Phase};
 pub use run_dir::{checkpoint_paths, checkpoint_steps, config_beside, Best, RunState};
 pub use trainer::{StepOutcome, Trainer};
@@ -163,7 +163,7 @@ pub fn evaluate(
 ) -> Result<Validation> {
     cfg.validate()?;
     crate::runtime::set_threads(cfg.train.threads);
-    let device = cfg.train.device.resolve()?;
+    let device = cfg.train.device.device()?;
     let val_cfg = cfg
         .val
         .clone()

@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 
 use super::{TrainConfig, Trainer};
 use crate::data::{Loader, Position};
@@ -148,7 +148,7 @@ pub(super) fn write_checkpoint(
     let (w, st, js) = checkpoint_paths(dir, state.step);
     crate::checkpoint::save_weights(&trainer.vs, &w)?;
     crate::config::save(&config_beside(&w), cfg)?;
-    save_tensors(&st, &trainer.adam.state())?;
+    crate::checkpoint::save_tensors(&st, &trainer.adam.state())?;
     let text = serde_json::to_string_pretty(state)
         .map_err(|e| Error::Msg(format!("{}: {e}", js.display())))?;
     crate::io::atomic_write(&js, |f| f.write_all(text.as_bytes()))?;
@@ -210,46 +210,6 @@ pub fn checkpoint_steps(dir: &Path) -> Result<Vec<usize>> {
     }
     steps.sort_unstable();
     Ok(steps)
-}
-
-fn save_tensors(path: &Path, tensors: &[(String, Tensor)]) -> Result<()> {
-    let err = |msg: String| Error::Checkpoint {
-        path: path.to_path_buf(),
-        msg,
-    };
-    let mut data = Vec::with_capacity(tensors.len());
-    for (name, t) in tensors {
-        let t = t.to_device(Device::Cpu).contiguous();
-        let (dtype, bytes): (Dtype, Vec<u8>) = match t.kind() {
-            Kind::Int64 => (
-                Dtype::I64,
-                Vec::<i64>::try_from(t.view([-1]))?
-                    .iter()
-                    .flat_map(|v| v.to_le_bytes())
-                    .collect(),
-            ),
-            _ => (
-                Dtype::F32,
-                Vec::<f32>::try_from(t.to_kind(Kind::Float).view([-1]))?
-                    .iter()
-                    .flat_map(|v| v.to_le_bytes())
-                    .collect(),
-            ),
-        };
-        let shape: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
-        data.push((name.clone(), dtype, shape, bytes));
-    }
-    let views = data
-        .iter()
-        .map(|(name, dtype, shape, bytes)| {
-            TensorView::new(*dtype, shape.clone(), bytes)
-                .map(|v| (name.clone(), v))
-                .map_err(|e| err(format!("{name}: {e}")))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let encoded =
-        safetensors::serialize(views, &None).map_err(|e| err(format!("serialising: {e}")))?;
-    crate::io::atomic_write(path, |w| w.write_all(&encoded))
 }
 
 fn load_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {

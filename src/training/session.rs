@@ -52,7 +52,7 @@ impl<'a> Session<'a> {
         cfg.validate()?;
         let t = &cfg.train;
         crate::runtime::set_threads(t.threads);
-        let device = t.device.resolve()?;
+        let device = t.device.device()?;
         let dir = &t.run_dir;
         let latest = run_dir::prepare(dir, cfg, resume)?;
         let mut trainer = Trainer::new(cfg, device)?;

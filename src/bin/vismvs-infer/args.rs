@@ -4,8 +4,9 @@ use std::str::FromStr;
 
 use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
 use vismvsnet::data::{Layout, Size};
-use vismvsnet::inference::{DeviceKind, InferConfig, Shard};
+use vismvsnet::inference::{InferConfig, Shard};
 use vismvsnet::model::Precision;
+use vismvsnet::runtime::DeviceKind;
 
 /// One of the `(name, help)` values, read with the library's `FromStr` (clap lists them in
 /// `--help`).
@@ -23,12 +24,13 @@ where
     })
 }
 
-const DEVICES: [(&str, &str); 2] = [
+const DEVICES: [(&str, &str); 3] = [
     ("cpu", "The CPU (libtorch's threads: `threads`)"),
     (
         "cuda",
         "The first CUDA GPU; an error when none is available",
     ),
+    ("auto", "CUDA when available, else the CPU"),
 ];
 
 const PRECISIONS: [(&str, &str); 2] = [
@@ -90,7 +92,7 @@ pub struct InferArgs {
     /// I/N: every N-th view of the list from the I-th (0-based).
     #[arg(long)]
     pub shard: Option<Shard>,
-    /// cpu or cuda.
+    /// cpu, cuda or auto.
     #[arg(long, value_parser = one_of::<DeviceKind>(&DEVICES))]
     pub device: Option<DeviceKind>,
     /// libtorch threads on the CPU (0 = all cores).
