@@ -1,14 +1,13 @@
 //! Process-wide set-up shared by the binaries.
 //!
 //! Memory: libtorch allocates and frees large tensors all the time. With glibc's defaults each
-//! one is a fresh `mmap` whose pages fault in again, which halves CPU throughput
-//! (docs/performance.md); keeping freed memory in glibc's heap fixes that but fragments it (peak RSS
-//! grew 1.27x from 2 to 10 source views at 640x512). With the default `jemalloc` feature the whole
-//! process, libtorch included, allocates from jemalloc (unprefixed `malloc`; large blocks from the
-//! ordinary arenas, `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for
-//! the network binaries: the same speed, 10-20 % less peak memory, 1.09x from 2 to 10 views
-//! (`scripts/bench_model.sh`). Other binaries (fusion) keep jemalloc's decay, which returns idle
-//! pages after about 10 s.
+//! one is a fresh `mmap` whose pages fault in again, which costs much of the CPU time; keeping
+//! freed memory in glibc's heap fixes that but fragments it (peak memory grows with the number of
+//! source views). With the default `jemalloc` feature the whole process, libtorch included,
+//! allocates from jemalloc (unprefixed `malloc`; large blocks from the ordinary arenas,
+//! `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for the network
+//! binaries: the same speed with less peak memory. Other binaries (fusion) keep jemalloc's decay,
+//! which returns idle pages after about 10 s. The measurements are in docs/performance.md.
 
 #[cfg(feature = "jemalloc")]
 #[global_allocator]

@@ -235,6 +235,72 @@ pub fn import_sparse(
     }
     let (model, format) = SparseModel::read(sparse)?;
     model.validate(sparse)?;
+    let (kept, skipped) = usable_images(&model, format, sparse, images, opts)?;
+    let observed: Vec<HashSet<u64>> = kept.iter().map(|v| v.4.clone()).collect();
+    let centers: Vec<Vec3> = kept.iter().map(|v| v.1.center()).collect();
+    let points: BTreeMap<u64, Vec3> = model.points.iter().map(|(id, p)| (*id, p.xyz)).collect();
+    let sources = select_views(&observed, &centers, &points, opts);
+
+    for sub in ["images", "cams"] {
+        let d = out.join(sub);
+        std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+    }
+    kept.par_iter().enumerate().try_for_each(
+        |(index, (_, cam, range, file, _))| -> Result<()> {
+            write_cam(&out.join(format!("cams/{index:08}_cam.txt")), cam, range)?;
+            copy_as_jpeg(file, &out.join(format!("images/{index:08}.jpg")))
+        },
+    )?;
+    let pairs = PairList {
+        entries: sources
+            .iter()
+            .enumerate()
+            .map(|(i, s)| PairEntry {
+                ref_id: i,
+                sources: s.clone(),
+            })
+            .collect(),
+    };
+    write_pair(&out.join("pair.txt"), &pairs)?;
+    atomic_write(&out.join("image_ids.txt"), |w| {
+        writeln!(w, "# VIEW_INDEX COLMAP_IMAGE_ID NAME")?;
+        for (index, (image, ..)) in kept.iter().enumerate() {
+            writeln!(w, "{index} {} {}", image.id, image.name)?;
+        }
+        Ok(())
+    })?;
+
+    let views = kept
+        .iter()
+        .zip(&sources)
+        .enumerate()
+        .map(|(index, ((image, cam, range, _, obs), src))| ImportedView {
+            index,
+            image_id: image.id,
+            name: image.name.clone(),
+            camera: *cam,
+            depth: *range,
+            num_points: obs.len(),
+            num_sources: src.len(),
+        })
+        .collect();
+    Ok(ImportReport {
+        format,
+        views,
+        skipped,
+    })
+}
+
+/// The images of `model` that can be imported, each with its camera, depth range, file and the
+/// ids of the points it observes; the others with the reason they were left out. Errors when the
+/// image folder or an image file does not fit the model, or when no image is left.
+fn usable_images<'m>(
+    model: &'m SparseModel,
+    format: ModelFormat,
+    sparse: &Path,
+    images: &Path,
+    opts: &ImportOptions,
+) -> Result<(Vec<KeptImage<'m>>, Vec<SkippedImage>)> {
     let cameras_file = sparse.join(match format {
         ModelFormat::Text => "cameras.txt",
         ModelFormat::Binary => "cameras.bin",
@@ -298,59 +364,7 @@ pub fn import_sparse(
         ));
     }
 
-    let observed: Vec<HashSet<u64>> = kept.iter().map(|v| v.4.clone()).collect();
-    let centers: Vec<Vec3> = kept.iter().map(|v| v.1.center()).collect();
-    let points: BTreeMap<u64, Vec3> = model.points.iter().map(|(id, p)| (*id, p.xyz)).collect();
-    let sources = select_views(&observed, &centers, &points, opts);
-
-    for sub in ["images", "cams"] {
-        let d = out.join(sub);
-        std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
-    }
-    kept.par_iter().enumerate().try_for_each(
-        |(index, (_, cam, range, file, _))| -> Result<()> {
-            write_cam(&out.join(format!("cams/{index:08}_cam.txt")), cam, range)?;
-            copy_as_jpeg(file, &out.join(format!("images/{index:08}.jpg")))
-        },
-    )?;
-    let pairs = PairList {
-        entries: sources
-            .iter()
-            .enumerate()
-            .map(|(i, s)| PairEntry {
-                ref_id: i,
-                sources: s.clone(),
-            })
-            .collect(),
-    };
-    write_pair(&out.join("pair.txt"), &pairs)?;
-    atomic_write(&out.join("image_ids.txt"), |w| {
-        writeln!(w, "# VIEW_INDEX COLMAP_IMAGE_ID NAME")?;
-        for (index, (image, ..)) in kept.iter().enumerate() {
-            writeln!(w, "{index} {} {}", image.id, image.name)?;
-        }
-        Ok(())
-    })?;
-
-    let views = kept
-        .iter()
-        .zip(&sources)
-        .enumerate()
-        .map(|(index, ((image, cam, range, _, obs), src))| ImportedView {
-            index,
-            image_id: image.id,
-            name: image.name.clone(),
-            camera: *cam,
-            depth: *range,
-            num_points: obs.len(),
-            num_sources: src.len(),
-        })
-        .collect();
-    Ok(ImportReport {
-        format,
-        views,
-        skipped,
-    })
+    Ok((kept, skipped))
 }
 
 /// The size of an image file, from its header (the format is taken from the content).

@@ -204,7 +204,58 @@ fn find_slots(vertex: &Element, origin: &Path, line: usize) -> Result<Slots> {
 
 /// [`read_ply`] on bytes already in memory; `origin` names them in errors.
 pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
-    // Header: text lines up to and including "end_header\n".
+    let header = parse_header(bytes, origin)?;
+    let elements = &header.elements;
+    let Some(vi) = elements.iter().position(|e| e.name == "vertex") else {
+        return Err(Error::parse(
+            origin,
+            header.lines,
+            "the header has no vertex element",
+        ));
+    };
+    let slots = find_slots(&elements[vi], origin, header.vertex_line)?;
+    // Every record takes at least a byte, so a lying count cannot make us allocate beyond the file.
+    let cap = elements[vi].count.min(bytes.len() - header.data_start);
+    let mut cloud = CloudBuilder::new(&elements[vi], slots, cap);
+    // The elements before the vertices are read and dropped; those after are never reached.
+    let records = &elements[..=vi];
+    match header.encoding {
+        Encoding::Binary { little } => read_binary(
+            bytes,
+            header.data_start,
+            records,
+            little,
+            origin,
+            &mut |ei, rec| {
+                if ei == vi {
+                    cloud.push(rec);
+                }
+            },
+        )?,
+        Encoding::Ascii => {
+            let text = String::from_utf8_lossy(&bytes[header.data_start..]);
+            read_ascii(&text, header.lines, records, origin, &mut |ei, rec| {
+                if ei == vi {
+                    cloud.push(rec);
+                }
+            })?
+        }
+    }
+    Ok(cloud.cloud)
+}
+
+/// A PLY header: the encoding, the elements with their properties, the line of the vertex
+/// element, the header's line count and the offset of the first data byte.
+struct Header {
+    encoding: Encoding,
+    elements: Vec<Element>,
+    vertex_line: usize,
+    lines: usize,
+    data_start: usize,
+}
+
+/// Reads the header: text lines up to and including "end_header\n".
+fn parse_header(bytes: &[u8], origin: &Path) -> Result<Header> {
     let mut pos = 0;
     let mut line_no = 0;
     let mut encoding = None;
@@ -289,33 +340,47 @@ pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
     }
     let encoding =
         encoding.ok_or_else(|| Error::parse(origin, line_no, "the header has no format line"))?;
-    let Some(vi) = elements.iter().position(|e| e.name == "vertex") else {
-        return Err(Error::parse(
-            origin,
-            line_no,
-            "the header has no vertex element",
-        ));
-    };
-    let slots = find_slots(&elements[vi], origin, vertex_line)?;
-    let n = elements[vi].count;
-    // Every record takes at least a byte, so a lying count cannot make us allocate beyond the file.
-    let cap = n.min(bytes.len() - pos);
-    let mut cloud = PointCloud {
-        points: Vec::with_capacity(cap),
-        normals: slots.normal.map(|_| Vec::with_capacity(cap)),
-        colors: slots.color.map(|_| Vec::with_capacity(cap)),
-    };
-    let color_is_float = slots.color.map(|c| {
-        c.map(|i| matches!(&elements[vi].properties[i], Property::Scalar(s, _) if s.is_float()))
-    });
-    let mut push = |rec: &[f64]| {
-        let p = slots.xyz.map(|i| rec[i] as f32);
-        cloud.points.push(p);
-        if let (Some(ns), Some(idx)) = (cloud.normals.as_mut(), slots.normal) {
+    Ok(Header {
+        encoding,
+        elements,
+        vertex_line,
+        lines: line_no,
+        data_start: pos,
+    })
+}
+
+/// The cloud being filled from vertex records (one f64 per property, lists as NaN).
+struct CloudBuilder {
+    cloud: PointCloud,
+    slots: Slots,
+    /// Per colour channel: stored as a float in [0, 1] (else an integer in [0, 255]).
+    color_is_float: Option<[bool; 3]>,
+}
+
+impl CloudBuilder {
+    fn new(vertex: &Element, slots: Slots, cap: usize) -> Self {
+        let color_is_float = slots.color.map(|c| {
+            c.map(|i| matches!(&vertex.properties[i], Property::Scalar(s, _) if s.is_float()))
+        });
+        CloudBuilder {
+            cloud: PointCloud {
+                points: Vec::with_capacity(cap),
+                normals: slots.normal.map(|_| Vec::with_capacity(cap)),
+                colors: slots.color.map(|_| Vec::with_capacity(cap)),
+            },
+            slots,
+            color_is_float,
+        }
+    }
+
+    fn push(&mut self, rec: &[f64]) {
+        let slots = &self.slots;
+        self.cloud.points.push(slots.xyz.map(|i| rec[i] as f32));
+        if let (Some(ns), Some(idx)) = (self.cloud.normals.as_mut(), slots.normal) {
             ns.push(idx.map(|i| rec[i] as f32));
         }
         if let (Some(cs), Some(idx), Some(fl)) =
-            (cloud.colors.as_mut(), slots.color, color_is_float)
+            (self.cloud.colors.as_mut(), slots.color, self.color_is_float)
         {
             let mut c = [0u8; 3];
             for k in 0..3 {
@@ -328,122 +393,122 @@ pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
             }
             cs.push(c);
         }
-    };
-    match encoding {
-        Encoding::Binary { little } => {
-            let mut rec = Vec::new();
-            for (ei, el) in elements.iter().enumerate().take(vi + 1) {
-                for k in 0..el.count {
-                    rec.clear();
-                    for p in &el.properties {
-                        let truncated = |at: usize| {
-                            Error::format(
-                                origin,
-                                at as u64,
-                                format!(
-                                    "truncated: the header says {} {} records but the data ends in record {k}",
-                                    el.count, el.name
-                                ),
-                            )
-                        };
-                        match p {
-                            Property::Scalar(s, _) => {
-                                let b = bytes
-                                    .get(pos..pos + s.size())
-                                    .ok_or_else(|| truncated(bytes.len()))?;
-                                rec.push(s.decode(b, little));
-                                pos += s.size();
-                            }
-                            Property::List(c, item) => {
-                                let b = bytes
-                                    .get(pos..pos + c.size())
-                                    .ok_or_else(|| truncated(bytes.len()))?;
-                                let len = c.decode(b, little);
-                                if len < 0.0 {
-                                    return Err(Error::format(
-                                        origin,
-                                        pos as u64,
-                                        "negative list length",
-                                    ));
-                                }
-                                pos += c.size();
-                                let skip = (len as usize).saturating_mul(item.size());
-                                if bytes.len() - pos < skip {
-                                    return Err(truncated(bytes.len()));
-                                }
-                                pos += skip;
-                                rec.push(f64::NAN);
-                            }
-                        }
+    }
+}
+
+/// Reads the binary records of `elements` from `pos`, calling `record(element index, values)`.
+fn read_binary(
+    bytes: &[u8],
+    mut pos: usize,
+    elements: &[Element],
+    little: bool,
+    origin: &Path,
+    record: &mut dyn FnMut(usize, &[f64]),
+) -> Result<()> {
+    let mut rec = Vec::new();
+    for (ei, el) in elements.iter().enumerate() {
+        for k in 0..el.count {
+            rec.clear();
+            let truncated = || {
+                Error::format(
+                    origin,
+                    bytes.len() as u64,
+                    format!(
+                        "truncated: the header says {} {} records but the data ends in record {k}",
+                        el.count, el.name
+                    ),
+                )
+            };
+            for p in &el.properties {
+                match p {
+                    Property::Scalar(s, _) => {
+                        let b = bytes.get(pos..pos + s.size()).ok_or_else(truncated)?;
+                        rec.push(s.decode(b, little));
+                        pos += s.size();
                     }
-                    if ei == vi {
-                        push(&rec);
+                    Property::List(c, item) => {
+                        let b = bytes.get(pos..pos + c.size()).ok_or_else(truncated)?;
+                        let len = c.decode(b, little);
+                        if len < 0.0 {
+                            return Err(Error::format(origin, pos as u64, "negative list length"));
+                        }
+                        pos += c.size();
+                        let skip = (len as usize).saturating_mul(item.size());
+                        if bytes.len() - pos < skip {
+                            return Err(truncated());
+                        }
+                        pos += skip;
+                        rec.push(f64::NAN);
                     }
                 }
             }
-        }
-        Encoding::Ascii => {
-            let text = String::from_utf8_lossy(&bytes[pos..]);
-            let mut tokens = text
-                .lines()
-                .enumerate()
-                .flat_map(|(i, l)| l.split_whitespace().map(move |t| (line_no + 1 + i, t)));
-            let end_line = line_no + text.lines().count();
-            let mut rec = Vec::new();
-            for (ei, el) in elements.iter().enumerate().take(vi + 1) {
-                for k in 0..el.count {
-                    rec.clear();
-                    let mut next = || {
-                        tokens.next().ok_or_else(|| {
-                            Error::parse(
-                                origin,
-                                end_line.max(line_no),
-                                format!(
-                                    "truncated: the header says {} {} records but the data ends in record {k}",
-                                    el.count, el.name
-                                ),
-                            )
-                        })
-                    };
-                    let mut number = |s: Scalar| -> Result<f64> {
-                        let (line, tok) = next()?;
-                        let v: f64 = tok.parse().map_err(|_| {
-                            Error::parse(origin, line, format!("{tok:?} is not a number"))
-                        })?;
-                        if !s.is_float() && v.fract() != 0.0 {
-                            return Err(Error::parse(
-                                origin,
-                                line,
-                                format!("{tok:?} is not an integer"),
-                            ));
-                        }
-                        Ok(v)
-                    };
-                    for p in &el.properties {
-                        match p {
-                            Property::Scalar(s, _) => rec.push(number(*s)?),
-                            Property::List(c, item) => {
-                                let len = number(*c)?;
-                                if len < 0.0 {
-                                    return Err(Error::parse(
-                                        origin,
-                                        line_no,
-                                        "negative list length",
-                                    ));
-                                }
-                                for _ in 0..len as usize {
-                                    number(*item)?;
-                                }
-                                rec.push(f64::NAN);
-                            }
-                        }
-                    }
-                    if ei == vi {
-                        push(&rec);
-                    }
-                }
-            }
+            record(ei, &rec);
         }
     }
-    Ok(cloud)
+    Ok(())
+}
+
+/// Reads the ASCII records of `elements` from `text` (which starts after header line
+/// `line_no`), calling `record(element index, values)`.
+fn read_ascii(
+    text: &str,
+    line_no: usize,
+    elements: &[Element],
+    origin: &Path,
+    record: &mut dyn FnMut(usize, &[f64]),
+) -> Result<()> {
+    let mut tokens = text
+        .lines()
+        .enumerate()
+        .flat_map(|(i, l)| l.split_whitespace().map(move |t| (line_no + 1 + i, t)));
+    let end_line = line_no + text.lines().count();
+    let mut rec = Vec::new();
+    for (ei, el) in elements.iter().enumerate() {
+        for k in 0..el.count {
+            rec.clear();
+            let mut next = || {
+                tokens.next().ok_or_else(|| {
+                    Error::parse(
+                        origin,
+                        end_line.max(line_no),
+                        format!(
+                            "truncated: the header says {} {} records but the data ends in record {k}",
+                            el.count, el.name
+                        ),
+                    )
+                })
+            };
+            let mut number = |s: Scalar| -> Result<f64> {
+                let (line, tok) = next()?;
+                let v: f64 = tok
+                    .parse()
+                    .map_err(|_| Error::parse(origin, line, format!("{tok:?} is not a number")))?;
+                if !s.is_float() && v.fract() != 0.0 {
+                    return Err(Error::parse(
+                        origin,
+                        line,
+                        format!("{tok:?} is not an integer"),
+                    ));
+                }
+                Ok(v)
+            };
+            for p in &el.properties {
+                match p {
+                    Property::Scalar(s, _) => rec.push(number(*s)?),
+                    Property::List(c, item) => {
+                        let len = number(*c)?;
+                        if len < 0.0 {
+                            return Err(Error::parse(origin, line_no, "negative list length"));
+                        }
+                        for _ in 0..len as usize {
+                            number(*item)?;
+                        }
+                        rec.push(f64::NAN);
+                    }
+                }
+            }
+            record(ei, &rec);
+        }
+    }
+    Ok(())
 }

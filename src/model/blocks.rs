@@ -7,10 +7,10 @@
 //!
 //! Layout: in eval mode on the CPU the network keeps its activations channels-last (NHWC / NDHWC
 //! strides, see [`channels_last`] and [`EvalLayout`]); every op here preserves its input's layout.
-//! oneDNN runs the 8- and 16-channel 3D convolutions 1.7-2x faster on channels-last input (it
-//! needs no reorder to its blocked format), and the 2D feature net about 1.2x. Training stays
-//! NCDHW: libtorch's channels-last batch-statistics BatchNorm is less accurate in float32 (its
-//! weight gradient 45x further from float64 on a low-variance volume).
+//! oneDNN runs the 8- and 16-channel 3D convolutions faster on channels-last input (it needs no
+//! reorder to its blocked format; docs/performance.md has the figures). Training stays NCDHW:
+//! libtorch's channels-last batch-statistics BatchNorm is less accurate in float32 (its weight
+//! gradient further from float64 on a low-variance volume).
 use tch::nn::{self, Init};
 use tch::{Device, Kind, Tensor};
 
@@ -258,7 +258,7 @@ impl Conv {
     }
 
     /// libtorch runs a batch-1 3D (transposed) convolution on the CPU on oneDNN only when
-    /// N·C·D·H > 20480, otherwise on a native path 6-10x slower (docs/performance.md). The
+    /// N·C·D·H > 20480, otherwise on a much slower native path (docs/performance.md). The
     /// 16-channel half-resolution layers of the 3D UNets sit just under that line, so such inputs
     /// are cut into two halves along H (with the rows each half's outputs need) and run as a
     /// batch of 2: the same arithmetic, on the fast path.

@@ -268,12 +268,83 @@ fn variance_volume(
     }
 }
 
-/// The running fusion of latent volumes.
+/// The running fusion of the pair latent volumes `[B, 8, D, h, w]` (paper, Section 3.3).
 enum Accumulator {
-    /// Σ w·latent and Σ w, w = exp(−S).
+    /// Σ w·latent and Σ w, w = exp(−S) `[B, 1, 1, h, w]` (visibility fusion, Eq. 4).
     Weighted(Option<(Tensor, Tensor)>),
+    /// Σ latent over the `n` sources.
     Sum(Option<Tensor>, i64),
+    /// The element-wise maximum.
     Max(Option<Tensor>),
+}
+
+impl Accumulator {
+    fn new(fusion: VolumeFusion, n_src: i64) -> Self {
+        match fusion {
+            VolumeFusion::Visibility => Accumulator::Weighted(None),
+            VolumeFusion::Average => Accumulator::Sum(None, n_src),
+            VolumeFusion::MaxPool => Accumulator::Max(None),
+            VolumeFusion::Variance => unreachable!("variance fusion has no pair volumes"),
+        }
+    }
+
+    /// Adds one pair's `latent`; `log_uncertainty` `[B, 1, h, w]` is its S. Sums are kept in
+    /// `kind` (the features'), and updated in place when autograd does not need them.
+    fn add(self, latent: Tensor, log_uncertainty: &Tensor, kind: Kind) -> Self {
+        match self {
+            Accumulator::Weighted(sums) => {
+                let weight = (-log_uncertainty).exp().unsqueeze(2); // [B, 1, 1, h, w]
+                Accumulator::Weighted(Some(match sums {
+                    Some((a, ws)) if !a.requires_grad() && !latent.requires_grad() => {
+                        let mut a = a;
+                        let _ = a.addcmul_(&latent, &weight);
+                        (a, ws + weight)
+                    }
+                    Some((a, ws)) => (a + latent * &weight, ws + weight),
+                    // latent · weight is of the weight's (the features') kind.
+                    None => (latent * &weight, weight),
+                }))
+            }
+            Accumulator::Sum(sum, n) => Accumulator::Sum(
+                Some(match sum {
+                    Some(sum) => add(sum, &latent),
+                    None => latent.to_kind(kind),
+                }),
+                n,
+            ),
+            Accumulator::Max(m) => Accumulator::Max(Some(match m {
+                Some(m) => m.maximum(&latent),
+                None => latent,
+            })),
+        }
+    }
+
+    /// The fused volume `[B, 8, D, h, w]`; divided in place when autograd does not need the
+    /// sum (one volume less at the peak).
+    fn finish(self) -> Tensor {
+        match self {
+            Accumulator::Weighted(Some((mut sum, weights))) if !sum.requires_grad() => {
+                let _ = sum.g_div_(&weights);
+                sum
+            }
+            Accumulator::Weighted(Some((sum, weights))) => sum / weights,
+            Accumulator::Sum(Some(mut sum), n) if !sum.requires_grad() => {
+                let _ = sum.g_div_scalar_(n as f64);
+                sum
+            }
+            Accumulator::Sum(Some(sum), n) => sum / n as f64,
+            Accumulator::Max(Some(m)) => m,
+            _ => panic!("a stage needs at least one source view"),
+        }
+    }
+}
+
+/// How a stage builds its cost volumes: the kind they are regularised in (bfloat16 inference)
+/// and whether they are channels-last (as the features are in eval on the CPU, blocks.rs).
+#[derive(Clone, Copy)]
+struct VolumeSpec {
+    kind: Kind,
+    channels_last: bool,
 }
 
 impl Stage {
@@ -287,6 +358,9 @@ impl Stage {
         }
     }
 
+    /// One stage in the order of the paper's Figure 2: per source, a pair cost volume, its latent
+    /// volume, pair depth and uncertainty ([`Stage::pair_step`]); the latent volumes fused; the
+    /// fused volume regularised into the depth and probability ([`Stage::fused_step`]).
     /// `ref_feat` `[B, 32, h, w]`, `src_feats` one `[B, 32, h, w]` per source view.
     /// `volume_kind`: the kind the cost volumes are regularised in (bfloat16 inference); the
     /// warping, the fused-volume sums and every read-out (depth, probability, uncertainty) stay in
@@ -302,102 +376,93 @@ impl Stage {
         volume_kind: Kind,
         train: bool,
     ) -> StageOutput {
-        let kind = ref_feat.kind();
         let s = ref_feat.size();
-        let (b, h, w) = (s[0], s[2], s[3]);
-        let depths = hyp.depths(b, h, w); // [B, D, h, w]
+        let depths = hyp.depths(s[0], s[2], s[3]); // [B, D, h, w]
         let grid = |v: usize, d0: i64, k: i64| {
             let (sk, se) = &cams.src[v];
             geometry::homography_grid(&cams.ref_k, &cams.ref_e, sk, se, &depths.narrow(1, d0, k))
         };
-        let n_src = src_feats.len() as i64;
-        // The volumes follow the features' layout (channels-last in eval on the CPU, blocks.rs).
-        let cl = is_channels_last(ref_feat);
+        let spec = VolumeSpec {
+            kind: volume_kind,
+            channels_last: is_channels_last(ref_feat),
+        };
         let mut pairs = Vec::new();
         let fused = if fusion == VolumeFusion::Variance {
+            let cl = spec.channels_last;
             variance_volume(
                 ref_feat,
                 src_feats,
                 grid,
                 hyp.num,
-                volume_kind,
+                spec.kind,
                 cl,
                 WARP_CHUNK_BYTES,
             )
         } else {
-            let mut acc = match fusion {
-                VolumeFusion::Visibility => Accumulator::Weighted(None),
-                VolumeFusion::Average => Accumulator::Sum(None, n_src),
-                VolumeFusion::MaxPool => Accumulator::Max(None),
-                VolumeFusion::Variance => unreachable!("the variance volume is built above"),
-            };
             // One source view at a time: memory stays flat in the number of views, and in
             // training BatchNorm's batch statistics are per pair, as in the official code.
             let ref_groups = reference_groups(ref_feat);
+            let mut acc = Accumulator::new(fusion, src_feats.len() as i64);
             for (v, src) in src_feats.iter().enumerate() {
-                let volume = warp_correlate(
-                    &ref_groups,
-                    src,
-                    &grid(v, 0, hyp.num),
-                    volume_kind,
-                    cl,
-                    WARP_CHUNK_BYTES,
-                );
-                let latent = self.reg.forward_t(&volume, train);
-                drop(volume);
-                let (prob, expectation) =
-                    soft_argmax(&self.reg_pair.forward(&latent).to_kind(kind));
-                let depth = expectation * &hyp.interval + &hyp.start; // [B, 1, h, w]
-                let log_uncertainty = self.uncert_net.forward_t(&entropy(&prob), train);
-                drop(prob);
-                acc = match acc {
-                    Accumulator::Weighted(sums) => {
-                        let weight = (-&log_uncertainty).exp().unsqueeze(2); // [B, 1, 1, h, w]
-                        Accumulator::Weighted(Some(match sums {
-                            Some((a, ws)) if !a.requires_grad() && !latent.requires_grad() => {
-                                let mut a = a;
-                                let _ = a.addcmul_(&latent, &weight);
-                                (a, ws + weight)
-                            }
-                            Some((a, ws)) => (a + latent * &weight, ws + weight),
-                            // latent · weight is of the weight's (the features') kind.
-                            None => (latent * &weight, weight),
-                        }))
-                    }
-                    Accumulator::Sum(sum, n) => Accumulator::Sum(
-                        Some(match sum {
-                            Some(sum) => add(sum, &latent),
-                            None => latent.to_kind(kind),
-                        }),
-                        n,
-                    ),
-                    Accumulator::Max(m) => Accumulator::Max(Some(match m {
-                        Some(m) => m.maximum(&latent),
-                        None => latent,
-                    })),
-                };
-                pairs.push(PairOutput {
-                    depth,
-                    log_uncertainty,
-                });
+                let (latent, pair) =
+                    self.pair_step(&ref_groups, src, grid(v, 0, hyp.num), hyp, spec, train);
+                acc = acc.add(latent, &pair.log_uncertainty, ref_feat.kind());
+                pairs.push(pair);
             }
-            // In place when autograd does not need the sum: one volume less at the peak.
-            match acc {
-                Accumulator::Weighted(Some((mut sum, weights))) if !sum.requires_grad() => {
-                    let _ = sum.g_div_(&weights);
-                    sum
-                }
-                Accumulator::Weighted(Some((sum, weights))) => sum / weights,
-                Accumulator::Sum(Some(mut sum), n) if !sum.requires_grad() => {
-                    let _ = sum.g_div_scalar_(n as f64);
-                    sum
-                }
-                Accumulator::Sum(Some(sum), n) => sum / n as f64,
-                Accumulator::Max(Some(m)) => m,
-                _ => panic!("a stage needs at least one source view"),
-            }
+            acc.finish()
         }; // [B, 8, D, h, w]
         drop(depths);
+        self.fused_step(fused, hyp, spec.kind, ref_feat.kind(), pairs, train)
+    }
+
+    /// One source view: the group-wise correlation volume against the reference (`ref_groups`
+    /// from [`reference_groups`], `grid` the homography sampling grid of every hypothesis), the
+    /// pair regulariser's latent volume `[B, 8, D, h, w]` (returned for the fusion), the pair
+    /// depth by soft-argmax and the log-uncertainty S from the entropy of the pair probability.
+    fn pair_step(
+        &self,
+        ref_groups: &Tensor,
+        src: &Tensor,
+        grid: Tensor,
+        hyp: &Hypotheses,
+        spec: VolumeSpec,
+        train: bool,
+    ) -> (Tensor, PairOutput) {
+        let kind = ref_groups.kind();
+        let volume = warp_correlate(
+            ref_groups,
+            src,
+            &grid,
+            spec.kind,
+            spec.channels_last,
+            WARP_CHUNK_BYTES,
+        );
+        drop(grid);
+        let latent = self.reg.forward_t(&volume, train);
+        drop(volume);
+        let (prob, expectation) = soft_argmax(&self.reg_pair.forward(&latent).to_kind(kind));
+        let depth = expectation * &hyp.interval + &hyp.start; // [B, 1, h, w]
+        let log_uncertainty = self.uncert_net.forward_t(&entropy(&prob), train);
+        (
+            latent,
+            PairOutput {
+                depth,
+                log_uncertainty,
+            },
+        )
+    }
+
+    /// The fused volume (regularised in `volume_kind`) to the stage's depth and probability map
+    /// (in `kind`).
+    fn fused_step(
+        &self,
+        fused: Tensor,
+        hyp: &Hypotheses,
+        volume_kind: Kind,
+        kind: Kind,
+        pairs: Vec<PairOutput>,
+        train: bool,
+    ) -> StageOutput {
         let score = self
             .reg_fuse
             .forward_t(&fused.to_kind(volume_kind), train)
