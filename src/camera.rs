@@ -3,6 +3,7 @@
 //! Pixel coordinates are continuous with the centre of the top-left pixel at (0.5, 0.5), as the
 //! official homography and COLMAP both read the intrinsics (the official `homography.py` and
 //! `colmap2mvsnet.py`).
+use ndarray::Array2;
 use tch::{Kind, Tensor};
 
 use crate::io::Map;
@@ -246,51 +247,47 @@ impl Camera {
     }
 }
 
-/// Unit normals of the surface seen in `depth` (`[H, W]` row-major, 0 = no surface), in the
+/// Unit normals `[H, W]` of the surface seen in `depth` (`[H, W]`, 0 = no surface), in the
 /// camera frame and facing the camera (COLMAP's convention), one per pixel (None without depth):
 /// the cross product of the horizontal and vertical tangents, each from central differences, or
 /// one-sided ones at the border and at depth edges (a neighbour more than
 /// [`NORMAL_CONTINUITY`] off in depth). A pixel without a usable neighbour in a direction gets
 /// the reversed viewing ray. Pixel centres are at +0.5.
-pub fn surface_normals(camera: &Camera, depth: &Map) -> Vec<Option<Vec3>> {
-    let (w, h) = (depth.width, depth.height);
-    let grid: Vec<Option<Vec3>> = (0..w * h)
-        .map(|i| {
-            let d = depth.data[i] as f64;
-            let (x, y) = ((i % w) as f64 + 0.5, (i / w) as f64 + 0.5);
-            (d > 0.0).then(|| camera.unproject_to_camera(x, y, d))
-        })
-        .collect();
-    (0..w * h)
-        .map(|i| {
-            let c = grid[i]?;
-            let (x, y) = (i % w, i / w);
-            let near =
-                |j: usize| grid[j].filter(|q| (q[2] - c[2]).abs() <= NORMAL_CONTINUITY * c[2]);
-            let tangent = |prev: Option<Vec3>, next: Option<Vec3>| match (prev, next) {
-                (Some(p), Some(n)) => Some(sub(n, p)),
-                (Some(p), None) => Some(sub(c, p)),
-                (None, Some(n)) => Some(sub(n, c)),
-                (None, None) => None,
-            };
-            let tx = tangent(
-                (x > 0).then(|| near(i - 1)).flatten(),
-                (x + 1 < w).then(|| near(i + 1)).flatten(),
-            );
-            let ty = tangent(
-                (y > 0).then(|| near(i - w)).flatten(),
-                (y + 1 < h).then(|| near(i + w)).flatten(),
-            );
-            let to_cam = scale(c, -1.0);
-            let mut n = match (tx, ty) {
-                (Some(a), Some(b)) => cross(a, b),
-                _ => to_cam,
-            };
-            if !(norm(n) > 0.0 && norm(n).is_finite()) {
-                n = to_cam;
-            }
-            let sign = if dot(n, to_cam) < 0.0 { -1.0 } else { 1.0 };
-            Some(scale(n, sign / norm(n).max(f64::MIN_POSITIVE)))
-        })
-        .collect()
+pub fn surface_normals(camera: &Camera, depth: &Map) -> Array2<Option<Vec3>> {
+    let (h, w) = depth.dim();
+    // [H, W] camera-frame surface points.
+    let grid = Array2::from_shape_fn((h, w), |(y, x)| {
+        let d = depth[[y, x]] as f64;
+        (d > 0.0).then(|| camera.unproject_to_camera(x as f64 + 0.5, y as f64 + 0.5, d))
+    });
+    Array2::from_shape_fn((h, w), |(y, x)| {
+        let c = grid[[y, x]]?;
+        let near = |y: usize, x: usize| {
+            grid[[y, x]].filter(|q| (q[2] - c[2]).abs() <= NORMAL_CONTINUITY * c[2])
+        };
+        let tangent = |prev: Option<Vec3>, next: Option<Vec3>| match (prev, next) {
+            (Some(p), Some(n)) => Some(sub(n, p)),
+            (Some(p), None) => Some(sub(c, p)),
+            (None, Some(n)) => Some(sub(n, c)),
+            (None, None) => None,
+        };
+        let tx = tangent(
+            (x > 0).then(|| near(y, x - 1)).flatten(),
+            (x + 1 < w).then(|| near(y, x + 1)).flatten(),
+        );
+        let ty = tangent(
+            (y > 0).then(|| near(y - 1, x)).flatten(),
+            (y + 1 < h).then(|| near(y + 1, x)).flatten(),
+        );
+        let to_cam = scale(c, -1.0);
+        let mut n = match (tx, ty) {
+            (Some(a), Some(b)) => cross(a, b),
+            _ => to_cam,
+        };
+        if !(norm(n) > 0.0 && norm(n).is_finite()) {
+            n = to_cam;
+        }
+        let sign = if dot(n, to_cam) < 0.0 { -1.0 } else { 1.0 };
+        Some(scale(n, sign / norm(n).max(f64::MIN_POSITIVE)))
+    })
 }

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use ndarray::{Array2, ArrayView2, Zip};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -40,10 +41,13 @@ pub fn depth_metrics(
     interval: f64,
     max_d: f64,
 ) -> Result<DepthMetrics> {
-    if (pred.width, pred.height) != (gt.width, gt.height) {
+    if pred.dim() != gt.dim() {
         return Err(Error::Msg(format!(
             "depth_metrics: prediction is {}x{} but ground truth {}x{}",
-            pred.width, pred.height, gt.width, gt.height
+            pred.width(),
+            pred.height(),
+            gt.width(),
+            gt.height()
         )));
     }
     if !(interval > 0.0 && interval.is_finite()) {
@@ -53,12 +57,13 @@ pub fn depth_metrics(
     }
     let d_max = d_min + (max_d - 2.0) * interval;
     let mut pool = ErrorPool::default();
-    for (&p, &g) in pred.data.iter().zip(&gt.data) {
+    // Serial, in row-major order: the f64 sum is the same bits on every run.
+    Zip::from(pred.view()).and(gt.view()).for_each(|&p, &g| {
         let g = g as f64;
         if g >= d_min && g <= d_max {
             pool.add((p as f64 - g).abs() / interval);
         }
-    }
+    });
     Ok(pool.metrics())
 }
 
@@ -124,25 +129,29 @@ pub fn visibility_split(
     interval: f64,
     max_d: f64,
 ) -> Result<[ErrorPool; 2]> {
-    let size = (gt.width, gt.height);
     if let Some(m) = std::iter::once(pred)
         .chain(masks)
-        .find(|m| (m.width, m.height) != size)
+        .find(|m| m.dim() != gt.dim())
     {
         return Err(Error::Msg(format!(
             "visibility_split: a map is {}x{} but the ground truth {}x{}",
-            m.width, m.height, gt.width, gt.height
+            m.width(),
+            m.height(),
+            gt.width(),
+            gt.height()
         )));
     }
     let d_max = d_min + (max_d - 2.0) * interval;
     let mut pools = [ErrorPool::default(); 2];
-    for (i, (&p, &g)) in pred.data.iter().zip(&gt.data).enumerate() {
-        let g = g as f64;
-        if g >= d_min && g <= d_max {
-            let seen_by_all = masks.iter().all(|m| m.data[i] >= 0.5);
-            pools[usize::from(!seen_by_all)].add((p as f64 - g).abs() / interval);
-        }
-    }
+    Zip::indexed(pred.view())
+        .and(gt.view())
+        .for_each(|(y, x), &p, &g| {
+            let g = g as f64;
+            if g >= d_min && g <= d_max {
+                let seen_by_all = masks.iter().all(|m| m[[y, x]] >= 0.5);
+                pools[usize::from(!seen_by_all)].add((p as f64 - g).abs() / interval);
+            }
+        });
     Ok(pools)
 }
 
@@ -152,48 +161,36 @@ pub fn visibility_split(
 /// of a surface the result is a fraction of the true depth, and such pixels can still fall inside
 /// the valid range (the official quirk, kept so that numbers compare).
 pub fn resize_bilinear(map: &Map, width: usize, height: usize) -> Map {
-    let sx = map.width as f64 / width as f64;
-    let sy = map.height as f64 / height as f64;
-    let src = |s: f64, n: usize| -> (usize, usize, f64) {
-        let s = s.max(0.0);
-        let i0 = (s.floor() as usize).min(n - 1);
-        let i1 = (i0 + 1).min(n - 1);
-        (i0, i1, s - i0 as f64)
+    if map.is_empty() {
+        return Map::filled(width, height, 0.0);
+    }
+    // The two source indices and the weight of the second, per output column and per row.
+    let taps = |n_out: usize, n_in: usize| -> Vec<(usize, usize, f64)> {
+        let scale = n_in as f64 / n_out as f64;
+        (0..n_out)
+            .map(|i| {
+                let s = ((i as f64 + 0.5) * scale - 0.5).max(0.0);
+                let i0 = (s.floor() as usize).min(n_in - 1);
+                (i0, (i0 + 1).min(n_in - 1), s - i0 as f64)
+            })
+            .collect()
     };
-    let mut out = Map::filled(width, height, 0.0);
-    if map.width == 0 || map.height == 0 {
-        return out;
-    }
-    for y in 0..height {
-        let (y0, y1, fy) = src((y as f64 + 0.5) * sy - 0.5, map.height);
-        for x in 0..width {
-            let (x0, x1, fx) = src((x as f64 + 0.5) * sx - 0.5, map.width);
-            let top = map.at(x0, y0) as f64 * (1.0 - fx) + map.at(x1, y0) as f64 * fx;
-            let bottom = map.at(x0, y1) as f64 * (1.0 - fx) + map.at(x1, y1) as f64 * fx;
-            out.data[y * width + x] = (top * (1.0 - fy) + bottom * fy) as f32;
-        }
-    }
-    out
+    let (xs, ys) = (taps(width, map.width()), taps(height, map.height()));
+    Map::from(Array2::from_shape_fn((height, width), |(y, x)| {
+        let ((x0, x1, fx), (y0, y1, fy)) = (xs[x], ys[y]);
+        let top = map[[y0, x0]] as f64 * (1.0 - fx) + map[[y0, x1]] as f64 * fx;
+        let bottom = map[[y1, x0]] as f64 * (1.0 - fx) + map[[y1, x1]] as f64 * fx;
+        (top * (1.0 - fy) + bottom * fy) as f32
+    }))
 }
 
 /// Nearest resize of a `[h, w]` grid to `[height, width]`: source index `floor(dst * scale)`
 /// (PyTorch `nearest` and OpenCV `INTER_NEAREST`).
-pub fn resize_nearest<T: Copy>(
-    data: &[T],
-    w: usize,
-    h: usize,
-    width: usize,
-    height: usize,
-) -> Vec<T> {
-    let mut out = Vec::with_capacity(width * height);
-    for y in 0..height {
-        let sy = ((y * h) / height).min(h - 1);
-        for x in 0..width {
-            let sx = ((x * w) / width).min(w - 1);
-            out.push(data[sy * w + sx]);
-        }
-    }
-    out
+pub fn resize_nearest<T: Copy>(grid: ArrayView2<T>, width: usize, height: usize) -> Array2<T> {
+    let (h, w) = grid.dim();
+    Array2::from_shape_fn((height, width), |(y, x)| {
+        grid[[((y * h) / height).min(h - 1), ((x * w) / width).min(w - 1)]]
+    })
 }
 
 /// Area under the ROC curve of `scores` as a detector of `positives` (higher score = more likely
@@ -395,7 +392,7 @@ fn evaluate_view_inner(
             continue;
         }
         let p = crate::io::pfm::read_pfm_map(&path)?;
-        let g = resize_bilinear(&gt_depth, p.width, p.height);
+        let g = resize_bilinear(&gt_depth, p.width(), p.height());
         stages.push((stage, depth_metrics(&p, &g, range.start, interval, max_d)?));
     }
     let (mut scores, mut labels, mut n_pairs) = (Vec::new(), Vec::new(), 0);
@@ -409,22 +406,19 @@ fn evaluate_view_inner(
         let occ = image::load_from_memory(&crate::io::read_bytes(&occ_path)?)
             .map_err(|e| Error::invalid(&occ_path, format!("cannot read the occlusion mask: {e}")))?
             .to_luma8();
-        let occ_small = resize_nearest(
-            occ.as_raw(),
-            occ.width() as usize,
-            occ.height() as usize,
-            u.width,
-            u.height,
-        );
-        let g = resize_bilinear(&gt_depth, u.width, u.height);
+        let occ_small = resize_nearest(crate::io::image::luma_view(&occ), u.width(), u.height());
+        let g = resize_bilinear(&gt_depth, u.width(), u.height());
         let d_max = range.start + (max_d - 2.0) * interval;
-        for ((&s, &gd), &o) in u.data.iter().zip(&g.data).zip(&occ_small) {
-            let gd = gd as f64;
-            if gd >= range.start && gd <= d_max {
-                scores.push(s);
-                labels.push(o < 128);
-            }
-        }
+        Zip::from(u.view())
+            .and(g.view())
+            .and(&occ_small)
+            .for_each(|&s, &gd, &o| {
+                let gd = gd as f64;
+                if gd >= range.start && gd <= d_max {
+                    scores.push(s);
+                    labels.push(o < 128);
+                }
+            });
         n_pairs += 1;
     }
     Ok(ViewDepthReport {
@@ -675,11 +669,7 @@ mod tests {
     use super::*;
 
     fn map(width: usize, data: &[f32]) -> Map {
-        Map {
-            width,
-            height: data.len() / width,
-            data: data.to_vec(),
-        }
+        Map::from_vec(width, data.len() / width, data.to_vec())
     }
 
     /// Known answers on a 4x1 map (Δ = 2, range [10, 10 + 6·2]): pixel 3 is out of range, pixel 1
@@ -739,16 +729,8 @@ mod tests {
 
     #[test]
     fn depth_metrics_known_answer() {
-        let gt = Map {
-            width: 4,
-            height: 1,
-            data: vec![10.0, 12.0, 0.0, 100.0],
-        };
-        let pred = Map {
-            width: 4,
-            height: 1,
-            data: vec![10.5, 14.0, 5.0, 100.0],
-        };
+        let gt = map(4, &[10.0, 12.0, 0.0, 100.0]);
+        let pred = map(4, &[10.5, 14.0, 5.0, 100.0]);
         // d_min 10, Δ 1, max_d 12: valid range [10, 20]; pixels 0 and 1 are valid.
         let m = depth_metrics(&pred, &gt, 10.0, 1.0, 12.0).unwrap();
         assert_eq!(m.valid_pixels, 2);
@@ -759,14 +741,11 @@ mod tests {
 
     #[test]
     fn bilinear_halving_averages_blocks() {
-        let m = Map {
-            width: 4,
-            height: 2,
-            data: vec![1.0, 3.0, 0.0, 8.0, 5.0, 7.0, 0.0, 0.0],
-        };
+        let m = map(4, &[1.0, 3.0, 0.0, 8.0, 5.0, 7.0, 0.0, 0.0]);
         let r = resize_bilinear(&m, 2, 1);
-        assert_eq!(r.data, vec![4.0, 2.0]);
-        assert_eq!(resize_nearest(&[1, 2, 3, 4], 2, 2, 1, 1), vec![1]);
+        assert_eq!(r.as_slice(), &[4.0, 2.0]);
+        let grid = ndarray::arr2(&[[1, 2], [3, 4]]);
+        assert_eq!(resize_nearest(grid.view(), 1, 1), ndarray::arr2(&[[1]]));
     }
 
     #[test]

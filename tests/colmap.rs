@@ -459,7 +459,7 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
         let depth = read_pfm_map(&scene.join(format!("rendered_depth_maps/{gt:08}.pfm"))).unwrap();
         let s = cmp.similarity.scale;
         let (lo, hi) = (s * range.start, s * range.max.unwrap());
-        for &d in depth.data.iter().filter(|d| **d > 0.0) {
+        for &d in depth.iter().filter(|d| **d > 0.0) {
             total += 1;
             inside += usize::from((lo..=hi).contains(&(d as f64)));
         }

@@ -59,7 +59,7 @@ fn gt_map() -> Map {
     let mut m = Map::filled(W, H, PLANE_Z as f32);
     for y in 41..45 {
         for x in 51..55 {
-            m.data[y * W + x] = 0.0;
+            m[[y, x]] = 0.0;
         }
     }
     m
@@ -259,7 +259,7 @@ fn gt_depth_is_resized_bilinearly_like_the_official_loader() {
         for x in 0..48 {
             let (bx, by) = (2 * (x + 8), 2 * (y + 8));
             let avg =
-                (src.at(bx, by) + src.at(bx + 1, by) + src.at(bx, by + 1) + src.at(bx + 1, by + 1))
+                (src[[by, bx]] + src[[by, bx + 1]] + src[[by + 1, bx]] + src[[by + 1, bx + 1]])
                     / 4.0;
             assert!((gt[y * 48 + x] - avg).abs() < 1e-5, "({x}, {y})");
             if avg > 0.0 && avg < PLANE_Z as f32 {
@@ -478,7 +478,7 @@ fn bad_input_errors_name_the_file() {
     );
     let e = error_after(|s| {
         let mut m = gt_map();
-        m.data[7] = f32::NAN;
+        m[[0, 7]] = f32::NAN;
         write_pfm_map(&s.join("rendered_depth_maps/00000000.pfm"), &m).unwrap()
     });
     assert!(

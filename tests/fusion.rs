@@ -38,7 +38,7 @@ fn infer_layout(scene: &Path, out: &Path, noisy: &[usize], sigma: f64) -> usize 
         let mut depth =
             pfm::read_pfm_map(&scene.join(format!("rendered_depth_maps/{i:08}.pfm"))).unwrap();
         if noisy.contains(&i) {
-            for d in depth.data.iter_mut().filter(|d| **d > 0.0) {
+            for d in depth.as_slice_mut().iter_mut().filter(|d| **d > 0.0) {
                 // Box-Muller: a standard normal from two uniforms.
                 let (u1, u2): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random());
                 let n = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
@@ -46,7 +46,7 @@ fn infer_layout(scene: &Path, out: &Path, noisy: &[usize], sigma: f64) -> usize 
             }
         }
         for p in &f.probs {
-            pfm::write_pfm_map(p, &Map::filled(depth.width, depth.height, 1.0)).unwrap();
+            pfm::write_pfm_map(p, &Map::filled(depth.width(), depth.height(), 1.0)).unwrap();
         }
         pfm::write_pfm_map(&f.depth, &depth).unwrap();
         std::fs::copy(scene.join(format!("cams/{i:08}_cam.txt")), &f.camera).unwrap();
@@ -97,11 +97,11 @@ fn gt_seen_by(scene: &Path, views: usize, min_views: usize) -> Vec<[f32; 3]> {
         let d = pfm::read_pfm_map(&scene.join(format!("rendered_depth_maps/{i:08}.pfm"))).unwrap();
         for (k, p) in gt.points.iter().enumerate() {
             let (u, v, z) = c.project([p[0] as f64, p[1] as f64, p[2] as f64]);
-            if z > 0.0 && u >= 0.0 && v >= 0.0 && (u as usize) < d.width && (v as usize) < d.height
-            {
-                let dz = d.at(u as usize, v as usize) as f64;
-                if (dz - z).abs() < 0.01 * z {
-                    seen[k] += 1;
+            if z > 0.0 && u >= 0.0 && v >= 0.0 {
+                if let Some(&dz) = d.get([v as usize, u as usize]) {
+                    if (dz as f64 - z).abs() < 0.01 * z {
+                        seen[k] += 1;
+                    }
                 }
             }
         }

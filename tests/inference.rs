@@ -74,13 +74,13 @@ fn read_summary(out: &Path) -> Summary {
 
 fn assert_finite(path: &Path, w: usize, h: usize) -> Vec<f32> {
     let m = read_pfm_map(path).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!((m.width, m.height), (w, h), "{}", path.display());
+    assert_eq!((m.width(), m.height()), (w, h), "{}", path.display());
     assert!(
-        m.data.iter().all(|v| v.is_finite()),
+        m.iter().all(|v| v.is_finite()),
         "{} has non-finite values",
         path.display()
     );
-    m.data
+    m.into_vec()
 }
 
 #[test]
@@ -135,7 +135,7 @@ fn every_output_exists_with_the_right_size_and_a_rerun_skips_done_views() {
             assert_eq!((img.width() as usize, img.height() as usize), (dw, dh));
         }
         let bin = vismvsnet::io::read_colmap_array(&names.colmap(v)).unwrap();
-        assert_eq!(bin.data, read_pfm_map(&names.depth(v)).unwrap().data);
+        assert_eq!(bin.data, read_pfm_map(&names.depth(v)).unwrap().into_vec());
         // The camera is the scene's with the intrinsics halved, the depth line the scene's.
         let (cam, range) = read_cam(&names.cam(v)).unwrap();
         let (orig, orig_range) = read_cam(&data.join(format!("cams/{v:08}_cam.txt"))).unwrap();
@@ -517,7 +517,7 @@ fn the_general_layout_reads_the_depth_range_as_the_official_loader_with_the_inte
         assert_eq!(s.views_done, 1, "{:?}", s.views_failed);
         let names = OutputNames::new(&out, 3);
         let (_, written) = read_cam(&names.cam(0)).unwrap();
-        (written, read_pfm_map(&names.depth(0)).unwrap().data)
+        (written, read_pfm_map(&names.depth(0)).unwrap().into_vec())
     };
     let (g_range, g_depth) = run_one(Layout::General, &general, "g");
     // d_min as is, interval x 0.8, number and max from the file (utils/io_utils.py:load_cam).

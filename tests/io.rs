@@ -70,11 +70,7 @@ fn pfm_round_trip_one_and_three_channels() {
 fn pfm_map_round_trip_and_three_channels_rejected() {
     let dir = tmpdir();
     let p = dir.path().join("d.pfm");
-    let map = Map {
-        width: 4,
-        height: 2,
-        data: vec![1., 2., 3., 4., 5., 6., 7., 8.],
-    };
+    let map = Map::from_vec(4, 2, vec![1., 2., 3., 4., 5., 6., 7., 8.]);
     pfm::write_pfm_map(&p, &map).unwrap();
     assert_eq!(pfm::read_pfm_map(&p).unwrap(), map);
     let p3 = dir.path().join("rgb.pfm");
@@ -123,7 +119,7 @@ fn pfm_header_whitespace_variants() {
         bytes.extend_from_slice(&data);
         let p = write(dir.path(), &format!("v{i}.pfm"), &bytes);
         let m = pfm::read_pfm_map(&p).unwrap_or_else(|e| panic!("{header:?}: {e}"));
-        assert_eq!(m.data, vec![3., 4., 1., 2.], "{header:?}");
+        assert_eq!(m.as_slice(), [3., 4., 1., 2.], "{header:?}");
     }
 }
 

@@ -88,7 +88,7 @@ fn half_res_prediction(scene: &Path, pred: &Path) -> pair::PairList {
     for e in &pairs.entries {
         let i = e.ref_id;
         let gt = pfm::read_pfm_map(&scene.join(format!("rendered_depth_maps/{i:08}.pfm"))).unwrap();
-        let half = resize_bilinear(&gt, gt.width / 2, gt.height / 2);
+        let half = resize_bilinear(&gt, gt.width() / 2, gt.height() / 2);
         pfm::write_pfm_map(&pred.join(format!("{i:08}_flow3.pfm")), &half).unwrap();
     }
     pairs
@@ -123,7 +123,7 @@ fn depth_evaluation_of_a_synthetic_scene() {
     let (_, range) = vismvsnet::io::cam::read_cam(&scene.join("cams/00000001_cam.txt")).unwrap();
     let p1 = pred.join("00000001_flow3.pfm");
     let mut d = pfm::read_pfm_map(&p1).unwrap();
-    d.data
+    d.as_slice_mut()
         .iter_mut()
         .for_each(|v| *v += 2.0 * range.interval as f32);
     pfm::write_pfm_map(&p1, &d).unwrap();
@@ -134,15 +134,8 @@ fn depth_evaluation_of_a_synthetic_scene() {
             let occ = image::open(scene.join(format!("occlusion/{:08}_{s:08}.png", e.ref_id)))
                 .unwrap()
                 .to_luma8();
-            let small = resize_nearest(occ.as_raw(), 128, 96, 64, 48);
-            let u = Map {
-                width: 64,
-                height: 48,
-                data: small
-                    .iter()
-                    .map(|&v| if v < 128 { 1.0 } else { 0.0 })
-                    .collect(),
-            };
+            let small = resize_nearest(vismvsnet::io::image::luma_view(&occ), 64, 48);
+            let u = Map::from(small.mapv(|v| if v < 128 { 1.0 } else { 0.0 }));
             let name = format!("{:08}_flow3_uncert_{s:08}.pfm", e.ref_id);
             pfm::write_pfm_map(&pred.join(name), &u).unwrap();
         }

@@ -494,18 +494,16 @@ fn bf16_inference_stays_close_to_fp32() {
         read(&bf16, "00000000_flow3_prob.pfm"),
     );
     let (_, range) = vismvsnet::io::cam::read_cam(&fp32.join("cam_00000000_flow3.txt")).unwrap();
-    let n = d32.data.len() as f64;
+    let n = d32.len() as f64;
     let within = d32
-        .data
         .iter()
-        .zip(&d16.data)
+        .zip(d16.iter())
         .filter(|(a, b)| ((*a - *b) as f64).abs() < range.interval)
         .count() as f64
         / n;
     let prob_diff = p32
-        .data
         .iter()
-        .zip(&p16.data)
+        .zip(p16.iter())
         .map(|(a, b)| (a - b).abs() as f64)
         .sum::<f64>()
         / n;

@@ -54,12 +54,12 @@ fn read_mask(path: &Path) -> image::GrayImage {
 fn smooth_depth_at(map: &Map, u: f64, v: f64) -> Option<(f64, bool)> {
     let (fx, fy) = (u - 0.5, v - 0.5);
     let (x0, y0) = (fx.floor(), fy.floor());
-    if x0 < 0.0 || y0 < 0.0 || x0 as usize + 1 >= map.width || y0 as usize + 1 >= map.height {
+    if x0 < 0.0 || y0 < 0.0 || x0 as usize + 1 >= map.width() || y0 as usize + 1 >= map.height() {
         return None;
     }
     let (x0, y0) = (x0 as usize, y0 as usize);
     let inv = |x: usize, y: usize| {
-        let d = map.at(x, y) as f64;
+        let d = map[[y, x]] as f64;
         (d > 0.0).then(|| 1.0 / d)
     };
     let q = [
@@ -78,7 +78,7 @@ fn smooth_depth_at(map: &Map, u: f64, v: f64) -> Option<(f64, bool)> {
     let i =
         (1.0 - a) * (1.0 - b) * q[0] + a * (1.0 - b) * q[1] + (1.0 - a) * b * q[2] + a * b * q[3];
     let planar = (|| {
-        if x0 == 0 || y0 == 0 || x0 + 2 >= map.width || y0 + 2 >= map.height {
+        if x0 == 0 || y0 == 0 || x0 + 2 >= map.width() || y0 + 2 >= map.height() {
             return Some(false);
         }
         let tol = 1e-5 * lo;
@@ -136,13 +136,8 @@ fn tiny_scene_geometry_and_masks_agree() {
             let (cam_r, range) = l.cams[r];
             let dr = &l.depths[r];
             // The cam depth line covers the true depths with the 0.9 / 1.1 margins.
-            let valid: Vec<f64> = dr
-                .data
-                .iter()
-                .filter(|&&d| d > 0.0)
-                .map(|&d| d as f64)
-                .collect();
-            zero_depth += dr.data.len() - valid.len();
+            let valid: Vec<f64> = dr.iter().filter(|&&d| d > 0.0).map(|&d| d as f64).collect();
+            zero_depth += dr.len() - valid.len();
             let (dmin, dmax) = valid
                 .iter()
                 .fold((f64::MAX, 0f64), |(a, b), &d| (a.min(d), b.max(d)));
@@ -164,7 +159,7 @@ fn tiny_scene_geometry_and_masks_agree() {
                     for x in 0..64 {
                         let m = mask.get_pixel(x as u32, y as u32)[0];
                         assert!(m == 0 || m == 255, "mask values are 0 or 255, got {m}");
-                        let d = dr.at(x, y) as f64;
+                        let d = dr[[y, x]] as f64;
                         if d <= 0.0 {
                             assert_eq!(m, 0);
                             continue;
@@ -391,7 +386,7 @@ fn dataset_layout_and_gt_points() {
                 && y >= 0.0
                 && (x as usize) < 48
                 && (y as usize) < 32
-                && ((l.depths[i].at(x as usize, y as usize) as f64 - z).abs() < 1e-4 * z)
+                && ((l.depths[i][[y as usize, x as usize]] as f64 - z).abs() < 1e-4 * z)
         });
         assert!(on_a_map, "GT point {p:?} is on no depth map");
     }
@@ -482,7 +477,7 @@ fn forward_layout_moves_ahead_with_deep_views() {
             assert!(along > 0.5 * len, "view {i}: step {d:?} not ahead of {z:?}");
         }
         for map in &l.depths {
-            let valid: Vec<f32> = map.data.iter().copied().filter(|&d| d > 0.0).collect();
+            let valid: Vec<f32> = map.iter().copied().filter(|&d| d > 0.0).collect();
             let (lo, hi) = valid
                 .iter()
                 .fold((f32::MAX, f32::MIN), |(lo, hi), &d| (lo.min(d), hi.max(d)));

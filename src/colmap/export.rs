@@ -20,6 +20,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use ndarray::{aview1, Array3, Axis, Zip};
 use rayon::prelude::*;
 
 use super::model::{ColmapCamera, ColmapImage, ModelFormat, Point2D, Point3D, SparseModel};
@@ -213,17 +214,17 @@ pub fn export_workspace(
                 ));
             }
             let mut depth = crate::io::pfm::read_pfm_map(&v.depth)?;
-            for d in &mut depth.data {
+            for d in depth.as_slice_mut() {
                 if d.is_nan() || *d <= 0.0 || d.is_infinite() {
                     *d = 0.0;
                 }
             }
             let mut img = crate::io::image::read_rgb(&v.image)?;
-            if (img.width() as usize, img.height() as usize) != (depth.width, depth.height) {
+            if (img.width() as usize, img.height() as usize) != (depth.width(), depth.height()) {
                 img = image::imageops::resize(
                     &img,
-                    depth.width as u32,
-                    depth.height as u32,
+                    depth.width() as u32,
+                    depth.height() as u32,
                     image::imageops::FilterType::Triangle,
                 );
             }
@@ -280,7 +281,7 @@ pub fn export_workspace(
         views: views.len(),
         valid_pixels: views
             .iter()
-            .map(|v| v.1.data.iter().filter(|d| **d > 0.0).count())
+            .map(|v| v.1.iter().filter(|d| **d > 0.0).count())
             .sum(),
         points: model.points.len(),
     })
@@ -289,23 +290,20 @@ pub fn export_workspace(
 /// The normal map COLMAP reads ([`crate::camera::surface_normals`], camera frame, facing the
 /// camera; 0 where there is no depth): `[3, H, W]` planar data.
 pub fn normal_map(camera: &Camera, depth: &Map) -> ColmapArray {
-    let (w, h) = (depth.width, depth.height);
-    let mut data = vec![0f32; 3 * w * h];
-    for (i, n) in crate::camera::surface_normals(camera, depth)
-        .iter()
-        .enumerate()
-    {
-        if let Some(n) = n {
-            for (k, nk) in n.iter().enumerate() {
-                data[k * w * h + i] = *nk as f32;
+    let (h, w) = depth.dim();
+    let mut chw = Array3::<f32>::zeros((3, h, w));
+    Zip::from(chw.lanes_mut(Axis(0)))
+        .and(&crate::camera::surface_normals(camera, depth))
+        .for_each(|mut normal, n| {
+            if let Some(n) = n {
+                normal.assign(&aview1(&n.map(|v| v as f32)));
             }
-        }
-    }
+        });
     ColmapArray {
         width: w,
         height: h,
         channels: 3,
-        data,
+        data: chw.into_raw_vec_and_offset().0,
     }
 }
 
@@ -325,8 +323,8 @@ fn workspace_model(
             id,
             ColmapCamera::pinhole(
                 id,
-                depth.width as u64,
-                depth.height as u64,
+                depth.width() as u64,
+                depth.height() as u64,
                 &shifted[i].intrinsic,
             ),
         );
@@ -349,9 +347,9 @@ fn workspace_model(
         .enumerate()
         .map(|(i, (camera, depth, img))| {
             let mut out = Vec::new();
-            for y in (stride / 2..depth.height).step_by(stride) {
-                for x in (stride / 2..depth.width).step_by(stride) {
-                    let d = depth.at(x, y) as f64;
+            for y in (stride / 2..depth.height()).step_by(stride) {
+                for x in (stride / 2..depth.width()).step_by(stride) {
+                    let d = depth[[y, x]] as f64;
                     if d <= 0.0 {
                         continue;
                     }
@@ -367,10 +365,10 @@ fn workspace_model(
                             continue;
                         }
                         let (px, py) = (u as usize, v as usize);
-                        if px >= other_depth.width || py >= other_depth.height {
+                        let Some(&dj) = other_depth.get([py, px]) else {
                             continue;
-                        }
-                        let dj = other_depth.at(px, py) as f64;
+                        };
+                        let dj = dj as f64;
                         if dj > 0.0 && (dj - z).abs() <= TRACK_DEPTH_TOLERANCE * dj {
                             track.push((j, [u, v]));
                         }
@@ -424,27 +422,25 @@ mod tests {
             [0.0; 3],
             k,
         );
-        let mut depth = Map::filled(40, 30, 0.0);
-        for y in 0..30 {
-            for x in 0..40 {
-                // Ray (a, b, 1): z = 4 + 0.5 a z  ->  z = 4 / (1 - 0.5 a).
-                let a = (x as f64 + 0.5 - 20.0) / 50.0;
-                depth.data[y * 40 + x] = (4.0 / (1.0 - 0.5 * a)) as f32;
-            }
-        }
-        depth.data[5 * 40 + 7] = 0.0; // a hole: its neighbours fall back to one-sided differences
+        let mut depth = Map::from(ndarray::Array2::from_shape_fn((30, 40), |(_, x)| {
+            // Ray (a, b, 1): z = 4 + 0.5 a z  ->  z = 4 / (1 - 0.5 a).
+            let a = (x as f64 + 0.5 - 20.0) / 50.0;
+            (4.0 / (1.0 - 0.5 * a)) as f32
+        }));
+        depth[[5, 7]] = 0.0; // a hole: its neighbours fall back to one-sided differences
         let n = normal_map(&camera, &depth);
+        let n = n.view();
         let expect = {
             let l = (1.25f64).sqrt();
             [0.5 / l, 0.0, -1.0 / l]
         };
         for (x, y) in [(0, 0), (20, 15), (39, 29), (8, 5), (7, 6)] {
             for (k, e) in expect.iter().enumerate() {
-                let v = n.data[k * 1200 + y * 40 + x] as f64;
+                let v = n[[k, y, x]] as f64;
                 assert!((v - e).abs() < 1e-4, "({x},{y})[{k}] = {v}");
             }
         }
-        assert_eq!(n.data[5 * 40 + 7], 0.0, "no depth, no normal");
+        assert_eq!(n[[0, 5, 7]], 0.0, "no depth, no normal");
     }
 
     #[test]
@@ -510,7 +506,7 @@ mod tests {
             crate::io::cam::write_cam(&scene.join(format!("cams/{id:08}_cam.txt")), &cam, &range)
                 .unwrap();
             let mut depth = Map::filled(40, 30, 5.0);
-            depth.data[0] = f32::NAN;
+            depth[[0, 0]] = f32::NAN;
             crate::io::pfm::write_pfm_map(
                 &scene.join(format!("rendered_depth_maps/{id:08}.pfm")),
                 &depth,
@@ -547,7 +543,7 @@ mod tests {
         .unwrap();
         assert_eq!(normals.channels, 3);
         assert!(
-            (normals.data[2 * 1200 + 600] + 1.0).abs() < 1e-6,
+            (normals.view()[[2, 15, 0]] + 1.0).abs() < 1e-6,
             "fronto-parallel plane: n = (0, 0, -1)"
         );
         let img = crate::io::image::read_rgb(&ws.join("images/00000006.jpg")).unwrap();

@@ -347,20 +347,20 @@ impl MvsDataset {
         let gt_map = match &ref_files.depth {
             Some(p) if self.cfg.mode != Mode::Test || p.is_file() => {
                 let map = crate::io::pfm::read_pfm_map(p)?;
-                if map.width != original.width || map.height != original.height {
+                if map.width() != original.width || map.height() != original.height {
                     return Err(Error::invalid(
                         p,
                         format!(
                             "depth map is {}x{} but its image {} is {}x{}",
-                            map.width,
-                            map.height,
+                            map.width(),
+                            map.height(),
                             ref_files.image.display(),
                             original.width,
                             original.height
                         ),
                     ));
                 }
-                let bad = crate::io::pfm::count_non_finite(&map.data);
+                let bad = crate::io::pfm::count_non_finite(map.as_slice());
                 if bad > 0 {
                     return Err(Error::invalid(
                         p,

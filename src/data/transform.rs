@@ -194,8 +194,8 @@ pub fn mask_to_tensor(img: &GrayImage) -> Tensor {
 
 /// A float map as `[1, H, W]`.
 pub fn map_to_tensor(map: &crate::io::Map) -> Tensor {
-    Tensor::from_slice(&map.data)
-        .view([1, map.height as i64, map.width as i64])
+    Tensor::from_slice(map.as_slice())
+        .view([1, map.height() as i64, map.width() as i64])
         .to_kind(Kind::Float)
 }
 

@@ -13,33 +13,31 @@ use crate::linalg::{dot, mat_t_vec};
 /// relative position (nearest pixel; grey without an image). Normals are
 /// [`crate::camera::surface_normals`] turned into the world frame.
 pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> PointCloud {
-    let (w, h) = (depth.width, depth.height);
-    let n_points = depth.data.iter().filter(|&&d| d > 0.0).count();
+    let (h, w) = depth.dim();
+    let n_points = depth.iter().filter(|&&d| d > 0.0).count();
     let mut points = Vec::with_capacity(n_points);
     let mut normals = Vec::with_capacity(n_points);
     let mut colors = Vec::with_capacity(n_points);
     let rotation = camera.rotation();
     let normals_cam = crate::camera::surface_normals(camera, depth);
-    for y in 0..h {
-        for x in 0..w {
-            let d = depth.data[y * w + x] as f64;
-            let Some(n) = normals_cam[y * w + x] else {
-                continue;
-            };
-            let p = camera.unproject(x as f64 + 0.5, y as f64 + 0.5, d);
-            let n = mat_t_vec(&rotation, n); // camera to world: a direction turns with Rᵀ
-            points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
-            normals.push([n[0] as f32, n[1] as f32, n[2] as f32]);
-            colors.push(match image {
-                Some(img) => {
-                    let ix = ((x as u64 * img.width() as u64) / w as u64) as u32;
-                    let iy = ((y as u64 * img.height() as u64) / h as u64) as u32;
-                    img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1))
-                        .0
-                }
-                None => [128, 128, 128],
-            });
-        }
+    for ((y, x), &normal) in normals_cam.indexed_iter() {
+        let Some(n) = normal else {
+            continue;
+        };
+        let d = depth[[y, x]] as f64;
+        let p = camera.unproject(x as f64 + 0.5, y as f64 + 0.5, d);
+        let n = mat_t_vec(&rotation, n); // camera to world: a direction turns with Rᵀ
+        points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
+        normals.push([n[0] as f32, n[1] as f32, n[2] as f32]);
+        colors.push(match image {
+            Some(img) => {
+                let ix = ((x as u64 * img.width() as u64) / w as u64) as u32;
+                let iy = ((y as u64 * img.height() as u64) / h as u64) as u32;
+                img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1))
+                    .0
+            }
+            None => [128, 128, 128],
+        });
     }
     PointCloud {
         points,
@@ -133,13 +131,10 @@ mod tests {
         let cam = Camera::from_rt(eye, [0.0; 3], k);
         // Plane z = 4 + 0.5 x  ->  normal ∝ (0.5, 0, -1), towards the camera at the origin.
         let (w, h) = (32, 24);
-        let mut depth = Map::filled(w, h, 0.0);
-        for y in 0..h {
-            for x in 0..w {
-                let a = (x as f64 + 0.5 - 16.0) / 50.0;
-                depth.data[y * w + x] = (4.0 / (1.0 - 0.5 * a)) as f32;
-            }
-        }
+        let depth = Map::from(ndarray::Array2::from_shape_fn((h, w), |(_, x)| {
+            let a = (x as f64 + 0.5 - 16.0) / 50.0;
+            (4.0 / (1.0 - 0.5 * a)) as f32
+        }));
         let c = back_project(&cam, &depth, None);
         assert_eq!(c.points.len(), w * h);
         let want = [0.5 / 1.25f64.sqrt(), 0.0, -1.0 / 1.25f64.sqrt()];

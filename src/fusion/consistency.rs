@@ -6,9 +6,10 @@
 //! depth is sampled there, and that source point is projected back into the reference. The source
 //! agrees when the round trip lands within `pixel_threshold` pixels of the start and its depth in
 //! the reference camera is within `depth_threshold` (relative) of the reference depth.
-use rayon::prelude::*;
+use ndarray::{Array2, ArrayView2, Zip};
 
 use crate::camera::Camera;
+use crate::io::Map;
 use crate::linalg::{mat_mul, mat_vec, transpose, Mat3, Vec3};
 
 /// What a geometric pass writes into the depth map of the reference (the official `fusion.py`).
@@ -37,22 +38,18 @@ pub struct ConsistencyThresholds {
 pub struct SourceView<'a> {
     /// The source camera at the resolution of `depth`.
     pub camera: &'a Camera,
-    /// Depth map, `height * width`, row-major; values <= 0 (or non-finite) mean "no depth".
-    pub depth: &'a [f32],
-    /// Columns of `depth`.
-    pub width: usize,
-    /// Rows of `depth`.
-    pub height: usize,
+    /// Depth map `[H, W]`; values <= 0 (or non-finite) mean "no depth".
+    pub depth: ArrayView2<'a, f32>,
 }
 
 /// The outcome of one pass for one reference view.
 pub struct PassOutput {
-    /// The updated depth, `height * width`; 0 where the pixel failed.
-    pub depth: Vec<f32>,
+    /// The updated depth `[H, W]`; 0 where the pixel failed.
+    pub depth: Map,
     /// Consistent source views per pixel (0 where the reference had no depth). The count stops
     /// early once the outcome is decided, so for [`PassKind::Check`] it is only "at least
-    /// `min_consistent`", and a failing pixel may show fewer than it has.
-    pub consistent: Vec<u8>,
+    /// `min_consistent`", and a failing pixel may show fewer than it has. `[H, W]`.
+    pub consistent: Array2<u8>,
 }
 
 /// A ref-to-source mapping: `h = depth * a * [x, y, 1] + b` gives the homogeneous source pixel.
@@ -108,7 +105,8 @@ fn floor(x: f64) -> f64 {
 /// depth, otherwise the nearest pixel's depth when it has one. `None` outside the image.
 #[inline(always)]
 fn sample_depth(src: &SourceView, u: f64, v: f64) -> Option<f64> {
-    let (w, h) = (src.width as f64, src.height as f64);
+    let (rows, cols) = src.depth.dim();
+    let (w, h) = (cols as f64, rows as f64);
     // NaN fails these comparisons too.
     if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
         return None;
@@ -119,33 +117,30 @@ fn sample_depth(src: &SourceView, u: f64, v: f64) -> Option<f64> {
     let y0 = floor(y);
     let fx = x - x0;
     let fy = y - y0;
-    let last_x = src.width as isize - 1;
-    let last_y = src.height as isize - 1;
+    let last_x = cols as isize - 1;
+    let last_y = rows as isize - 1;
     let xa = (x0 as isize).clamp(0, last_x) as usize;
     let xb = (x0 as isize + 1).clamp(0, last_x) as usize;
     let ya = (y0 as isize).clamp(0, last_y) as usize;
     let yb = (y0 as isize + 1).clamp(0, last_y) as usize;
-    let w_ = src.width;
-    let d00 = src.depth[ya * w_ + xa];
-    let d01 = src.depth[ya * w_ + xb];
-    let d10 = src.depth[yb * w_ + xa];
-    let d11 = src.depth[yb * w_ + xb];
+    let d00 = src.depth[[ya, xa]];
+    let d01 = src.depth[[ya, xb]];
+    let d10 = src.depth[[yb, xa]];
+    let d11 = src.depth[[yb, xb]];
     if d00 > 0.0 && d01 > 0.0 && d10 > 0.0 && d11 > 0.0 {
         let top = d00 as f64 * (1.0 - fx) + d01 as f64 * fx;
         let bottom = d10 as f64 * (1.0 - fx) + d11 as f64 * fx;
         return Some(top * (1.0 - fy) + bottom * fy);
     }
-    let d = src.depth[(v as usize) * w_ + u as usize];
+    let d = src.depth[[v as usize, u as usize]];
     (d > 0.0 && d.is_finite()).then_some(d as f64)
 }
 
-/// Runs one geometric pass for a reference depth map `[height, width]` (row-major) against its
-/// sources. Pixels with depth <= 0 stay 0. Parallel over rows.
+/// Runs one geometric pass for a reference depth map `[H, W]` against its sources. Pixels with
+/// depth <= 0 stay 0. Parallel over rows.
 pub fn geometric_pass(
     camera: &Camera,
-    depth: &[f32],
-    width: usize,
-    height: usize,
+    depth: ArrayView2<f32>,
     sources: &[SourceView],
     thresholds: &ConsistencyThresholds,
     kind: PassKind,
@@ -161,17 +156,16 @@ pub fn geometric_pass(
     let px2 = thresholds.pixel_threshold * thresholds.pixel_threshold;
     let rel = thresholds.depth_threshold;
     let need = thresholds.min_consistent;
-    let mut out_depth = vec![0f32; width * height];
-    let mut consistent = vec![0u8; width * height];
-    out_depth
-        .par_chunks_mut(width.max(1))
-        .zip(consistent.par_chunks_mut(width.max(1)))
-        .enumerate()
-        .for_each(|(row, (out_row, count_row))| {
+    let (height, width) = depth.dim();
+    let mut out_depth = Map::filled(width, height, 0.0);
+    let mut consistent = Array2::<u8>::zeros((height, width));
+    Zip::indexed(depth.rows())
+        .and(out_depth.view_mut().rows_mut())
+        .and(consistent.rows_mut())
+        .par_for_each(|row, depth_row, mut out_row, mut count_row| {
             let mut values: Vec<f64> = Vec::with_capacity(sources.len() + 1);
             let y = row as f64 + 0.5;
-            for col in 0..width {
-                let d = depth[row * width + col];
+            for (col, &d) in depth_row.iter().enumerate() {
                 if !(d > 0.0 && d.is_finite()) {
                     continue;
                 }
@@ -288,14 +282,12 @@ mod tests {
     fn plane_is_consistent() {
         let (w, h) = (64, 48);
         let cams = [cam(0.0), cam(0.2), cam(-0.2)];
-        let plane = vec![5.0f32; w * h];
+        let plane = Map::filled(w, h, 5.0);
         let sources: Vec<SourceView> = cams[1..]
             .iter()
             .map(|c| SourceView {
                 camera: c,
-                depth: &plane,
-                width: w,
-                height: h,
+                depth: plane.view(),
             })
             .collect();
         let th = ConsistencyThresholds {
@@ -303,14 +295,14 @@ mod tests {
             depth_threshold: 0.01,
             min_consistent: 2,
         };
-        let out = geometric_pass(&cams[0], &plane, w, h, &sources, &th, PassKind::Median);
+        let out = geometric_pass(&cams[0], plane.view(), &sources, &th, PassKind::Median);
         // Disparity 100 * 0.2 / 5 = 4 px: columns 4..60 see both sources.
         for x in 5..59 {
-            assert_eq!(out.consistent[10 * w + x], 2, "column {x}");
-            assert!((out.depth[10 * w + x] - 5.0).abs() < 1e-5);
+            assert_eq!(out.consistent[[10, x]], 2, "column {x}");
+            assert!((out.depth[[10, x]] - 5.0).abs() < 1e-5);
         }
-        let off = vec![5.25f32; w * h];
-        let out = geometric_pass(&cams[0], &off, w, h, &sources, &th, PassKind::Check);
+        let off = Map::filled(w, h, 5.25);
+        let out = geometric_pass(&cams[0], off.view(), &sources, &th, PassKind::Check);
         assert!(out.consistent.iter().all(|&n| n == 0));
         assert!(out.depth.iter().all(|&d| d == 0.0));
     }

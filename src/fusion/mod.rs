@@ -18,6 +18,7 @@ pub mod store;
 
 use std::path::{Path, PathBuf};
 
+use ndarray::Zip;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -148,8 +149,6 @@ pub struct Fusion {
 struct LoadedView {
     id: usize,
     camera: Camera,
-    width: usize,
-    height: usize,
     pixels: usize,
     photometric: usize,
 }
@@ -308,11 +307,6 @@ fn view_cloud(f: &Filtered, k: usize) -> Result<(PointCloud, Vec<String>)> {
             None
         }
     };
-    let depth = Map {
-        width: v.width,
-        height: v.height,
-        data: depth.to_vec(),
-    };
     Ok((
         cloud::back_project(&v.camera, &depth, image.as_ref()),
         warnings,
@@ -445,7 +439,7 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
                 let kept = out.depth.iter().filter(|&&d| d > 0.0).count();
                 if pass == 1 {
                     if let Some(dir) = &cfg.masks_dir {
-                        write_mask(dir, views[k].id, "geo", &views[k], &out.depth)?;
+                        write_mask(dir, views[k].id, "geo", &out.depth)?;
                     }
                 }
                 store.put(pass, views[k].id, &out.depth)?;
@@ -475,7 +469,7 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
                 PassKind::Check,
             )?;
             if let Some(dir) = &cfg.masks_dir {
-                write_mask(dir, views[k].id, "final", &views[k], &out.depth)?;
+                write_mask(dir, views[k].id, "final", &out.depth)?;
             }
             store.put(FINAL_PASS, views[k].id, &out.depth)?;
             Ok(out.depth.iter().filter(|&&d| d > 0.0).count())
@@ -513,7 +507,7 @@ fn load_view(
     }
     let mut depth = crate::io::pfm::read_pfm_map(&files.depth)?;
     let mut pixels = 0;
-    for d in depth.data.iter_mut() {
+    for d in depth.as_slice_mut() {
         if d.is_finite() && *d > 0.0 {
             pixels += 1;
         } else {
@@ -522,41 +516,41 @@ fn load_view(
     }
     for (stage, path) in files.probs.iter().enumerate() {
         let prob = crate::io::pfm::read_pfm_map(path)?;
-        if (prob.width, prob.height) != (depth.width, depth.height) {
+        if prob.dim() != depth.dim() {
             return Err(Error::invalid(
                 path,
                 format!(
                     "probability map is {}x{} but the depth map {} is {}x{}",
-                    prob.width,
-                    prob.height,
+                    prob.width(),
+                    prob.height(),
                     files.depth.display(),
-                    depth.width,
-                    depth.height
+                    depth.width(),
+                    depth.height()
                 ),
             ));
         }
         // The last N thresholds for N stages (checked in `fuse`).
         let t = cfg.prob_thresholds[cfg.prob_thresholds.len() - files.probs.len() + stage];
-        for (d, p) in depth.data.iter_mut().zip(&prob.data) {
-            // Strict `>` as the official filter; NaN fails it.
-            if p.partial_cmp(&t) != Some(std::cmp::Ordering::Greater) {
-                *d = 0.0;
-            }
-        }
+        Zip::from(depth.view_mut())
+            .and(prob.view())
+            .for_each(|d, p| {
+                // Strict `>` as the official filter; NaN fails it.
+                if p.partial_cmp(&t) != Some(std::cmp::Ordering::Greater) {
+                    *d = 0.0;
+                }
+            });
     }
-    let photometric = depth.data.iter().filter(|&&d| d > 0.0).count();
+    let photometric = depth.iter().filter(|&&d| d > 0.0).count();
     let view = LoadedView {
         id,
         camera,
-        width: depth.width,
-        height: depth.height,
         pixels,
         photometric,
     };
     if let Some(dir) = &cfg.masks_dir {
-        write_mask(dir, id, "photo", &view, &depth.data)?;
+        write_mask(dir, id, "photo", &depth)?;
     }
-    store.put(0, id, &depth.data)?;
+    store.put(0, id, &depth)?;
     Ok(view)
 }
 
@@ -581,24 +575,26 @@ fn run_pass(
         .zip(&src_depths)
         .map(|(&s, d)| SourceView {
             camera: &views[s].camera,
-            depth: d,
-            width: views[s].width,
-            height: views[s].height,
+            depth: d.view(),
         })
         .collect();
     Ok(geometric_pass(
-        &v.camera, &depth, v.width, v.height, &src_views, thresholds, kind,
+        &v.camera,
+        depth.view(),
+        &src_views,
+        thresholds,
+        kind,
     ))
 }
 
 /// Writes `<dir>/%08d_<what>.png`: 255 where `depth` > 0.
-fn write_mask(dir: &Path, id: usize, what: &str, v: &LoadedView, depth: &[f32]) -> Result<()> {
+fn write_mask(dir: &Path, id: usize, what: &str, depth: &Map) -> Result<()> {
     let pixels: Vec<u8> = depth
         .iter()
         .map(|&d| if d > 0.0 { 255 } else { 0 })
         .collect();
     let path = dir.join(format!("{id:08}_{what}.png"));
-    let img = image::GrayImage::from_raw(v.width as u32, v.height as u32, pixels)
+    let img = image::GrayImage::from_raw(depth.width() as u32, depth.height() as u32, pixels)
         .ok_or_else(|| Error::invalid(&path, "mask size does not match the depth map"))?;
     crate::io::image::write_gray(&path, &img)
 }

@@ -4,6 +4,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use crate::io::Map;
 use crate::{Error, Result};
 
 /// Per-pass depth maps of every view, on disk, with an in-memory LRU cache.
@@ -14,7 +15,7 @@ pub struct DepthStore {
 }
 
 /// `(pass, view)` -> (last use, depth).
-type Entries = HashMap<(usize, usize), (u64, Arc<Vec<f32>>)>;
+type Entries = HashMap<(usize, usize), (u64, Arc<Map>)>;
 
 struct Lru {
     tick: u64,
@@ -38,17 +39,22 @@ impl DepthStore {
         self.dir.join(format!("pass{pass}_{view:08}.f32"))
     }
 
-    /// Stores the depth of `view` after `pass`. Scratch files need no atomic rename: they are
-    /// private to this run and read only after the pass that writes them has finished. Not
-    /// cached: the cache serves the pass being read, which writes would only evict.
-    pub fn put(&self, pass: usize, view: usize, depth: &[f32]) -> Result<()> {
+    /// Stores the depth of `view` after `pass`: width and height (u64), then the row-major
+    /// values, little-endian. Scratch files need no atomic rename: they are private to this run
+    /// and read only after the pass that writes them has finished. Not cached: the cache serves
+    /// the pass being read, which writes would only evict.
+    pub fn put(&self, pass: usize, view: usize, depth: &Map) -> Result<()> {
         let path = self.path(pass, view);
-        let bytes: Vec<u8> = depth.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let mut bytes = Vec::with_capacity(16 + 4 * depth.len());
+        for n in [depth.width(), depth.height()] {
+            bytes.extend_from_slice(&(n as u64).to_le_bytes());
+        }
+        bytes.extend(depth.iter().flat_map(|v| v.to_le_bytes()));
         std::fs::write(&path, bytes).map_err(|e| Error::io(&path, e))
     }
 
     /// The depth of `view` after `pass`.
-    pub fn get(&self, pass: usize, view: usize) -> Result<Arc<Vec<f32>>> {
+    pub fn get(&self, pass: usize, view: usize) -> Result<Arc<Map>> {
         {
             let mut lru = self.lock();
             lru.tick += 1;
@@ -60,11 +66,26 @@ impl DepthStore {
         }
         let path = self.path(pass, view);
         let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
-        let depth: Vec<f32> = bytes
+        let size = |k: usize| {
+            let b = bytes.get(8 * k..8 * k + 8)?;
+            usize::try_from(u64::from_le_bytes(b.try_into().ok()?)).ok()
+        };
+        let (Some(width), Some(height)) = (size(0), size(1)) else {
+            return Err(Error::format(
+                &path,
+                0,
+                "a scratch depth map without its size",
+            ));
+        };
+        let values = &bytes[16..];
+        if Some(values.len()) != width.checked_mul(height).and_then(|n| n.checked_mul(4)) {
+            return Err(Error::format(&path, 16, "a truncated scratch depth map"));
+        }
+        let depth: Vec<f32> = values
             .chunks_exact(4)
             .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
             .collect();
-        let depth = Arc::new(depth);
+        let depth = Arc::new(Map::from_vec(width, height, depth));
         self.insert((pass, view), depth.clone());
         Ok(depth)
     }
@@ -82,7 +103,7 @@ impl DepthStore {
         self.cache.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    fn insert(&self, key: (usize, usize), value: Arc<Vec<f32>>) {
+    fn insert(&self, key: (usize, usize), value: Arc<Map>) {
         let mut lru = self.lock();
         lru.tick += 1;
         let tick = lru.tick;
@@ -109,11 +130,12 @@ mod tests {
     fn round_trip_and_eviction() {
         let dir = tempfile::tempdir().unwrap();
         let store = DepthStore::new(dir.path(), 2);
+        let map = |v: usize| Map::from_vec(3, 2, vec![v as f32, 0.5, -1.0, 0.0, 1.0, 2.0]);
         for v in 0..4 {
-            store.put(0, v, &[v as f32, 0.5, -1.0]).unwrap();
+            store.put(0, v, &map(v)).unwrap();
         }
         for v in 0..4 {
-            assert_eq!(*store.get(0, v).unwrap(), vec![v as f32, 0.5, -1.0]);
+            assert_eq!(*store.get(0, v).unwrap(), map(v));
         }
         assert_eq!(store.lock().entries.len(), 2);
         store.drop_pass(0, 0..4);

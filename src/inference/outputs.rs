@@ -53,7 +53,7 @@ pub(super) fn write_view(
     let meta = &sample.meta;
     let id = meta.ref_id;
     let depth = &maps.depth;
-    let depth_size = Size::new(depth.width, depth.height);
+    let depth_size = Size::new(depth.width(), depth.height());
     let ref_small = crate::data::transform::resize_bilinear(&sample.ref_image(), depth_size);
     crate::io::write_rgb(&names.image(id), &crate::io::network_to_rgb(&ref_small)?)?;
     let (cam, range) = &meta.cameras[0];

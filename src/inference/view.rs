@@ -1,6 +1,6 @@
 //! One reference view: checks, the network under no-grad, the maps on the CPU, the files; a
 //! failure (error or panic) is the view's, not the run's.
-use tch::{Device, Kind, Tensor};
+use tch::Device;
 
 use super::network::Network;
 use super::outputs::{write_view, OutputNames, ViewMaps};
@@ -67,7 +67,7 @@ fn infer_view(
         ));
     }
     let maps = run_network(net, sample, device, cfg.write_uncertainty)?;
-    let bad = crate::io::count_non_finite(&maps.depth.data);
+    let bad = crate::io::count_non_finite(maps.depth.as_slice());
     if bad > 0 {
         warnings.push(format!("{bad} non-finite depth value(s)"));
     }
@@ -91,13 +91,17 @@ fn run_network(
         let cams = sample.cams.unsqueeze(0).to_device(device); // [1, V+1, 2, 4, 4]
         net.net.forward_t(&images, &cams, &net.stages, false)
     });
-    let depth = to_map(&output.depth)?;
-    let probs = output.probs.iter().map(to_map).collect::<Result<_>>()?;
+    let depth = Map::from_tensor(&output.depth)?;
+    let probs = output
+        .probs
+        .iter()
+        .map(Map::from_tensor)
+        .collect::<Result<_>>()?;
     let uncertainties = match output.stages.last() {
         Some(last) if with_uncertainty => last
             .pairs
             .iter()
-            .map(|p| to_map(&p.log_uncertainty))
+            .map(|p| Map::from_tensor(&p.log_uncertainty))
             .collect::<Result<_>>()?,
         _ => Vec::new(),
     };
@@ -105,23 +109,6 @@ fn run_network(
         depth,
         probs,
         uncertainties,
-    })
-}
-
-/// `[.., h, w]` float tensor (any device) to a [`Map`].
-fn to_map(t: &Tensor) -> Result<Map> {
-    let s = t.size();
-    let (h, w) = (s[s.len() - 2] as usize, s[s.len() - 1] as usize);
-    let data = Vec::<f32>::try_from(
-        t.f_to_device(Device::Cpu)?
-            .f_to_kind(Kind::Float)?
-            .f_contiguous()?
-            .f_view([-1])?,
-    )?;
-    Ok(Map {
-        width: w,
-        height: h,
-        data,
     })
 }
 

@@ -3,6 +3,8 @@
 use std::io::Write;
 use std::path::Path;
 
+use ndarray::ArrayView3;
+
 use crate::io::{atomic_write, read_bytes};
 use crate::{Error, Result};
 
@@ -20,13 +22,19 @@ pub struct ColmapArray {
 }
 
 impl ColmapArray {
+    /// The values as `[C, H, W]`; panics when `data` does not hold `channels * height * width`.
+    pub fn view(&self) -> ArrayView3<'_, f32> {
+        ArrayView3::from_shape((self.channels, self.height, self.width), &self.data)
+            .expect("a COLMAP array of C * H * W values")
+    }
+
     /// A single-channel array holding `map` (a depth map as COLMAP's dense workspace stores it).
     pub fn from_map(map: &crate::io::Map) -> Self {
         ColmapArray {
-            width: map.width,
-            height: map.height,
+            width: map.width(),
+            height: map.height(),
             channels: 1,
-            data: map.data.clone(),
+            data: map.as_slice().to_vec(),
         }
     }
 }

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use image::metadata::Orientation;
 use image::{GrayImage, ImageDecoder, ImageEncoder, RgbImage};
+use ndarray::ArrayView2;
 use tch::{Kind, Tensor};
 
 use crate::io::{atomic_write, read_bytes};
@@ -175,6 +176,12 @@ pub fn write_gray(path: &Path, img: &GrayImage) -> Result<()> {
         image::ExtendedColorType::L8,
         JPEG_QUALITY,
     )
+}
+
+/// The pixels of an 8-bit grey image as an `[H, W]` view.
+pub fn luma_view(img: &GrayImage) -> ArrayView2<'_, u8> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    ArrayView2::from_shape((h, w), &img.as_raw()[..w * h]).expect("an image holds w * h bytes")
 }
 
 /// RGB image to the network's input: float32 `[3, H, W]` on the CPU, BGR, ImageNet-normalised.

@@ -8,6 +8,7 @@ use crate::{Error, Result};
 pub mod cam;
 pub mod colmap;
 pub mod image;
+pub mod map;
 pub mod outputs;
 pub mod pair;
 pub mod pfm;
@@ -16,36 +17,11 @@ pub mod ply;
 pub use cam::{read_cam, write_cam};
 pub use colmap::{read_colmap_array, write_colmap_array, ColmapArray};
 pub use image::{network_to_rgb, read_rgb, rgb_to_network, write_gray, write_rgb};
+pub use map::Map;
 pub use outputs::OutputNames;
 pub use pair::{read_pair, write_pair, PairEntry, PairList};
 pub use pfm::{count_non_finite, read_pfm, read_pfm_map, write_pfm, write_pfm_map, Pfm};
 pub use ply::{read_ply, write_ply, PointCloud};
-
-/// A single-channel float map (depth, probability, uncertainty), row-major, top row first.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Map {
-    /// Columns.
-    pub width: usize,
-    /// Rows.
-    pub height: usize,
-    /// `height * width` values, `data[y * width + x]`.
-    pub data: Vec<f32>,
-}
-
-impl Map {
-    /// A map filled with `value`.
-    pub fn filled(width: usize, height: usize, value: f32) -> Self {
-        Map {
-            width,
-            height,
-            data: vec![value; width * height],
-        }
-    }
-    /// The value at column `x`, row `y`.
-    pub fn at(&self, x: usize, y: usize) -> f32 {
-        self.data[y * self.width + x]
-    }
-}
 
 /// Writes a file atomically: `write` fills a temporary file beside `path`, which is then synced
 /// and renamed over `path`, so a reader never sees a half-written file.

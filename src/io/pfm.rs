@@ -53,11 +53,7 @@ pub fn parse_pfm_map_bytes(bytes: &[u8], origin: &Path) -> Result<Map> {
             ),
         ));
     }
-    Ok(Map {
-        width: pfm.width,
-        height: pfm.height,
-        data: pfm.data,
-    })
+    Ok(Map::from_vec(pfm.width, pfm.height, pfm.data))
 }
 
 /// Writes `pfm` little-endian (scale -1), rows bottom to top.
@@ -67,7 +63,7 @@ pub fn write_pfm(path: &Path, pfm: &Pfm) -> Result<()> {
 
 /// Writes a [`Map`] as a 1-channel PFM.
 pub fn write_pfm_map(path: &Path, map: &Map) -> Result<()> {
-    write_pfm_data(path, map.width, map.height, 1, &map.data)
+    write_pfm_data(path, map.width(), map.height(), 1, map.as_slice())
 }
 
 /// Writes `height * width * channels` HWC values, top row first, as a PFM.

@@ -416,11 +416,7 @@ pub fn write_scene(
             &img,
             quality,
         )?;
-        let map = Map {
-            width: w,
-            height: h,
-            data: r.depth.iter().map(|&d| d as f32).collect(),
-        };
+        let map = Map::from_vec(w, h, r.depth.iter().map(|&d| d as f32).collect());
         write_pfm_map(
             &sub("rendered_depth_maps").join(format!("{i:08}.pfm")),
             &map,

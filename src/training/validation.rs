@@ -170,8 +170,8 @@ impl Tally {
             let size = stage.depth.size();
             let gt_k = gt.upsample_bilinear2d([size[2], size[3]], false, None, None);
             let m = crate::metrics::depth_metrics(
-                &to_map(&stage.depth)?,
-                &to_map(&gt_k)?,
+                &Map::from_tensor(&stage.depth)?,
+                &Map::from_tensor(&gt_k)?,
                 d_min,
                 interval,
                 self.max_d,
@@ -188,10 +188,10 @@ impl Tally {
             return Ok(());
         };
         let size = last.depth.size();
-        let gt_k = to_map(&gt.upsample_bilinear2d([size[2], size[3]], false, None, None))?;
+        let gt_k =
+            Map::from_tensor(&gt.upsample_bilinear2d([size[2], size[3]], false, None, None))?;
         let d_max = d_min + (self.max_d - 2.0) * interval;
         let valid: Vec<bool> = gt_k
-            .data
             .iter()
             .map(|&g| (g as f64) >= d_min && (g as f64) <= d_max)
             .collect();
@@ -200,10 +200,10 @@ impl Tally {
             .to_kind(Kind::Float)
             .upsample_nearest2d([size[2], size[3]], None, None);
         let masks: Vec<Map> = (0..masks.size()[0])
-            .map(|v| to_map(&masks.get(v)))
+            .map(|v| Map::from_tensor(&masks.get(v)))
             .collect::<Result<_>>()?;
         let [vis, occ] = crate::metrics::visibility_split(
-            &to_map(&last.depth)?,
+            &Map::from_tensor(&last.depth)?,
             &gt_k,
             &masks,
             d_min,
@@ -213,8 +213,8 @@ impl Tally {
         self.visible_pool.merge(&vis);
         self.occluded_pool.merge(&occ);
         for (pair, mask) in last.pairs.iter().zip(&masks) {
-            let s_map = to_map(&pair.log_uncertainty)?;
-            for ((&ok, &vis), &s) in valid.iter().zip(&mask.data).zip(&s_map.data) {
+            let s_map = Map::from_tensor(&pair.log_uncertainty)?;
+            for ((&ok, &vis), &s) in valid.iter().zip(mask.iter()).zip(s_map.iter()) {
                 if ok {
                     self.scores.push(s);
                     self.occluded.push(vis < 0.5);
@@ -247,21 +247,4 @@ impl Tally {
             images,
         }
     }
-}
-
-/// `[1, 1, h, w]` (or `[h, w]`) float tensor → [`Map`].
-fn to_map(t: &Tensor) -> Result<Map> {
-    let s = t.size();
-    let (h, w) = (s[s.len() - 2] as usize, s[s.len() - 1] as usize);
-    let data = Vec::<f32>::try_from(
-        t.to_device(Device::Cpu)
-            .to_kind(Kind::Float)
-            .contiguous()
-            .view([-1]),
-    )?;
-    Ok(Map {
-        width: w,
-        height: h,
-        data,
-    })
 }

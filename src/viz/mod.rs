@@ -10,6 +10,7 @@ use plotters::style::FontStyle;
 
 use crate::io::Map;
 use crate::{Error, Result};
+use ndarray::{Array2, Zip};
 
 mod curves;
 pub use curves::plot_training_curves;
@@ -91,8 +92,8 @@ pub fn colorize(
     invalid: [u8; 3],
 ) -> RgbImage {
     let span = if hi > lo { hi - lo } else { 1.0 };
-    RgbImage::from_fn(map.width as u32, map.height as u32, |x, y| {
-        let v = map.at(x as usize, y as usize);
+    RgbImage::from_fn(map.width() as u32, map.height() as u32, |x, y| {
+        let v = map[[y as usize, x as usize]];
         if v.is_finite() && valid(v) {
             Rgb(cmap.color((v as f64 - lo) / span))
         } else {
@@ -277,11 +278,7 @@ mod tests {
     fn panel_grid_writes_a_png_of_the_expected_size() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("grid.png");
-        let map = Map {
-            width: 40,
-            height: 20,
-            data: (0..800).map(|i| i as f32).collect(),
-        };
+        let map = Map::from_vec(40, 20, (0..800).map(|i| i as f32).collect());
         let img = colorize(&map, 0.0, 800.0, ColorMap::Viridis, |_| true, [0, 0, 0]);
         let panel = Panel {
             title: "depth".into(),
@@ -320,19 +317,13 @@ fn find_image(dir: &Path, id: usize) -> Option<std::path::PathBuf> {
 
 /// Nearest-neighbour resampling of `map` to `width` x `height` (for display only).
 fn resample_nearest(map: &Map, width: usize, height: usize) -> Map {
-    let mut data = Vec::with_capacity(width * height);
-    for y in 0..height {
-        let sy = ((y as f64 + 0.5) * map.height as f64 / height as f64) as usize;
-        for x in 0..width {
-            let sx = ((x as f64 + 0.5) * map.width as f64 / width as f64) as usize;
-            data.push(map.at(sx.min(map.width - 1), sy.min(map.height - 1)));
-        }
-    }
-    Map {
-        width,
-        height,
-        data,
-    }
+    let (h, w) = map.dim();
+    let src = |i: usize, n_out: usize, n_in: usize| {
+        (((i as f64 + 0.5) * n_in as f64 / n_out as f64) as usize).min(n_in - 1)
+    };
+    Map::from(Array2::from_shape_fn((height, width), |(y, x)| {
+        map[[src(y, height, h), src(x, width, w)]]
+    }))
 }
 
 /// The demo's `overview.png`: per reference view a row of reference image | GT depth | predicted
@@ -358,8 +349,8 @@ pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Resu
         )?;
         let pred = read_pfm_map(&names.depth(view))?;
         let prob = read_pfm_map(&names.prob(view, names.stages()))?;
-        let gt = resample_nearest(&gt_full, pred.width, pred.height);
-        let (lo, hi) = quantiles(&gt.data, |d| d > 0.0, 0.02, 0.98).unwrap_or((0.0, 1.0));
+        let gt = resample_nearest(&gt_full, pred.width(), pred.height());
+        let (lo, hi) = quantiles(gt.as_slice(), |d| d > 0.0, 0.02, 0.98).unwrap_or((0.0, 1.0));
         let depth_bar = |title: &str, m: &Map| Panel {
             title: title.to_owned(),
             image: colorize(m, lo, hi, ColorMap::Viridis, |d| d > 0.0, [0, 0, 0]),
@@ -370,22 +361,13 @@ pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Resu
                 unit: "depth".into(),
             }),
         };
-        let err = Map {
-            width: pred.width,
-            height: pred.height,
-            data: pred
-                .data
-                .iter()
-                .zip(&gt.data)
-                .map(|(p, g)| {
-                    if *g > 0.0 {
-                        (p - g).abs() / range.interval as f32
-                    } else {
-                        f32::NAN
-                    }
-                })
-                .collect(),
-        };
+        let err = Map::from(Zip::from(pred.view()).and(gt.view()).map_collect(|p, g| {
+            if *g > 0.0 {
+                (p - g).abs() / range.interval as f32
+            } else {
+                f32::NAN
+            }
+        }));
         let mut row = vec![
             Panel {
                 title: format!("view {view}"),
@@ -426,7 +408,7 @@ pub fn demo_overview(inputs: &OverviewInputs, out: &Path, heading: &str) -> Resu
             (u.exists() && m.exists()).then_some((src, u, m))
         }) {
             let s = read_pfm_map(&uncert)?;
-            let (slo, shi) = quantiles(&s.data, |_| true, 0.02, 0.98).unwrap_or((0.0, 1.0));
+            let (slo, shi) = quantiles(s.as_slice(), |_| true, 0.02, 0.98).unwrap_or((0.0, 1.0));
             row.push(Panel {
                 title: format!("uncertainty S, src {src}"),
                 image: colorize(&s, slo, shi, ColorMap::Magma, |_| true, [0, 0, 0]),
@@ -472,7 +454,7 @@ pub fn synth_scene_row(
         .and_then(|s| s.first().map(|&(j, _)| j))
         .ok_or_else(|| Error::Msg(format!("{}: view 0 has no source", scene_dir.display())))?;
     let depth = crate::io::pfm::read_pfm_map(&scene_dir.join("rendered_depth_maps/00000000.pfm"))?;
-    let (lo, hi) = quantiles(&depth.data, |d| d > 0.0, 0.0, 1.0).unwrap_or((0.0, 1.0));
+    let (lo, hi) = quantiles(depth.as_slice(), |d| d > 0.0, 0.0, 1.0).unwrap_or((0.0, 1.0));
     let mask =
         crate::io::image::read_rgb(&scene_dir.join(format!("occlusion/00000000_{src:08}.png")))?;
     let photos = summary
