@@ -141,11 +141,11 @@ fn blob_centroid(img: &Tensor, valid_h: usize) -> (f64, f64) {
     let s = img.size();
     let w = s[2] as usize;
     let h = valid_h.min(s[1] as usize);
-    let red = values(&img.get(2)); // BGR: channel 2 is red
+    let red = Map::from_tensor(&img.get(2)).unwrap(); // BGR: channel 2 is red
     let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
     for y in 0..h {
         for x in 0..w {
-            let r = (red[y * w + x] as f64 * (0.229 + 1e-8) + 0.485) * 255.0;
+            let r = (red[[y, x]] as f64 * (0.229 + 1e-8) + 0.485) * 255.0;
             let wgt = (r - BG[0] as f64).max(0.0);
             sw += wgt;
             su += wgt * (x as f64 + 0.5);
@@ -251,7 +251,7 @@ fn gt_depth_is_resized_bilinearly_like_the_official_loader() {
     let dir = tmpdir();
     let ds = MvsDataset::new(config(&blended_root(dir.path()))).unwrap();
     let s = ds.get(0).unwrap();
-    let gt = values(s.gt.as_ref().unwrap());
+    let gt = Map::from_tensor(s.gt.as_ref().unwrap()).unwrap();
     let src = gt_map();
     // A 2x bilinear shrink with half-pixel centres averages each 2x2 block; the crop starts at 8.
     let mut blended = 0;
@@ -261,7 +261,7 @@ fn gt_depth_is_resized_bilinearly_like_the_official_loader() {
             let avg =
                 (src[[by, bx]] + src[[by, bx + 1]] + src[[by + 1, bx]] + src[[by + 1, bx + 1]])
                     / 4.0;
-            assert!((gt[y * 48 + x] - avg).abs() < 1e-5, "({x}, {y})");
+            assert!((gt[[y, x]] - avg).abs() < 1e-5, "({x}, {y})");
             if avg > 0.0 && avg < PLANE_Z as f32 {
                 blended += 1;
             }

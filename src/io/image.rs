@@ -7,7 +7,7 @@ use std::path::Path;
 
 use image::metadata::Orientation;
 use image::{GrayImage, ImageDecoder, ImageEncoder, RgbImage};
-use ndarray::ArrayView2;
+use ndarray::{Array3, ArrayView2, ArrayView3, ArrayViewMut3, Zip};
 use tch::{Kind, Tensor};
 
 use crate::io::{atomic_write, read_bytes};
@@ -184,19 +184,23 @@ pub fn luma_view(img: &GrayImage) -> ArrayView2<'_, u8> {
     ArrayView2::from_shape((h, w), &img.as_raw()[..w * h]).expect("an image holds w * h bytes")
 }
 
+/// The pixels of an RGB image as an `[H, W, 3]` view.
+pub fn rgb_view(img: &RgbImage) -> ArrayView3<'_, u8> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    ArrayView3::from_shape((h, w, 3), &img.as_raw()[..w * h * 3])
+        .expect("an image holds w * h * 3 bytes")
+}
+
 /// RGB image to the network's input: float32 `[3, H, W]` on the CPU, BGR, ImageNet-normalised.
 pub fn rgb_to_network(img: &RgbImage) -> Tensor {
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let plane = w * h;
-    let mut v = vec![0f32; 3 * plane];
-    for (i, px) in img.pixels().enumerate() {
-        for c in 0..3 {
-            // Output channel c is BGR: B = RGB channel 2.
-            let x = px.0[2 - c] as f32 / 255.0;
-            v[c * plane + i] = (x - MEAN_BGR[c]) / (STD_BGR[c] + 1e-8);
-        }
-    }
-    Tensor::from_slice(&v).view([3, h as i64, w as i64])
+    let rgb = rgb_view(img);
+    let (h, w, _) = rgb.dim();
+    let bgr = Array3::from_shape_fn((3, h, w), |(c, y, x)| {
+        // Output channel c is BGR: B = RGB channel 2.
+        let v = rgb[[y, x, 2 - c]] as f32 / 255.0;
+        (v - MEAN_BGR[c]) / (STD_BGR[c] + 1e-8)
+    });
+    Tensor::from_slice(bgr.as_slice().expect("standard layout")).view([3, h as i64, w as i64])
 }
 
 /// The inverse of [`rgb_to_network`]: `[3, H, W]` BGR normalised (any float kind, any device) to
@@ -215,13 +219,14 @@ pub fn network_to_rgb(t: &Tensor) -> Result<RgbImage> {
             .f_view([-1])?,
     )?;
     let (h, w) = (h as usize, w as usize);
-    let plane = h * w;
+    let bgr = ArrayView3::from_shape((3, h, w), &v[..]).expect("3 * h * w values");
     let mut img = RgbImage::new(w as u32, h as u32);
-    for (i, px) in img.pixels_mut().enumerate() {
-        for c in 0..3 {
-            let x = (v[c * plane + i] * (STD_BGR[c] + 1e-8) + MEAN_BGR[c]) * 255.0;
-            px.0[2 - c] = x.round().clamp(0.0, 255.0) as u8;
-        }
-    }
+    let rgb = ArrayViewMut3::from_shape((h, w, 3), &mut *img).expect("w * h * 3 bytes");
+    Zip::indexed(rgb).for_each(|(y, x, k), px| {
+        // RGB channel k is BGR channel 2 - k.
+        let c = 2 - k;
+        let v = (bgr[[c, y, x]] * (STD_BGR[c] + 1e-8) + MEAN_BGR[c]) * 255.0;
+        *px = v.round().clamp(0.0, 255.0) as u8;
+    });
     Ok(img)
 }

@@ -303,8 +303,12 @@ fn stereo_rig(rng: &mut impl Rng, n: usize, intrinsic: Mat3) -> Rig {
 /// `d_min = 0.9 * q`, where `q` is the `percentile`-th percentile (0 = the minimum),
 /// `d_max = 1.1 * max`, `num` hypotheses, interval `(d_max - d_min) / (num - 1)`.
 /// `None` when the view has no valid depth.
-pub fn depth_range(depth: &[f64], percentile: f64, num: usize) -> Option<DepthRange> {
-    let mut valid: Vec<f64> = depth.iter().copied().filter(|&d| d > 0.0).collect();
+pub fn depth_range<'a>(
+    depth: impl IntoIterator<Item = &'a f64>,
+    percentile: f64,
+    num: usize,
+) -> Option<DepthRange> {
+    let mut valid: Vec<f64> = depth.into_iter().copied().filter(|&d| d > 0.0).collect();
     if valid.is_empty() {
         return None;
     }

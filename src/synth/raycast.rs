@@ -1,7 +1,7 @@
 //! Exact ray casting against the scene, Lambertian shading, and the rendering of one view:
 //! antialiased colour from a jittered `n x n` grid of rays per pixel; depth, normal and point
 //! surface from the single ray through the pixel centre.
-use rayon::prelude::*;
+use ndarray::{Array2, Zip};
 
 use super::math::{hash_combine, hash_unit};
 use super::scene::{Primitive, Scene, Shape};
@@ -378,23 +378,19 @@ pub const NO_SURFACE: u16 = u16::MAX;
 /// One rendered view, row-major `[height * width]`, top row first.
 #[derive(Debug, Clone)]
 pub struct ViewRender {
-    /// Columns.
-    pub width: usize,
-    /// Rows.
-    pub height: usize,
-    /// z-depth of the pixel-centre ray's hit; 0 where it hits nothing.
-    pub depth: Vec<f64>,
-    /// World normal of the pixel-centre hit (out of the solid), zero where nothing is hit.
-    pub normal: Vec<[f32; 3]>,
-    /// Surface hit by the pixel-centre ray ([`NO_SURFACE`] where none).
-    pub surface: Vec<u16>,
-    /// Antialiased shaded colour in `[0, 1]`, before exposure and sensor noise.
-    pub color: Vec<[f32; 3]>,
+    /// `[H, W]` z-depth of the pixel-centre ray's hit; 0 where it hits nothing.
+    pub depth: Array2<f64>,
+    /// `[H, W]` world normal of the pixel-centre hit (out of the solid), zero where nothing is hit.
+    pub normal: Array2<[f32; 3]>,
+    /// `[H, W]` surface hit by the pixel-centre ray ([`NO_SURFACE`] where none).
+    pub surface: Array2<u16>,
+    /// `[H, W]` antialiased shaded colour in `[0, 1]`, before exposure and sensor noise.
+    pub color: Array2<[f32; 3]>,
 }
 
 /// Renders a view: per pixel, one ray through the centre for depth, normal and surface, and
 /// `ss x ss` rays on a jittered grid (jitter hashed from `jitter_seed` and the pixel, so it does not
-/// depend on the thread schedule) whose mean is the colour. Rows run in parallel.
+/// depend on the thread schedule) whose mean is the colour. Pixels run in parallel.
 pub fn render_view(
     scene: &Scene,
     cam: &Camera,
@@ -406,65 +402,44 @@ pub fn render_view(
     let eye = cam.center();
     let ss = ss.max(1);
     let cull = CameraCull::new(scene, cam, width, height, CULL_TILE);
-    let rows: Vec<_> = (0..height)
-        .into_par_iter()
-        .map(|y| {
-            let mut depth = Vec::with_capacity(width);
-            let mut normal = Vec::with_capacity(width);
-            let mut surface = Vec::with_capacity(width);
-            let mut color = Vec::with_capacity(width);
-            for x in 0..width {
-                let (d, z_per_t) = pixel_ray(cam, x as f64 + 0.5, y as f64 + 0.5);
-                let (uc, vc) = (x as f64 + 0.5, y as f64 + 0.5);
-                match scene.intersect_among(eye, d, cull.at(uc, vc)) {
-                    Some(h) => {
-                        depth.push(h.t * z_per_t);
-                        normal.push([h.normal[0] as f32, h.normal[1] as f32, h.normal[2] as f32]);
-                        surface.push(h.surface as u16);
-                    }
-                    None => {
-                        depth.push(0.0);
-                        normal.push([0.0; 3]);
-                        surface.push(NO_SURFACE);
-                    }
-                }
-                let mut sum = [0.0; 3];
-                for s in 0..ss * ss {
-                    let h = hash_combine(&[jitter_seed, x as u64, y as u64, s as u64]);
-                    let jx = hash_unit(h);
-                    let jy = hash_unit(h.rotate_left(32) ^ 0xA5A5_A5A5);
-                    let u = x as f64 + ((s % ss) as f64 + jx) / ss as f64;
-                    let v = y as f64 + ((s / ss) as f64 + jy) / ss as f64;
-                    let (d, _) = pixel_ray(cam, u, v);
-                    if let Some(hit) = scene.intersect_among(eye, d, cull.at(uc, vc)) {
-                        let c = scene.radiance(&hit, d);
-                        sum = [sum[0] + c[0], sum[1] + c[1], sum[2] + c[2]];
-                    }
-                }
-                let w = 1.0 / (ss * ss) as f64;
-                color.push([
-                    (sum[0] * w) as f32,
-                    (sum[1] * w) as f32,
-                    (sum[2] * w) as f32,
-                ]);
-            }
-            (depth, normal, surface, color)
-        })
-        .collect();
     let mut out = ViewRender {
-        width,
-        height,
-        depth: Vec::with_capacity(width * height),
-        normal: Vec::with_capacity(width * height),
-        surface: Vec::with_capacity(width * height),
-        color: Vec::with_capacity(width * height),
+        depth: Array2::zeros((height, width)),
+        normal: Array2::from_elem((height, width), [0.0; 3]),
+        surface: Array2::from_elem((height, width), NO_SURFACE),
+        color: Array2::from_elem((height, width), [0.0; 3]),
     };
-    for (d, n, c, col) in rows {
-        out.depth.extend(d);
-        out.normal.extend(n);
-        out.surface.extend(c);
-        out.color.extend(col);
-    }
+    Zip::indexed(&mut out.depth)
+        .and(&mut out.normal)
+        .and(&mut out.surface)
+        .and(&mut out.color)
+        .par_for_each(|(y, x), depth, normal, surface, color| {
+            let (d, z_per_t) = pixel_ray(cam, x as f64 + 0.5, y as f64 + 0.5);
+            let (uc, vc) = (x as f64 + 0.5, y as f64 + 0.5);
+            if let Some(h) = scene.intersect_among(eye, d, cull.at(uc, vc)) {
+                *depth = h.t * z_per_t;
+                *normal = [h.normal[0] as f32, h.normal[1] as f32, h.normal[2] as f32];
+                *surface = h.surface as u16;
+            }
+            let mut sum = [0.0; 3];
+            for s in 0..ss * ss {
+                let h = hash_combine(&[jitter_seed, x as u64, y as u64, s as u64]);
+                let jx = hash_unit(h);
+                let jy = hash_unit(h.rotate_left(32) ^ 0xA5A5_A5A5);
+                let u = x as f64 + ((s % ss) as f64 + jx) / ss as f64;
+                let v = y as f64 + ((s / ss) as f64 + jy) / ss as f64;
+                let (d, _) = pixel_ray(cam, u, v);
+                if let Some(hit) = scene.intersect_among(eye, d, cull.at(uc, vc)) {
+                    let c = scene.radiance(&hit, d);
+                    sum = [sum[0] + c[0], sum[1] + c[1], sum[2] + c[2]];
+                }
+            }
+            let w = 1.0 / (ss * ss) as f64;
+            *color = [
+                (sum[0] * w) as f32,
+                (sum[1] * w) as f32,
+                (sum[2] * w) as f32,
+            ];
+        });
     out
 }
 

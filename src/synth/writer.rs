@@ -4,6 +4,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use std::path::Path;
 
 use image::{GrayImage, RgbImage};
+use ndarray::{Array2, Array3, ArrayView3, ArrayViewMut3, Zip};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -83,49 +84,44 @@ impl Response {
     }
 }
 
-/// Separable Gaussian blur of an interleaved RGB `[h * w * 3]` image, edges clamped.
-fn gaussian_blur(img: &mut [f64], w: usize, h: usize, sigma: f64) {
+/// Separable Gaussian blur of an RGB `[H, W, 3]` image, edges clamped.
+fn gaussian_blur(img: &mut Array3<f64>, sigma: f64) {
     let radius = (3.0 * sigma).ceil() as i64;
     let mut kernel: Vec<f64> = (-radius..=radius)
         .map(|i| libm::exp(-((i * i) as f64) / (2.0 * sigma * sigma)))
         .collect();
     let total: f64 = kernel.iter().sum();
     kernel.iter_mut().for_each(|k| *k /= total);
-    let mut tmp = vec![0.0; img.len()];
-    blur_axis(img, &mut tmp, w, h, &kernel, radius, true);
-    blur_axis(&tmp, img, w, h, &kernel, radius, false);
+    let mut tmp = Array3::zeros(img.dim());
+    blur_axis(img.view(), tmp.view_mut(), &kernel, radius, true);
+    blur_axis(tmp.view(), img.view_mut(), &kernel, radius, false);
 }
 
 /// One pass of [`gaussian_blur`]: `dst = kernel * src` along x (`horizontal`) or y, edges clamped.
 fn blur_axis(
-    src: &[f64],
-    dst: &mut [f64],
-    w: usize,
-    h: usize,
+    src: ArrayView3<f64>,
+    dst: ArrayViewMut3<f64>,
     kernel: &[f64],
     radius: i64,
     horizontal: bool,
 ) {
+    let (h, w, _) = src.dim();
     let clamp = |v: i64, n: usize| v.clamp(0, n as i64 - 1) as usize;
-    for y in 0..h {
-        for x in 0..w {
-            for c in 0..3 {
-                dst[(y * w + x) * 3 + c] = kernel
-                    .iter()
-                    .enumerate()
-                    .map(|(k, wt)| {
-                        let o = k as i64 - radius;
-                        let (sx, sy) = if horizontal {
-                            (clamp(x as i64 + o, w), y)
-                        } else {
-                            (x, clamp(y as i64 + o, h))
-                        };
-                        wt * src[(sy * w + sx) * 3 + c]
-                    })
-                    .sum();
-            }
-        }
-    }
+    Zip::indexed(dst).for_each(|(y, x, c), out| {
+        *out = kernel
+            .iter()
+            .enumerate()
+            .map(|(k, wt)| {
+                let o = k as i64 - radius;
+                let (sx, sy) = if horizontal {
+                    (clamp(x as i64 + o, w), y)
+                } else {
+                    (x, clamp(y as i64 + o, h))
+                };
+                wt * src[[sy, sx, c]]
+            })
+            .sum();
+    });
 }
 
 /// The 8-bit image of a render through the view's [`Response`]: exposure and white balance,
@@ -139,21 +135,17 @@ fn finish_image(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(1 + view as u64);
     let resp = Response::draw(&mut rng, cfg);
-    let mut lin: Vec<f64> = r
-        .color
-        .iter()
-        .flat_map(|c| {
-            std::array::from_fn::<f64, 3, _>(|k| {
-                (c[k] as f64 * resp.gain * resp.white_balance[k]).clamp(0.0, 1.0)
-            })
-        })
-        .collect();
+    let (h, w) = r.color.dim();
+    let mut lin = Array3::from_shape_fn((h, w, 3), |(y, x, k)| {
+        (r.color[[y, x]][k] as f64 * resp.gain * resp.white_balance[k]).clamp(0.0, 1.0)
+    });
     if resp.blur_sigma > 0.0 {
-        gaussian_blur(&mut lin, r.width, r.height, resp.blur_sigma);
+        gaussian_blur(&mut lin, resp.blur_sigma);
     }
     let inv_gamma = 1.0 / resp.gamma;
     let mut buf = Vec::with_capacity(lin.len());
-    for v in lin {
+    // Row-major (y, x, channel) order: the noise draws follow it.
+    for &v in &lin {
         let n = if resp.noise_sigma > 0.0 {
             resp.noise_sigma * normal(&mut rng)
         } else {
@@ -166,7 +158,7 @@ fn finish_image(
         };
         buf.push(((g + n) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
     }
-    let img = RgbImage::from_raw(r.width as u32, r.height as u32, buf)
+    let img = RgbImage::from_raw(w as u32, h as u32, buf)
         .ok_or_else(|| Error::Msg(format!("view {view}: image buffer of the wrong size")))?;
     Ok((img, resp.jpeg_quality))
 }
@@ -176,13 +168,11 @@ fn finish_image(
 fn pair_samples(renders: &[ViewRender], cams: &[Camera], per_view: usize) -> Vec<Vec3> {
     let mut out = Vec::new();
     for (r, cam) in renders.iter().zip(cams) {
-        let stride = (((r.width * r.height) as f64 / per_view as f64)
-            .sqrt()
-            .floor() as usize)
-            .max(1);
-        for y in (stride / 2..r.height).step_by(stride) {
-            for x in (stride / 2..r.width).step_by(stride) {
-                let d = r.depth[y * r.width + x];
+        let (height, width) = r.depth.dim();
+        let stride = (((width * height) as f64 / per_view as f64).sqrt().floor() as usize).max(1);
+        for y in (stride / 2..height).step_by(stride) {
+            for x in (stride / 2..width).step_by(stride) {
+                let d = r.depth[[y, x]];
                 if d > 0.0 {
                     out.push(cam.unproject(x as f64 + 0.5, y as f64 + 0.5, d));
                 }
@@ -214,8 +204,8 @@ fn occlusion_masks(
     sources: &[(usize, f64)],
     dir: &Path,
 ) -> Result<RefVisibility> {
-    let (w, h) = (render.width, render.height);
-    let mut masks = vec![vec![NOT_VISIBLE; w * h]; sources.len()];
+    let (h, w) = render.depth.dim();
+    let mut masks = vec![Array2::from_elem((h, w), NOT_VISIBLE); sources.len()];
     let mut out = RefVisibility {
         valid: 0,
         occluded_any: 0,
@@ -223,36 +213,32 @@ fn occlusion_masks(
         per_source: vec![(0, 0); sources.len()],
     };
     let centers: Vec<Vec3> = sources.iter().map(|&(s, _)| cams[s].center()).collect();
-    for y in 0..h {
-        for x in 0..w {
-            let i = y * w + x;
-            let d = render.depth[i];
-            if d <= 0.0 {
-                continue;
-            }
-            out.valid += 1;
-            let p = cams[r].unproject(x as f64 + 0.5, y as f64 + 0.5, d);
-            let (mut occluded, mut invisible) = (false, false);
-            for (k, &(s, _)) in sources.iter().enumerate() {
-                let Some((u, v, _)) = in_frame(&cams[s], p, w, h) else {
-                    out.per_source[k].1 += 1;
-                    invisible = true;
-                    continue;
-                };
-                if scene.visible_among(centers[k], p, culls[s].at(u, v)) {
-                    masks[k][i] = VISIBLE;
-                } else {
-                    out.per_source[k].0 += 1;
-                    occluded = true;
-                    invisible = true;
-                }
-            }
-            out.occluded_any += u64::from(occluded);
-            out.invisible_any += u64::from(invisible);
+    for ((y, x), &d) in render.depth.indexed_iter() {
+        if d <= 0.0 {
+            continue;
         }
+        out.valid += 1;
+        let p = cams[r].unproject(x as f64 + 0.5, y as f64 + 0.5, d);
+        let (mut occluded, mut invisible) = (false, false);
+        for (k, &(s, _)) in sources.iter().enumerate() {
+            let Some((u, v, _)) = in_frame(&cams[s], p, w, h) else {
+                out.per_source[k].1 += 1;
+                invisible = true;
+                continue;
+            };
+            if scene.visible_among(centers[k], p, culls[s].at(u, v)) {
+                masks[k][[y, x]] = VISIBLE;
+            } else {
+                out.per_source[k].0 += 1;
+                occluded = true;
+                invisible = true;
+            }
+        }
+        out.occluded_any += u64::from(occluded);
+        out.invisible_any += u64::from(invisible);
     }
     for (mask, &(s, _)) in masks.into_iter().zip(sources) {
-        let img = GrayImage::from_raw(w as u32, h as u32, mask)
+        let img = GrayImage::from_raw(w as u32, h as u32, mask.into_raw_vec_and_offset().0)
             .ok_or_else(|| Error::Msg("occlusion mask of the wrong size".into()))?;
         write_gray(&dir.join(format!("{r:08}_{s:08}.png")), &img)?;
     }
@@ -300,21 +286,16 @@ fn median_footprint(renders: &[ViewRender], cams: &[Camera]) -> f64 {
 /// column order) of each `spacing`-sized voxel, with its exact normal and shaded colour.
 fn gt_points(scene: &Scene, renders: &[ViewRender], cams: &[Camera], spacing: f64) -> PointCloud {
     let mut seen: HashSet<(i64, i64, i64), BuildHasherDefault<VoxelHasher>> = HashSet::default();
-    // (view, pixel, world point) of the first point in each voxel.
-    let mut kept: Vec<(usize, usize, Vec3)> = Vec::new();
+    // (view, [y, x], world point) of the first point in each voxel.
+    let mut kept: Vec<(usize, [usize; 2], Vec3)> = Vec::new();
     for (v, (r, cam)) in renders.iter().zip(cams).enumerate() {
-        // [height * width] world points of this view (None where there is no depth).
-        let xs: Vec<Option<Vec3>> = (0..r.height)
-            .into_par_iter()
-            .flat_map_iter(|y| {
-                (0..r.width).map(move |x| {
-                    let d = r.depth[y * r.width + x];
-                    (d > 0.0).then(|| cam.unproject(x as f64 + 0.5, y as f64 + 0.5, d))
-                })
-            })
-            .collect();
-        for (i, p) in xs.into_iter().enumerate() {
+        // [H, W] world points of this view (None where there is no depth).
+        let xs = Zip::indexed(&r.depth).par_map_collect(|(y, x), &d| {
+            (d > 0.0).then(|| cam.unproject(x as f64 + 0.5, y as f64 + 0.5, d))
+        });
+        for ((y, x), &p) in xs.indexed_iter() {
             let Some(p) = p else { continue };
+            let i = [y, x];
             let key = (
                 (p[0] / spacing).floor() as i64,
                 (p[1] / spacing).floor() as i64,
@@ -416,7 +397,7 @@ pub fn write_scene(
             &img,
             quality,
         )?;
-        let map = Map::from_vec(w, h, r.depth.iter().map(|&d| d as f32).collect());
+        let map = Map::from(r.depth.mapv(|d| d as f32));
         write_pfm_map(
             &sub("rendered_depth_maps").join(format!("{i:08}.pfm")),
             &map,
@@ -523,21 +504,23 @@ mod tests {
     #[test]
     fn gaussian_blur_moments() {
         let (w, h, sigma) = (21, 19, 1.3);
-        let mut flat = vec![0.4; w * h * 3];
-        gaussian_blur(&mut flat, w, h, sigma);
+        let mut flat = Array3::from_elem((h, w, 3), 0.4);
+        gaussian_blur(&mut flat, sigma);
         assert!(flat.iter().all(|v| (v - 0.4).abs() < 1e-12));
-        let mut img = vec![0.0; w * h * 3];
-        img[(9 * w + 10) * 3 + 1] = 1.0;
-        gaussian_blur(&mut img, w, h, sigma);
+        let mut img = Array3::zeros((h, w, 3));
+        img[[9, 10, 1]] = 1.0;
+        gaussian_blur(&mut img, sigma);
         let (mut total, mut var_x) = (0.0, 0.0);
-        for y in 0..h {
-            for x in 0..w {
-                let v = img[(y * w + x) * 3 + 1];
-                total += v;
-                var_x += v * ((x as f64 - 10.0).powi(2));
-                assert_eq!(img[(y * w + x) * 3], 0.0, "channels stay apart");
-            }
+        for ((_, x), v) in img.index_axis(ndarray::Axis(2), 1).indexed_iter() {
+            total += v;
+            var_x += v * ((x as f64 - 10.0).powi(2));
         }
+        assert!(
+            img.index_axis(ndarray::Axis(2), 0)
+                .iter()
+                .all(|&v| v == 0.0),
+            "channels stay apart"
+        );
         assert!((total - 1.0).abs() < 1e-12);
         // The sampled, truncated (3 sigma) Gaussian's variance is within 2 % of sigma^2.
         assert!(
