@@ -221,7 +221,7 @@ pub fn network_to_rgb(t: &Tensor) -> Result<RgbImage> {
     let (h, w) = (h as usize, w as usize);
     let bgr = ArrayView3::from_shape((3, h, w), &v[..]).expect("3 * h * w values");
     let mut img = RgbImage::new(w as u32, h as u32);
-    let rgb = ArrayViewMut3::from_shape((h, w, 3), &mut *img).expect("w * h * 3 bytes");
+    let rgb = ArrayViewMut3::from_shape((h, w, 3), &mut img).expect("w * h * 3 bytes");
     Zip::indexed(rgb).for_each(|(y, x, k), px| {
         // RGB channel k is BGR channel 2 - k.
         let c = 2 - k;
