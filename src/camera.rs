@@ -3,7 +3,7 @@
 //! Pixel coordinates are continuous with the centre of the top-left pixel at (0.5, 0.5), as the
 //! official homography and COLMAP both read the intrinsics (the official `homography.py` and
 //! `colmap2mvsnet.py`).
-use ndarray::Array2;
+use ndarray::{Array2, Zip};
 use tch::{Kind, Tensor};
 
 use crate::io::Map;
@@ -256,12 +256,12 @@ impl Camera {
 pub fn surface_normals(camera: &Camera, depth: &Map) -> Array2<Option<Vec3>> {
     let (h, w) = depth.dim();
     // [H, W] camera-frame surface points.
-    let grid = Array2::from_shape_fn((h, w), |(y, x)| {
-        let d = depth[[y, x]] as f64;
+    let grid = Zip::indexed(depth.view()).map_collect(|(y, x), &d| {
+        let d = d as f64;
         (d > 0.0).then(|| camera.unproject_to_camera(x as f64 + 0.5, y as f64 + 0.5, d))
     });
-    Array2::from_shape_fn((h, w), |(y, x)| {
-        let c = grid[[y, x]]?;
+    Zip::indexed(&grid).map_collect(|(y, x), &c| {
+        let c = c?;
         let near = |y: usize, x: usize| {
             grid[[y, x]].filter(|q| (q[2] - c[2]).abs() <= NORMAL_CONTINUITY * c[2])
         };

@@ -2,6 +2,7 @@
 use std::collections::HashMap;
 
 use image::RgbImage;
+use ndarray::Zip;
 
 use crate::camera::Camera;
 use crate::io::ply::PointCloud;
@@ -20,25 +21,27 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
     let mut colors = Vec::with_capacity(n_points);
     let rotation = camera.rotation();
     let normals_cam = crate::camera::surface_normals(camera, depth);
-    for ((y, x), &normal) in normals_cam.indexed_iter() {
-        let Some(n) = normal else {
-            continue;
-        };
-        let d = depth[[y, x]] as f64;
-        let p = camera.unproject(x as f64 + 0.5, y as f64 + 0.5, d);
-        let n = mat_t_vec(&rotation, n); // camera to world: a direction turns with Rᵀ
-        points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
-        normals.push([n[0] as f32, n[1] as f32, n[2] as f32]);
-        colors.push(match image {
-            Some(img) => {
-                let ix = ((x as u64 * img.width() as u64) / w as u64) as u32;
-                let iy = ((y as u64 * img.height() as u64) / h as u64) as u32;
-                img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1))
-                    .0
-            }
-            None => [128, 128, 128],
+    Zip::indexed(&normals_cam)
+        .and(depth.view())
+        .for_each(|(y, x), &normal, &d| {
+            let Some(n) = normal else {
+                return;
+            };
+            let d = d as f64;
+            let p = camera.unproject(x as f64 + 0.5, y as f64 + 0.5, d);
+            let n = mat_t_vec(&rotation, n); // camera to world: a direction turns with Rᵀ
+            points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
+            normals.push([n[0] as f32, n[1] as f32, n[2] as f32]);
+            colors.push(match image {
+                Some(img) => {
+                    let ix = ((x as u64 * img.width() as u64) / w as u64) as u32;
+                    let iy = ((y as u64 * img.height() as u64) / h as u64) as u32;
+                    img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1))
+                        .0
+                }
+                None => [128, 128, 128],
+            });
         });
-    }
     PointCloud {
         points,
         normals: Some(normals),

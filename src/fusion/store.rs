@@ -49,7 +49,9 @@ impl DepthStore {
         for n in [depth.width(), depth.height()] {
             bytes.extend_from_slice(&(n as u64).to_le_bytes());
         }
-        bytes.extend(depth.iter().flat_map(|v| v.to_le_bytes()));
+        for v in depth.as_slice() {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
         std::fs::write(&path, bytes).map_err(|e| Error::io(&path, e))
     }
 

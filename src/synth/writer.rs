@@ -4,7 +4,7 @@ use std::hash::{BuildHasherDefault, Hasher};
 use std::path::Path;
 
 use image::{GrayImage, RgbImage};
-use ndarray::{Array2, Array3, ArrayView3, ArrayViewMut3, Zip};
+use ndarray::{Array2, ArrayView2, ArrayViewMut2, Zip};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -84,43 +84,45 @@ impl Response {
     }
 }
 
-/// Separable Gaussian blur of an RGB `[H, W, 3]` image, edges clamped.
-fn gaussian_blur(img: &mut Array3<f64>, sigma: f64) {
+/// Separable Gaussian blur of an RGB image `[H, W]`, edges clamped.
+fn gaussian_blur(img: &mut Array2<[f64; 3]>, sigma: f64) {
     let radius = (3.0 * sigma).ceil() as i64;
     let mut kernel: Vec<f64> = (-radius..=radius)
         .map(|i| libm::exp(-((i * i) as f64) / (2.0 * sigma * sigma)))
         .collect();
     let total: f64 = kernel.iter().sum();
     kernel.iter_mut().for_each(|k| *k /= total);
-    let mut tmp = Array3::zeros(img.dim());
+    let mut tmp = Array2::from_elem(img.dim(), [0.0; 3]);
     blur_axis(img.view(), tmp.view_mut(), &kernel, radius, true);
     blur_axis(tmp.view(), img.view_mut(), &kernel, radius, false);
 }
 
 /// One pass of [`gaussian_blur`]: `dst = kernel * src` along x (`horizontal`) or y, edges clamped.
 fn blur_axis(
-    src: ArrayView3<f64>,
-    dst: ArrayViewMut3<f64>,
+    src: ArrayView2<[f64; 3]>,
+    dst: ArrayViewMut2<[f64; 3]>,
     kernel: &[f64],
     radius: i64,
     horizontal: bool,
 ) {
-    let (h, w, _) = src.dim();
+    let (h, w) = src.dim();
     let clamp = |v: i64, n: usize| v.clamp(0, n as i64 - 1) as usize;
-    Zip::indexed(dst).for_each(|(y, x, c), out| {
-        *out = kernel
-            .iter()
-            .enumerate()
-            .map(|(k, wt)| {
-                let o = k as i64 - radius;
-                let (sx, sy) = if horizontal {
-                    (clamp(x as i64 + o, w), y)
-                } else {
-                    (x, clamp(y as i64 + o, h))
-                };
-                wt * src[[sy, sx, c]]
-            })
-            .sum();
+    Zip::indexed(dst).for_each(|(y, x), out| {
+        *out = std::array::from_fn(|c| {
+            kernel
+                .iter()
+                .enumerate()
+                .map(|(k, wt)| {
+                    let o = k as i64 - radius;
+                    let (sx, sy) = if horizontal {
+                        (clamp(x as i64 + o, w), y)
+                    } else {
+                        (x, clamp(y as i64 + o, h))
+                    };
+                    wt * src[[sy, sx]][c]
+                })
+                .sum()
+        });
     });
 }
 
@@ -136,16 +138,16 @@ fn finish_image(
     rng.set_stream(1 + view as u64);
     let resp = Response::draw(&mut rng, cfg);
     let (h, w) = r.color.dim();
-    let mut lin = Array3::from_shape_fn((h, w, 3), |(y, x, k)| {
-        (r.color[[y, x]][k] as f64 * resp.gain * resp.white_balance[k]).clamp(0.0, 1.0)
+    let mut lin = r.color.map(|c| {
+        std::array::from_fn(|k| (c[k] as f64 * resp.gain * resp.white_balance[k]).clamp(0.0, 1.0))
     });
     if resp.blur_sigma > 0.0 {
         gaussian_blur(&mut lin, resp.blur_sigma);
     }
     let inv_gamma = 1.0 / resp.gamma;
-    let mut buf = Vec::with_capacity(lin.len());
+    let mut buf = Vec::with_capacity(3 * lin.len());
     // Row-major (y, x, channel) order: the noise draws follow it.
-    for &v in &lin {
+    for &v in lin.iter().flatten() {
         let n = if resp.noise_sigma > 0.0 {
             resp.noise_sigma * normal(&mut rng)
         } else {
@@ -213,9 +215,9 @@ fn occlusion_masks(
         per_source: vec![(0, 0); sources.len()],
     };
     let centers: Vec<Vec3> = sources.iter().map(|&(s, _)| cams[s].center()).collect();
-    for ((y, x), &d) in render.depth.indexed_iter() {
+    Zip::indexed(&render.depth).for_each(|(y, x), &d| {
         if d <= 0.0 {
-            continue;
+            return;
         }
         out.valid += 1;
         let p = cams[r].unproject(x as f64 + 0.5, y as f64 + 0.5, d);
@@ -236,7 +238,7 @@ fn occlusion_masks(
         }
         out.occluded_any += u64::from(occluded);
         out.invisible_any += u64::from(invisible);
-    }
+    });
     for (mask, &(s, _)) in masks.into_iter().zip(sources) {
         let img = GrayImage::from_raw(w as u32, h as u32, mask.into_raw_vec_and_offset().0)
             .ok_or_else(|| Error::Msg("occlusion mask of the wrong size".into()))?;
@@ -293,18 +295,17 @@ fn gt_points(scene: &Scene, renders: &[ViewRender], cams: &[Camera], spacing: f6
         let xs = Zip::indexed(&r.depth).par_map_collect(|(y, x), &d| {
             (d > 0.0).then(|| cam.unproject(x as f64 + 0.5, y as f64 + 0.5, d))
         });
-        for ((y, x), &p) in xs.indexed_iter() {
-            let Some(p) = p else { continue };
-            let i = [y, x];
+        Zip::indexed(&xs).for_each(|(y, x), &p| {
+            let Some(p) = p else { return };
             let key = (
                 (p[0] / spacing).floor() as i64,
                 (p[1] / spacing).floor() as i64,
                 (p[2] / spacing).floor() as i64,
             );
             if seen.insert(key) {
-                kept.push((v, i, p));
+                kept.push((v, [y, x], p));
             }
-        }
+        });
     }
     let colors = kept
         .par_iter()
@@ -504,23 +505,18 @@ mod tests {
     #[test]
     fn gaussian_blur_moments() {
         let (w, h, sigma) = (21, 19, 1.3);
-        let mut flat = Array3::from_elem((h, w, 3), 0.4);
+        let mut flat = Array2::from_elem((h, w), [0.4; 3]);
         gaussian_blur(&mut flat, sigma);
-        assert!(flat.iter().all(|v| (v - 0.4).abs() < 1e-12));
-        let mut img = Array3::zeros((h, w, 3));
-        img[[9, 10, 1]] = 1.0;
+        assert!(flat.iter().flatten().all(|v| (v - 0.4).abs() < 1e-12));
+        let mut img = Array2::from_elem((h, w), [0.0; 3]);
+        img[[9, 10]][1] = 1.0;
         gaussian_blur(&mut img, sigma);
         let (mut total, mut var_x) = (0.0, 0.0);
-        for ((_, x), v) in img.index_axis(ndarray::Axis(2), 1).indexed_iter() {
-            total += v;
-            var_x += v * ((x as f64 - 10.0).powi(2));
+        for ((_, x), v) in img.indexed_iter() {
+            total += v[1];
+            var_x += v[1] * ((x as f64 - 10.0).powi(2));
         }
-        assert!(
-            img.index_axis(ndarray::Axis(2), 0)
-                .iter()
-                .all(|&v| v == 0.0),
-            "channels stay apart"
-        );
+        assert!(img.iter().all(|v| v[0] == 0.0), "channels stay apart");
         assert!((total - 1.0).abs() < 1e-12);
         // The sampled, truncated (3 sigma) Gaussian's variance is within 2 % of sigma^2.
         assert!(
