@@ -59,7 +59,7 @@ fn gt_map() -> Map {
     let mut m = Map::filled(W, H, PLANE_Z as f32);
     for y in 41..45 {
         for x in 51..55 {
-            m.data[y * W + x] = 0.0;
+            m[[y, x]] = 0.0;
         }
     }
     m
@@ -141,11 +141,11 @@ fn blob_centroid(img: &Tensor, valid_h: usize) -> (f64, f64) {
     let s = img.size();
     let w = s[2] as usize;
     let h = valid_h.min(s[1] as usize);
-    let red = values(&img.get(2)); // BGR: channel 2 is red
+    let red = Map::from_tensor(&img.get(2)).unwrap(); // BGR: channel 2 is red
     let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
     for y in 0..h {
         for x in 0..w {
-            let r = (red[y * w + x] as f64 * (0.229 + 1e-8) + 0.485) * 255.0;
+            let r = (red[[y, x]] as f64 * (0.229 + 1e-8) + 0.485) * 255.0;
             let wgt = (r - BG[0] as f64).max(0.0);
             sw += wgt;
             su += wgt * (x as f64 + 0.5);
@@ -251,7 +251,7 @@ fn gt_depth_is_resized_bilinearly_like_the_official_loader() {
     let dir = tmpdir();
     let ds = MvsDataset::new(config(&blended_root(dir.path()))).unwrap();
     let s = ds.get(0).unwrap();
-    let gt = values(s.gt.as_ref().unwrap());
+    let gt = Map::from_tensor(s.gt.as_ref().unwrap()).unwrap();
     let src = gt_map();
     // A 2x bilinear shrink with half-pixel centres averages each 2x2 block; the crop starts at 8.
     let mut blended = 0;
@@ -259,9 +259,9 @@ fn gt_depth_is_resized_bilinearly_like_the_official_loader() {
         for x in 0..48 {
             let (bx, by) = (2 * (x + 8), 2 * (y + 8));
             let avg =
-                (src.at(bx, by) + src.at(bx + 1, by) + src.at(bx, by + 1) + src.at(bx + 1, by + 1))
+                (src[[by, bx]] + src[[by, bx + 1]] + src[[by + 1, bx]] + src[[by + 1, bx + 1]])
                     / 4.0;
-            assert!((gt[y * 48 + x] - avg).abs() < 1e-5, "({x}, {y})");
+            assert!((gt[[y, x]] - avg).abs() < 1e-5, "({x}, {y})");
             if avg > 0.0 && avg < PLANE_Z as f32 {
                 blended += 1;
             }
@@ -478,7 +478,7 @@ fn bad_input_errors_name_the_file() {
     );
     let e = error_after(|s| {
         let mut m = gt_map();
-        m.data[7] = f32::NAN;
+        m[[0, 7]] = f32::NAN;
         write_pfm_map(&s.join("rendered_depth_maps/00000000.pfm"), &m).unwrap()
     });
     assert!(
