@@ -32,7 +32,9 @@ def main():
         v = results[name]
         base, _, seed = name.partition("_seed")
         label = base if not seed else f"{base} (seed {seed})"
-        auroc = "-" if v.get("auroc") is None else f"{v['auroc']:.3f}"
+        # Only visibility fusion trains S (the uncertainty loss); elsewhere it is untrained.
+        trained_s = base in ("visibility", "single_stage")
+        auroc = f"{v['auroc']:.3f}" if trained_s and v.get("auroc") is not None else "-"
         row = [label] + cells(v["stages"][-1]) + cells(v.get("visible")) + cells(v.get("occluded"))
         row += [auroc, PAPER.get(base, "-") if not seed else ""]
         print("| " + " | ".join(row) + " |")
