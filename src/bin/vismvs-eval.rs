@@ -1,5 +1,5 @@
 //! Scores depth maps (per view and stage, AUROC of the pair uncertainty) or point clouds.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
 use vismvsnet::metrics::{self, DepthEvalConfig, PointMetricsConfig};
@@ -128,40 +128,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                 interval_scale,
                 uncert_pattern,
             };
-            let r = metrics::evaluate_depth(&pred, &gt, &cfg)?;
-            println!(
-                "{:>8} {:>5} {:>9} {:>7} {:>7} {:>9} {:>7}",
-                "view", "stage", "l1", "<1", "<3", "valid", "auroc"
-            );
-            for v in &r.views {
-                for (stage, m) in &v.stages {
-                    let au = if *stage == r.stages {
-                        v.auroc.map_or("-".into(), |x| format!("{x:.4}"))
-                    } else {
-                        String::new()
-                    };
-                    println!(
-                        "{:>8} {stage:>5} {:>9.4} {:>7.4} {:>7.4} {:>9} {au:>7}",
-                        v.view, m.l1, m.less1, m.less3, m.valid_pixels
-                    );
-                }
-            }
-            for (stage, l1, l1s, l3s, n) in &r.mean {
-                println!(
-                    "{:>8} {stage:>5} {l1:>9.4} {l1s:>7.4} {l3s:>7.4} {n:>9}",
-                    "mean"
-                );
-            }
-            if let Some(au) = r.mean_auroc {
-                println!("mean AUROC of the pair uncertainty for occlusion: {au:.4}");
-            }
-            for (id, why) in &r.skipped {
-                eprintln!("warning: view {id:08} skipped: {why}");
-            }
-            for n in &r.notes {
-                eprintln!("note: {n}");
-            }
-            write_json(&json, &r)
+            depth(&pred, &gt, &cfg, &json)
         }
         What::Points {
             pred,
@@ -177,26 +144,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                 thin: Some(thin.unwrap_or(tau / 2.0)),
                 max_dist: Some(max_dist.unwrap_or(10.0 * tau)),
             };
-            let (m, coloured) = metrics::evaluate_points(&pred, &gt, &cfg)?;
-            let err_path = error_ply.unwrap_or_else(|| metrics::default_error_ply(&pred));
-            vismvsnet::io::ply::write_ply(&err_path, &coloured)?;
-            println!(
-                "{:>10} {:>12} {:>8} {:>9} {:>9} {:>9} {:>8}",
-                "accuracy", "completeness", "overall", "precision", "recall", "f-score", "tau"
-            );
-            println!(
-                "{:>10.5} {:>12.5} {:>8.5} {:>9.4} {:>9.4} {:>9.4} {:>8}",
-                m.accuracy, m.completeness, m.overall, m.precision, m.recall, m.f_score, m.tau
-            );
-            println!(
-                "points: pred {} (thinned {}), gt {} (thinned {}); error colours -> {}",
-                m.pred_points,
-                m.pred_thinned,
-                m.gt_points,
-                m.gt_thinned,
-                err_path.display()
-            );
-            write_json(&json, &m)
+            points(&pred, &gt, &cfg, error_ply, &json)
         }
         What::Overview {
             pred,
@@ -219,61 +167,142 @@ fn run(a: Args) -> anyhow::Result<()> {
             cloud,
             infer_summary,
             total_seconds,
-        } => {
-            let d = read_json(&depth)?;
-            let c = read_json(&cloud)?;
-            let s = read_json(&infer_summary)?;
-            let num = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
-            // The last stage's row of the mean table: [stage, l1, <1, <3, views].
-            let last = d["mean"]
-                .as_array()
-                .and_then(|rows| rows.iter().max_by_key(|r| r[0].as_u64().unwrap_or(0)))
-                .cloned()
-                .unwrap_or_default();
-            let rows = [
-                ("depth L1 (intervals)", format!("{:.3}", num(&last[1]))),
-                (
-                    "depth < 1 interval",
-                    format!("{:.1} %", 100.0 * num(&last[2])),
-                ),
-                (
-                    "depth < 3 intervals",
-                    format!("{:.1} %", 100.0 * num(&last[3])),
-                ),
-                (
-                    "occlusion AUROC of the uncertainty",
-                    d["mean_auroc"]
-                        .as_f64()
-                        .map_or("n/a".into(), |a| format!("{a:.3}")),
-                ),
-                ("cloud precision", format!("{:.3}", num(&c["precision"]))),
-                ("cloud recall", format!("{:.3}", num(&c["recall"]))),
-                ("cloud F-score", format!("{:.3}", num(&c["f_score"]))),
-                ("tau", format!("{:.4}", num(&c["tau"]))),
-                ("cloud accuracy", format!("{:.4}", num(&c["accuracy"]))),
-                (
-                    "cloud completeness",
-                    format!("{:.4}", num(&c["completeness"])),
-                ),
-                ("points", format!("{}", num(&c["pred_points"]))),
-                (
-                    "views / seconds per view",
-                    format!(
-                        "{} / {:.2}",
-                        num(&s["views_done"]),
-                        num(&s["seconds_per_view"])
-                    ),
-                ),
-                (
-                    "total time",
-                    total_seconds.map_or("n/a".into(), |t| format!("{t:.1} s")),
-                ),
-            ];
-            println!("{:<36} {:>12}", "metric", "value");
-            for (k, v) in rows {
-                println!("{k:<36} {v:>12}");
-            }
-            Ok(())
+        } => report(&depth, &cloud, &infer_summary, total_seconds),
+    }
+}
+
+/// `depth`: the per-view and mean table, warnings, the JSON.
+fn depth(
+    pred: &Path,
+    gt: &Path,
+    cfg: &DepthEvalConfig,
+    json: &Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let r = metrics::evaluate_depth(pred, gt, cfg)?;
+    println!(
+        "{:>8} {:>5} {:>9} {:>7} {:>7} {:>9} {:>7}",
+        "view", "stage", "l1", "<1", "<3", "valid", "auroc"
+    );
+    for v in &r.views {
+        for (stage, m) in &v.stages {
+            let au = if *stage == r.stages {
+                v.auroc.map_or("-".into(), |x| format!("{x:.4}"))
+            } else {
+                String::new()
+            };
+            println!(
+                "{:>8} {stage:>5} {:>9.4} {:>7.4} {:>7.4} {:>9} {au:>7}",
+                v.view, m.l1, m.less1, m.less3, m.valid_pixels
+            );
         }
     }
+    for (stage, l1, l1s, l3s, n) in &r.mean {
+        println!(
+            "{:>8} {stage:>5} {l1:>9.4} {l1s:>7.4} {l3s:>7.4} {n:>9}",
+            "mean"
+        );
+    }
+    if let Some(au) = r.mean_auroc {
+        println!("mean AUROC of the pair uncertainty for occlusion: {au:.4}");
+    }
+    for (id, why) in &r.skipped {
+        eprintln!("warning: view {id:08} skipped: {why}");
+    }
+    for n in &r.notes {
+        eprintln!("note: {n}");
+    }
+    write_json(json, &r)
+}
+
+/// `points`: the cloud metrics, the error-coloured cloud, the JSON.
+fn points(
+    pred: &Path,
+    gt: &Path,
+    cfg: &PointMetricsConfig,
+    error_ply: Option<PathBuf>,
+    json: &Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let (m, coloured) = metrics::evaluate_points(pred, gt, cfg)?;
+    let err_path = error_ply.unwrap_or_else(|| metrics::default_error_ply(pred));
+    vismvsnet::io::ply::write_ply(&err_path, &coloured)?;
+    println!(
+        "{:>10} {:>12} {:>8} {:>9} {:>9} {:>9} {:>8}",
+        "accuracy", "completeness", "overall", "precision", "recall", "f-score", "tau"
+    );
+    println!(
+        "{:>10.5} {:>12.5} {:>8.5} {:>9.4} {:>9.4} {:>9.4} {:>8}",
+        m.accuracy, m.completeness, m.overall, m.precision, m.recall, m.f_score, m.tau
+    );
+    println!(
+        "points: pred {} (thinned {}), gt {} (thinned {}); error colours -> {}",
+        m.pred_points,
+        m.pred_thinned,
+        m.gt_points,
+        m.gt_thinned,
+        err_path.display()
+    );
+    write_json(json, &m)
+}
+
+/// `report`: the demo's summary table from the depth, cloud and inference JSON files.
+fn report(
+    depth: &Path,
+    cloud: &Path,
+    infer_summary: &Path,
+    total_seconds: Option<f64>,
+) -> anyhow::Result<()> {
+    let d = read_json(depth)?;
+    let c = read_json(cloud)?;
+    let s = read_json(infer_summary)?;
+    let num = |v: &serde_json::Value| v.as_f64().unwrap_or(f64::NAN);
+    // The last stage's row of the mean table: [stage, l1, <1, <3, views].
+    let last = d["mean"]
+        .as_array()
+        .and_then(|rows| rows.iter().max_by_key(|r| r[0].as_u64().unwrap_or(0)))
+        .cloned()
+        .unwrap_or_default();
+    let rows = [
+        ("depth L1 (intervals)", format!("{:.3}", num(&last[1]))),
+        (
+            "depth < 1 interval",
+            format!("{:.1} %", 100.0 * num(&last[2])),
+        ),
+        (
+            "depth < 3 intervals",
+            format!("{:.1} %", 100.0 * num(&last[3])),
+        ),
+        (
+            "occlusion AUROC of the uncertainty",
+            d["mean_auroc"]
+                .as_f64()
+                .map_or("n/a".into(), |a| format!("{a:.3}")),
+        ),
+        ("cloud precision", format!("{:.3}", num(&c["precision"]))),
+        ("cloud recall", format!("{:.3}", num(&c["recall"]))),
+        ("cloud F-score", format!("{:.3}", num(&c["f_score"]))),
+        ("tau", format!("{:.4}", num(&c["tau"]))),
+        ("cloud accuracy", format!("{:.4}", num(&c["accuracy"]))),
+        (
+            "cloud completeness",
+            format!("{:.4}", num(&c["completeness"])),
+        ),
+        ("points", format!("{}", num(&c["pred_points"]))),
+        (
+            "views / seconds per view",
+            format!(
+                "{} / {:.2}",
+                num(&s["views_done"]),
+                num(&s["seconds_per_view"])
+            ),
+        ),
+        (
+            "total time",
+            total_seconds.map_or("n/a".into(), |t| format!("{t:.1} s")),
+        ),
+    ];
+    println!("{:<36} {:>12}", "metric", "value");
+    for (k, v) in rows {
+        println!("{k:<36} {v:>12}");
+    }
+    Ok(())
 }

@@ -298,86 +298,12 @@ impl MvsDataset {
         let random_sources = self.cfg.random_sources && self.cfg.mode == Mode::Train;
         let (source_ids, fewer_sources) =
             self.sources(index, rng.as_mut().filter(|_| random_sources))?;
-
-        // Files: the reference's own, and the sources', where a missing one is the pair file's
-        // fault.
-        let ref_files = self.view_files(it.scene, it.light, it.ref_id)?;
-        let mut files = vec![ref_files.clone()];
-        for &s in &source_ids {
-            let f = self.view_files(it.scene, it.light, s).map_err(|e| {
-                Error::invalid(
-                    &scene.pair_path,
-                    format!("view {s}, a source of view {}, is absent: {e}", it.ref_id),
-                )
-            })?;
-            files.push(f);
-        }
-
-        let mut images: Vec<RgbImage> = files
-            .iter()
-            .map(|f| crate::io::image::read_rgb(&f.image))
-            .collect::<Result<_>>()?;
-        let raw_cams: Vec<(Camera, DepthRange)> = files
-            .iter()
-            .map(|f| crate::io::cam::read_cam(&f.cam))
-            .collect::<Result<_>>()?;
-        for ((cam, _), f) in raw_cams.iter().zip(&files) {
-            check_camera(cam, &f.cam)?;
-        }
-        let ref_range = raw_cams[0].1;
-        if !(ref_range.start.is_finite()
-            && ref_range.interval.is_finite()
-            && ref_range.start > 0.0
-            && ref_range.interval > 0.0)
-        {
-            return Err(Error::invalid(
-                &ref_files.cam,
-                format!(
-                    "depth range start {} interval {}: both must be > 0",
-                    ref_range.start, ref_range.interval
-                ),
-            ));
-        }
-
+        let (ref_files, mut images, raw_cams) = self.read_views(&it, &source_ids)?;
         let original = Size::new(images[0].width() as usize, images[0].height() as usize);
         let geometry = transform::plan(&self.cfg.resize, self.cfg.crop, original)
             .map_err(|e| Error::invalid(&ref_files.image, e.to_string()))?;
-
         // GT: required in training and validation.
-        let gt_map = match &ref_files.depth {
-            Some(p) if self.cfg.mode != Mode::Test || p.is_file() => {
-                let map = crate::io::pfm::read_pfm_map(p)?;
-                if map.width() != original.width || map.height() != original.height {
-                    return Err(Error::invalid(
-                        p,
-                        format!(
-                            "depth map is {}x{} but its image {} is {}x{}",
-                            map.width(),
-                            map.height(),
-                            ref_files.image.display(),
-                            original.width,
-                            original.height
-                        ),
-                    ));
-                }
-                let bad = crate::io::pfm::count_non_finite(map.as_slice());
-                if bad > 0 {
-                    return Err(Error::invalid(
-                        p,
-                        format!("{bad} non-finite depth value(s)"),
-                    ));
-                }
-                Some(map)
-            }
-            Some(_) => None,
-            None if self.cfg.mode != Mode::Test => {
-                return Err(Error::Msg(format!(
-                    "data config: mode {:?} needs GT depth but the layout has no depth template",
-                    self.cfg.mode
-                )))
-            }
-            None => None,
-        };
+        let gt_map = self.read_gt(&ref_files, original)?;
         let masks = self.read_masks(&it, &source_ids, original)?;
 
         // Augmentation (training only), on the 8-bit images before normalisation (the official
@@ -389,24 +315,7 @@ impl MvsDataset {
                 a.apply(img);
             }
         }
-
-        // Normalise, resize, crop; each camera scaled by its own image's factors.
-        let mut tensors = Vec::with_capacity(images.len());
-        let mut cameras = Vec::with_capacity(images.len());
-        for (img, (cam, range)) in images.iter().zip(&raw_cams) {
-            let (w, h) = (img.width() as f64, img.height() as f64);
-            let t = crate::io::image::rgb_to_network(img);
-            let t = transform::resize_bilinear(&t, geometry.resized);
-            tensors.push(transform::apply_window(&t, &geometry.window));
-            let cam = cam
-                .scaled(
-                    geometry.resized.width as f64 / w,
-                    geometry.resized.height as f64 / h,
-                )
-                .cropped(geometry.window.x0 as f64, geometry.window.y0 as f64);
-            cameras.push((cam, self.resolve_range(range)));
-        }
-        let images_t = Tensor::stack(&tensors, 0);
+        let (images_t, cameras) = self.to_network(&images, &raw_cams, &geometry);
         let cams_t = Tensor::stack(
             &cameras
                 .iter()
@@ -444,6 +353,121 @@ impl MvsDataset {
             gt,
             occlusion,
         })
+    }
+
+    /// The reference's and the sources' images and cameras (reference first), checked; a
+    /// missing source is the pair file's fault.
+    #[allow(clippy::type_complexity)]
+    fn read_views(
+        &self,
+        it: &Item,
+        source_ids: &[usize],
+    ) -> Result<(ViewFiles, Vec<RgbImage>, Vec<(Camera, DepthRange)>)> {
+        let scene = &self.scenes[it.scene];
+        let ref_files = self.view_files(it.scene, it.light, it.ref_id)?;
+        let mut files = vec![ref_files.clone()];
+        for &s in source_ids {
+            let f = self.view_files(it.scene, it.light, s).map_err(|e| {
+                Error::invalid(
+                    &scene.pair_path,
+                    format!("view {s}, a source of view {}, is absent: {e}", it.ref_id),
+                )
+            })?;
+            files.push(f);
+        }
+
+        let images: Vec<RgbImage> = files
+            .iter()
+            .map(|f| crate::io::image::read_rgb(&f.image))
+            .collect::<Result<_>>()?;
+        let raw_cams: Vec<(Camera, DepthRange)> = files
+            .iter()
+            .map(|f| crate::io::cam::read_cam(&f.cam))
+            .collect::<Result<_>>()?;
+        for ((cam, _), f) in raw_cams.iter().zip(&files) {
+            check_camera(cam, &f.cam)?;
+        }
+        let ref_range = raw_cams[0].1;
+        if !(ref_range.start.is_finite()
+            && ref_range.interval.is_finite()
+            && ref_range.start > 0.0
+            && ref_range.interval > 0.0)
+        {
+            return Err(Error::invalid(
+                &ref_files.cam,
+                format!(
+                    "depth range start {} interval {}: both must be > 0",
+                    ref_range.start, ref_range.interval
+                ),
+            ));
+        }
+
+        Ok((ref_files, images, raw_cams))
+    }
+
+    /// The reference's GT depth map (`[H, W]` at the image's `original` size), checked; None in
+    /// test mode without one, an error in training and validation.
+    fn read_gt(&self, ref_files: &ViewFiles, original: Size) -> Result<Option<crate::io::Map>> {
+        Ok(match &ref_files.depth {
+            Some(p) if self.cfg.mode != Mode::Test || p.is_file() => {
+                let map = crate::io::pfm::read_pfm_map(p)?;
+                if map.width() != original.width || map.height() != original.height {
+                    return Err(Error::invalid(
+                        p,
+                        format!(
+                            "depth map is {}x{} but its image {} is {}x{}",
+                            map.width(),
+                            map.height(),
+                            ref_files.image.display(),
+                            original.width,
+                            original.height
+                        ),
+                    ));
+                }
+                let bad = crate::io::pfm::count_non_finite(map.as_slice());
+                if bad > 0 {
+                    return Err(Error::invalid(
+                        p,
+                        format!("{bad} non-finite depth value(s)"),
+                    ));
+                }
+                Some(map)
+            }
+            Some(_) => None,
+            None if self.cfg.mode != Mode::Test => {
+                return Err(Error::Msg(format!(
+                    "data config: mode {:?} needs GT depth but the layout has no depth template",
+                    self.cfg.mode
+                )))
+            }
+            None => None,
+        })
+    }
+
+    /// Normalised, resized and cropped images `[V+1, 3, H, W]`, and each camera scaled by its
+    /// own image's factors with its depth range.
+    fn to_network(
+        &self,
+        images: &[RgbImage],
+        raw_cams: &[(Camera, DepthRange)],
+        geometry: &Geometry,
+    ) -> (Tensor, Vec<(Camera, DepthRange)>) {
+        let mut tensors = Vec::with_capacity(images.len());
+        let mut cameras = Vec::with_capacity(images.len());
+        for (img, (cam, range)) in images.iter().zip(raw_cams) {
+            let (w, h) = (img.width() as f64, img.height() as f64);
+            let t = crate::io::image::rgb_to_network(img);
+            let t = transform::resize_bilinear(&t, geometry.resized);
+            tensors.push(transform::apply_window(&t, &geometry.window));
+            let cam = cam
+                .scaled(
+                    geometry.resized.width as f64 / w,
+                    geometry.resized.height as f64 / h,
+                )
+                .cropped(geometry.window.x0 as f64, geometry.window.y0 as f64);
+            cameras.push((cam, self.resolve_range(range)));
+        }
+        (Tensor::stack(&tensors, 0), cameras)
     }
 
     /// The depth range as the official loader reads it (`load_cam` in the official

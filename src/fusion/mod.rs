@@ -329,22 +329,7 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
             "not a folder (expected the inference output)",
         ));
     }
-    let mut scratch_tmp = None;
-    let scratch = match &cfg.scratch_dir {
-        Some(d) => {
-            std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
-            d.clone()
-        }
-        None => {
-            let t = tempfile::Builder::new()
-                .prefix("vismvs-fuse-")
-                .tempdir()
-                .map_err(|e| Error::io(std::env::temp_dir(), e))?;
-            let p = t.path().to_path_buf();
-            scratch_tmp = Some(t);
-            p
-        }
-    };
+    let (scratch, scratch_tmp) = scratch_dir(cfg)?;
     if let Some(m) = &cfg.masks_dir {
         std::fs::create_dir_all(m).map_err(|e| Error::io(m, e))?;
     }
@@ -361,12 +346,89 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
     }
     let store = store::DepthStore::new(&scratch, cfg.cache_views);
     let mut summary = FusionSummary::default();
-
     // Pass 0: load, check and photometrically filter every view.
+    let views = load_views(data, pairs, &names, cfg, &store, &mut summary)?;
+    let source_lists = source_lists(&views, pairs, cfg, &mut summary);
+    let thresholds = ConsistencyThresholds {
+        pixel_threshold: cfg.pixel_threshold,
+        depth_threshold: cfg.depth_threshold,
+        min_consistent: cfg.min_consistent,
+    };
+    let run = |k: usize, previous: usize, kind: PassKind| {
+        run_pass(
+            &views,
+            k,
+            &source_lists[k],
+            previous,
+            &store,
+            &thresholds,
+            kind,
+        )
+    };
+    // Passes 1 and 2 (median, average) write the next depth of every view.
+    let geometric = refine_passes(&views, cfg, &store, &run)?;
+    // Pass 3 only checks: the surviving depths are the cloud.
+    let points: Vec<Result<usize>> = (0..views.len())
+        .into_par_iter()
+        .map(|k| {
+            let out = run(k, 2, PassKind::Check)?;
+            if let Some(dir) = &cfg.masks_dir {
+                write_mask(dir, views[k].id, "final", &out.depth)?;
+            }
+            store.put(FINAL_PASS, views[k].id, &out.depth)?;
+            Ok(out.depth.iter().filter(|&&d| d > 0.0).count())
+        })
+        .collect();
+    let points = points.into_iter().collect::<Result<Vec<_>>>()?;
+    store.drop_pass(2, views.iter().map(|v| v.id));
+    Ok(Filtered {
+        names,
+        views,
+        source_lists,
+        geometric,
+        points,
+        store,
+        summary,
+        _scratch: scratch_tmp,
+    })
+}
+
+/// The scratch folder for the passes' depth maps: `cfg.scratch_dir`, or a temporary folder
+/// (returned too, so that it lives as long as the fusion).
+fn scratch_dir(cfg: &FusionConfig) -> Result<(PathBuf, Option<tempfile::TempDir>)> {
+    let mut scratch_tmp = None;
+    let scratch = match &cfg.scratch_dir {
+        Some(d) => {
+            std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+            d.clone()
+        }
+        None => {
+            let t = tempfile::Builder::new()
+                .prefix("vismvs-fuse-")
+                .tempdir()
+                .map_err(|e| Error::io(std::env::temp_dir(), e))?;
+            let p = t.path().to_path_buf();
+            scratch_tmp = Some(t);
+            p
+        }
+    };
+    Ok((scratch, scratch_tmp))
+}
+
+/// Loads every view of `pairs` in parallel ([`load_view`]); the ones that fail are listed in
+/// `summary.skipped`. An error when none loads.
+fn load_views(
+    data: &Path,
+    pairs: &PairList,
+    names: &OutputNames,
+    cfg: &FusionConfig,
+    store: &store::DepthStore,
+    summary: &mut FusionSummary,
+) -> Result<Vec<LoadedView>> {
     let loaded: Vec<(usize, Result<LoadedView>)> = pairs
         .entries
         .par_iter()
-        .map(|e| (e.ref_id, load_view(&names, e.ref_id, cfg, &store)))
+        .map(|e| (e.ref_id, load_view(names, e.ref_id, cfg, store)))
         .collect();
     let mut views: Vec<LoadedView> = Vec::new();
     for (id, r) in loaded {
@@ -386,11 +448,21 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
             format!("no view could be loaded for fusion{why}"),
         ));
     }
+    Ok(views)
+}
+
+/// The sources each view is checked against (indices into `views`): the best `cfg.sources` of
+/// the pair list that loaded, without the view itself. Views with fewer than
+/// `cfg.min_consistent` get a warning in `summary`.
+fn source_lists(
+    views: &[LoadedView],
+    pairs: &PairList,
+    cfg: &FusionConfig,
+    summary: &mut FusionSummary,
+) -> Vec<Vec<usize>> {
     let index: std::collections::HashMap<usize, usize> =
         views.iter().enumerate().map(|(k, v)| (v.id, k)).collect();
 
-    // The sources each view is checked against: the best `cfg.sources` of the pair list that
-    // loaded, without the view itself.
     let source_lists: Vec<Vec<usize>> = views
         .iter()
         .map(|v| {
@@ -415,27 +487,24 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
             ));
         }
     }
-    let thresholds = ConsistencyThresholds {
-        pixel_threshold: cfg.pixel_threshold,
-        depth_threshold: cfg.depth_threshold,
-        min_consistent: cfg.min_consistent,
-    };
+    source_lists
+}
 
-    // Passes 1 and 2 (median, average) write the next depth of every view; pass 3 checks.
+/// Passes 1 (median) and 2 (average): each writes the next depth of every view (and, after
+/// pass 1, the geometric masks); `run(k, previous pass, kind)` runs one view's pass. Returns
+/// the pixels each view keeps after pass 1.
+fn refine_passes(
+    views: &[LoadedView],
+    cfg: &FusionConfig,
+    store: &store::DepthStore,
+    run: &(dyn Fn(usize, usize, PassKind) -> Result<consistency::PassOutput> + Sync),
+) -> Result<Vec<usize>> {
     let mut geometric = vec![0usize; views.len()];
     for (pass, kind) in [(1, PassKind::Median), (2, PassKind::Average)] {
         let counts: Vec<Result<usize>> = (0..views.len())
             .into_par_iter()
             .map(|k| {
-                let out = run_pass(
-                    &views,
-                    k,
-                    &source_lists[k],
-                    pass - 1,
-                    &store,
-                    &thresholds,
-                    kind,
-                )?;
+                let out = run(k, pass - 1, kind)?;
                 let kept = out.depth.iter().filter(|&&d| d > 0.0).count();
                 if pass == 1 {
                     if let Some(dir) = &cfg.masks_dir {
@@ -455,38 +524,7 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
         store.drop_pass(pass - 1, views.iter().map(|v| v.id));
     }
 
-    // Pass 3 only checks: the surviving depths are the cloud.
-    let points: Vec<Result<usize>> = (0..views.len())
-        .into_par_iter()
-        .map(|k| {
-            let out = run_pass(
-                &views,
-                k,
-                &source_lists[k],
-                2,
-                &store,
-                &thresholds,
-                PassKind::Check,
-            )?;
-            if let Some(dir) = &cfg.masks_dir {
-                write_mask(dir, views[k].id, "final", &out.depth)?;
-            }
-            store.put(FINAL_PASS, views[k].id, &out.depth)?;
-            Ok(out.depth.iter().filter(|&&d| d > 0.0).count())
-        })
-        .collect();
-    let points = points.into_iter().collect::<Result<Vec<_>>>()?;
-    store.drop_pass(2, views.iter().map(|v| v.id));
-    Ok(Filtered {
-        names,
-        views,
-        source_lists,
-        geometric,
-        points,
-        store,
-        summary,
-        _scratch: scratch_tmp,
-    })
+    Ok(geometric)
 }
 
 /// Loads view `id`, checks its files against each other, applies the photometric filter and
