@@ -380,6 +380,81 @@ pub fn write_scene(
         clock = std::time::Instant::now();
         t
     };
+    let (renders, depth_ranges, empty) = render_views(cfg, seed, scene, cams, dir, progress)?;
+    seconds.render = lap();
+    let samples = pair_samples(&renders, cams, cfg.pair_samples_per_view);
+    let culls: Vec<CameraCull> = cams
+        .par_iter()
+        .map(|c| CameraCull::new(scene, c, w, h, CULL_TILE))
+        .collect();
+    let scores = pair_scores(scene, cams, &culls, w, h, &samples);
+    let sources = select_sources(&scores, &rig.partner, cfg.max_sources.min(n - 1));
+    let pairs = PairList {
+        entries: sources
+            .iter()
+            .enumerate()
+            .map(|(ref_id, s)| PairEntry {
+                ref_id,
+                sources: s.clone(),
+            })
+            .collect(),
+    };
+    write_pair(&sub("cams").join("pair.txt"), &pairs)?;
+    progress(n as u64 + 1);
+    seconds.pairs = lap();
+
+    let occ_dir = sub("occlusion");
+    let vis: Vec<RefVisibility> = (0..n)
+        .into_par_iter()
+        .map(|r| occlusion_masks(scene, cams, &culls, &renders[r], r, &sources[r], &occ_dir))
+        .collect::<Result<_>>()?;
+    let occlusion = occlusion_stats(&vis);
+    progress(n as u64 + 2);
+    seconds.masks = lap();
+
+    let spacing = cfg
+        .gt_spacing
+        .unwrap_or_else(|| median_footprint(&renders, cams));
+    let cloud = gt_points(scene, &renders, cams, spacing);
+    write_ply(&sub("gt").join("points.ply"), &cloud)?;
+    seconds.points = lap();
+
+    let summary = SceneSummary {
+        name: dir
+            .file_name()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        seed,
+        views: n,
+        width: w,
+        height: h,
+        layout: rig.layout,
+        primitives: primitive_info(scene),
+        depth_ranges,
+        empty_pixel_fraction: empty as f64 / (n * w * h) as f64,
+        gt_spacing: spacing,
+        gt_points: cloud.points.len(),
+        occlusion,
+        seconds,
+    };
+    write_json(&sub("gt").join("scene.json"), &summary)?;
+    progress(n as u64 + 3);
+    Ok(summary)
+}
+
+/// Renders and writes every view (image, depth, camera); returns the renders, each view's
+/// depth range `[start, max]` and the number of empty pixels.
+#[allow(clippy::type_complexity)]
+fn render_views(
+    cfg: &SceneConfig,
+    seed: u64,
+    scene: &Scene,
+    cams: &[Camera],
+    dir: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<(Vec<ViewRender>, Vec<[f64; 2]>, usize)> {
+    let (w, h, n) = (cfg.width, cfg.height, cams.len());
+    let sub = |name: &str| dir.join(name);
     let mut renders = Vec::with_capacity(n);
     let mut depth_ranges = Vec::with_capacity(n);
     let mut empty = 0usize;
@@ -412,33 +487,11 @@ pub fn write_scene(
         progress(i as u64 + 1);
     }
 
-    seconds.render = lap();
-    let samples = pair_samples(&renders, cams, cfg.pair_samples_per_view);
-    let culls: Vec<CameraCull> = cams
-        .par_iter()
-        .map(|c| CameraCull::new(scene, c, w, h, CULL_TILE))
-        .collect();
-    let scores = pair_scores(scene, cams, &culls, w, h, &samples);
-    let sources = select_sources(&scores, &rig.partner, cfg.max_sources.min(n - 1));
-    let pairs = PairList {
-        entries: sources
-            .iter()
-            .enumerate()
-            .map(|(ref_id, s)| PairEntry {
-                ref_id,
-                sources: s.clone(),
-            })
-            .collect(),
-    };
-    write_pair(&sub("cams").join("pair.txt"), &pairs)?;
-    progress(n as u64 + 1);
-    seconds.pairs = lap();
+    Ok((renders, depth_ranges, empty))
+}
 
-    let occ_dir = sub("occlusion");
-    let vis: Vec<RefVisibility> = (0..n)
-        .into_par_iter()
-        .map(|r| occlusion_masks(scene, cams, &culls, &renders[r], r, &sources[r], &occ_dir))
-        .collect::<Result<_>>()?;
+/// The scene's occlusion statistics from each reference view's visibility counts.
+fn occlusion_stats(vis: &[RefVisibility]) -> OcclusionStats {
     let valid: u64 = vis.iter().map(|v| v.valid).sum();
     let frac = |a: u64, b: u64| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     let pair_fracs: Vec<(f64, f64)> = vis
@@ -456,44 +509,13 @@ pub fn write_scene(
             pair_fracs.iter().map(f).sum::<f64>() / pair_fracs.len() as f64
         }
     };
-    let occlusion = OcclusionStats {
+    OcclusionStats {
         reference_pixels: valid,
         occluded_in_any: frac(vis.iter().map(|v| v.occluded_any).sum(), valid),
         invisible_in_any: frac(vis.iter().map(|v| v.invisible_any).sum(), valid),
         occluded_per_pair: mean(&|p| p.0),
         outside_per_pair: mean(&|p| p.1),
-    };
-    progress(n as u64 + 2);
-    seconds.masks = lap();
-
-    let spacing = cfg
-        .gt_spacing
-        .unwrap_or_else(|| median_footprint(&renders, cams));
-    let cloud = gt_points(scene, &renders, cams, spacing);
-    write_ply(&sub("gt").join("points.ply"), &cloud)?;
-    seconds.points = lap();
-
-    let summary = SceneSummary {
-        name: dir
-            .file_name()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default(),
-        seed,
-        views: n,
-        width: w,
-        height: h,
-        layout: rig.layout,
-        primitives: primitive_info(scene),
-        depth_ranges,
-        empty_pixel_fraction: empty as f64 / (n * w * h) as f64,
-        gt_spacing: spacing,
-        gt_points: cloud.points.len(),
-        occlusion,
-        seconds,
-    };
-    write_json(&sub("gt").join("scene.json"), &summary)?;
-    progress(n as u64 + 3);
-    Ok(summary)
+    }
 }
 
 #[cfg(test)]
