@@ -46,7 +46,9 @@ fn parse_fusion(s: &str) -> Result<VolumeFusion, String> {
 }
 
 fn main() -> Result<()> {
-    vismvsnet::runtime::keep_freed_memory();
+    for w in vismvsnet::runtime::keep_freed_memory() {
+        eprintln!("warning: {w}");
+    }
     let args = Args::parse();
     vismvsnet::runtime::set_threads(args.threads);
     let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&args.inputs)

@@ -18,7 +18,10 @@ static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 ///
 /// With the `jemalloc` feature: no dirty or muzzy page decay, for every arena (existing and
 /// future); without it: glibc's heap keeps freed memory (no `mmap` for large blocks, no trim).
-pub fn keep_freed_memory() {
+/// Returns what could not be set (the caller decides whether to warn): memory then works, but
+/// freed pages may be returned early.
+pub fn keep_freed_memory() -> Vec<String> {
+    let mut problems = Vec::new();
     #[cfg(feature = "jemalloc")]
     {
         use tikv_jemalloc_ctl::raw;
@@ -34,9 +37,9 @@ pub fn keep_freed_memory() {
         let n: u32 = unsafe { raw::read(b"arenas.narenas\0") }.unwrap_or(0);
         for kind in ["dirty", "muzzy"] {
             if let Err(e) = set(format!("arenas.{kind}_decay_ms")) {
-                eprintln!(
-                    "warning: jemalloc arenas.{kind}_decay_ms: {e}; freed memory may be returned early"
-                );
+                problems.push(format!(
+                    "jemalloc arenas.{kind}_decay_ms: {e}; freed memory may be returned early"
+                ));
             }
             for i in 0..n {
                 let _ = set(format!("arena.{i}.{kind}_decay_ms"));
@@ -46,9 +49,15 @@ pub fn keep_freed_memory() {
     #[cfg(not(feature = "jemalloc"))]
     // SAFETY: mallopt only changes allocator tunables; it is safe to call at any time.
     unsafe {
-        libc::mallopt(libc::M_MMAP_MAX, 0);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        // mallopt returns 0 when it refuses a setting.
+        if libc::mallopt(libc::M_MMAP_MAX, 0) == 0
+            || libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX) == 0
+        {
+            problems
+                .push("glibc mallopt refused a setting; freed memory may be returned early".into());
+        }
     }
+    problems
 }
 
 /// Sets libtorch's intra-op threads when `threads` > 0 (0 keeps libtorch's default, the core count).
@@ -79,7 +88,7 @@ mod tests {
     /// After the call, the main thread's arena and the default of new arenas keep freed pages.
     #[test]
     fn keep_freed_memory_turns_off_jemalloc_decay() {
-        super::keep_freed_memory();
+        assert!(super::keep_freed_memory().is_empty());
         for name in [
             &b"arenas.dirty_decay_ms\0"[..],
             b"arenas.muzzy_decay_ms\0",

@@ -227,7 +227,9 @@ fn nan_sample_is_skipped() {
 #[test]
 #[ignore]
 fn bench_step() {
-    vismvsnet::runtime::keep_freed_memory();
+    for w in vismvsnet::runtime::keep_freed_memory() {
+        eprintln!("warning: {w}");
+    }
     let sizes = std::env::var("VISMVS_BENCH").unwrap_or_else(|_| "320x256".into());
     let cfg = tiny_config([32, 16, 8]);
     vismvsnet::runtime::set_threads(2);

@@ -61,7 +61,9 @@ struct Args {
 }
 
 fn main() {
-    vismvsnet::runtime::keep_freed_memory();
+    for w in vismvsnet::runtime::keep_freed_memory() {
+        eprintln!("warning: {w}");
+    }
     if let Err(e) = run(Args::parse()) {
         eprintln!("error: {e:#}");
         std::process::exit(1);

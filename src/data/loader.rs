@@ -204,14 +204,9 @@ impl Loader {
             order: None,
             pool: None,
             skipped: Vec::new(),
-            on_skip: Box::new(|s: &Skipped| {
-                eprintln!(
-                    "warning: skipping {} view {}: {}",
-                    if s.scene.is_empty() { "." } else { &s.scene },
-                    s.ref_id,
-                    s.error
-                )
-            }),
+            // The library never prints: skipped samples are kept in `skipped_samples`, and a
+            // caller that wants to report them as they happen sets `on_skip`.
+            on_skip: Box::new(|_: &Skipped| {}),
             emitted_this_epoch: false,
             failed: false,
         }
@@ -229,7 +224,8 @@ impl Loader {
         self
     }
 
-    /// Called for each skipped sample instead of the default warning on stderr.
+    /// Called for each skipped sample as it is skipped (by default nothing is done; every skip is
+    /// also kept in [`Loader::skipped_samples`]).
     pub fn on_skip(mut self, hook: impl FnMut(&Skipped) + Send + 'static) -> Self {
         self.on_skip = Box::new(hook);
         self

@@ -17,7 +17,9 @@ struct Args {
 }
 
 fn main() {
-    vismvsnet::runtime::keep_freed_memory();
+    for w in vismvsnet::runtime::keep_freed_memory() {
+        eprintln!("warning: {w}");
+    }
     match main_inner(Args::parse()) {
         Ok(true) => {}
         Ok(false) => std::process::exit(1),
