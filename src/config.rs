@@ -14,6 +14,20 @@ use serde::Serialize;
 use crate::io::{atomic_write, read_text};
 use crate::{Error, Result};
 
+/// Reads a YAML config (as [`load`]) and checks it with `validate`; a failed check is an error
+/// naming the file.
+pub fn load_checked<T: DeserializeOwned>(
+    path: &Path,
+    validate: impl FnOnce(&T) -> Result<()>,
+) -> Result<T> {
+    let cfg: T = load(path)?;
+    validate(&cfg).map_err(|e| Error::Config {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    })?;
+    Ok(cfg)
+}
+
 /// Reads the YAML file `path` into `T`.
 pub fn load<T: DeserializeOwned>(path: &Path) -> Result<T> {
     from_str(&read_text(path)?, path)

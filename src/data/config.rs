@@ -251,12 +251,7 @@ impl DatasetConfig {
 
     /// Reads a YAML file holding just this section, and validates it.
     pub fn load(path: &Path) -> Result<Self> {
-        let cfg: DatasetConfig = crate::config::load(path)?;
-        cfg.validate().map_err(|e| Error::Config {
-            path: path.to_path_buf(),
-            msg: e.to_string(),
-        })?;
-        Ok(cfg)
+        crate::config::load_checked(path, Self::validate)
     }
 
     /// Checks values that serde cannot: counts, sizes, templates.

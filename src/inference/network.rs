@@ -29,11 +29,7 @@ pub fn model_config_for(checkpoint: &Path) -> Result<(ModelConfig, String)> {
         #[serde(default, rename = "data")]
         _data: Option<serde_yaml_ng::Value>,
     }
-    let b: Beside = crate::config::load(&path)?;
-    b.model.validate().map_err(|e| Error::Config {
-        path: path.clone(),
-        msg: e.to_string(),
-    })?;
+    let b: Beside = crate::config::load_checked(&path, |b: &Beside| b.model.validate())?;
     Ok((b.model, path.display().to_string()))
 }
 

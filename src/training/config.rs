@@ -102,12 +102,7 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// Reads a YAML config.
     pub fn load(path: &Path) -> Result<Self> {
-        let cfg: TrainConfig = crate::config::load(path)?;
-        cfg.validate().map_err(|e| Error::Config {
-            path: path.to_path_buf(),
-            msg: e.to_string(),
-        })?;
-        Ok(cfg)
+        crate::config::load_checked(path, Self::validate)
     }
 
     /// Checks values that serde cannot.
