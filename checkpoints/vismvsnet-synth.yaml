@@ -30,7 +30,7 @@ data:
   num_src_min: 1
   augment: true
   allow_fewer: false
-  skip_invalid: false
+  skip_invalid: true
 val:
   layout: blended
   root: data/synth_train
@@ -51,7 +51,7 @@ val:
   num_src_min: null
   augment: false
   allow_fewer: false
-  skip_invalid: false
+  skip_invalid: true
 train:
   run_dir: runs/synth
   steps: 40000
