@@ -359,8 +359,8 @@ impl Stage {
     }
 
     /// One stage in the order of the paper's Figure 2: per source, a pair cost volume, its latent
-    /// volume, pair depth and uncertainty ([`Stage::pair_step`]); the latent volumes fused; the
-    /// fused volume regularised into the depth and probability ([`Stage::fused_step`]).
+    /// volume, pair depth and uncertainty (`pair_step`); the latent volumes fused; the
+    /// fused volume regularised into the depth and probability (`fused_step`).
     /// `ref_feat` `[B, 32, h, w]`, `src_feats` one `[B, 32, h, w]` per source view.
     /// `volume_kind`: the kind the cost volumes are regularised in (bfloat16 inference); the
     /// warping, the fused-volume sums and every read-out (depth, probability, uncertainty) stay in
