@@ -133,19 +133,21 @@ fn the_documented_typo_message_is_the_real_one() {
     );
 }
 
-/// Every shipped training config (`configs/train/*.yaml`) loads and validates as `vismvs-train`
-/// reads it.
+/// Every shipped training config (`configs/train/*.yaml`, `configs/ablation/*.yaml`) loads and
+/// validates as `vismvs-train` reads it.
 #[test]
 fn every_shipped_training_config_loads_and_validates() {
     let mut n = 0;
-    for e in std::fs::read_dir(root().join("configs/train")).unwrap() {
-        let p = e.unwrap().path();
-        if p.extension().is_some_and(|e| e == "yaml") {
-            let cfg = TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-            cfg.validate()
-                .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-            n += 1;
+    for dir in ["configs/train", "configs/ablation"] {
+        for e in std::fs::read_dir(root().join(dir)).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|e| e == "yaml") {
+                let cfg = TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                cfg.validate()
+                    .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                n += 1;
+            }
         }
     }
-    assert!(n >= 3, "only {n} configs found");
+    assert!(n >= 9, "only {n} configs found");
 }
