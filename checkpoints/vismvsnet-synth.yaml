@@ -53,7 +53,7 @@ val:
   allow_fewer: false
   skip_invalid: true
 train:
-  run_dir: runs/synth
+  run_dir: runs/synth_from_average
   steps: 40000
   batch_size: 1
   learning_rate: 0.001
@@ -80,4 +80,4 @@ train:
   validate_every: 250
   val_samples: 40
   log_every: 10
-  init: null
+  init: checkpoints/ablation/average.safetensors

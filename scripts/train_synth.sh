@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The long synthetic training run (configs/train/synth.yaml), started or resumed:
 #   bash scripts/train_synth.sh            # renders the data when missing, then trains/resumes
-#   nice -n 19 nohup bash scripts/train_synth.sh > runs/synth.out 2>&1 &    (in the background)
-# It resumes bit-exactly from the newest checkpoint in runs/synth (weights, Adam state, loader
+#   nice -n 19 nohup bash scripts/train_synth.sh > runs/synth_from_average.out 2>&1 &    (in the background)
+# It resumes bit-exactly from the newest checkpoint in train.run_dir (weights, Adam state, loader
 # position, RNG). Without a run directory (a fresh machine) and with TRAIN_INIT set to a weights
 # file (e.g. the committed checkpoints/vismvsnet-synth.safetensors), a new run starts from those
 # weights instead (Adam state and data position restart).

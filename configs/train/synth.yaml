@@ -11,6 +11,11 @@
 # sees two-view stereo, wide and narrow baselines and many-view fusion alike.
 # Batch 1 on 2 CPU cores; a constant learning rate of 1e-3 for the first 60 % of the steps, then
 # halved at 60/80/90 %: the total is far beyond one session, the run resumes exactly across them.
+# Warm start (train.init): the average-fusion network of the ablation (checkpoints/ablation/
+# average.safetensors, 1000 steps at 160x128, docs/ablation.md; the two fusions share every
+# weight). From scratch, visibility fusion's first hundreds of steps are unstable (the untrained
+# exp(-S) weights); from this start its validation < 1 interval reached 40 % in 250 steps, where
+# the run from scratch (runs/synth) had 8 % after 1250.
 model:
   stages:
     - {feature_scale: 8, depth_num: 32, interval_scale: 4}
@@ -41,7 +46,8 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/synth
+  run_dir: runs/synth_from_average
+  init: checkpoints/ablation/average.safetensors
   steps: 40000
   batch_size: 1
   learning_rate: 1.0e-3
