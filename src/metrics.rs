@@ -29,6 +29,12 @@ pub struct DepthMetrics {
     pub valid_pixels: usize,
 }
 
+/// The GT depths that count (the official `val.py`): `[d_min, d_min + (max_d - 2) * interval]`
+/// (NaN is outside).
+pub fn valid_depths(d_min: f64, interval: f64, max_d: f64) -> std::ops::RangeInclusive<f64> {
+    d_min..=d_min + (max_d - 2.0) * interval
+}
+
 /// The official validation metrics (the official `val.py`) of `pred` against `gt`, both `[H, W]`
 /// and of the
 /// same size (resize the ground truth first with [`resize_bilinear`], as the official code does).
@@ -55,12 +61,12 @@ pub fn depth_metrics(
             "depth_metrics: the depth interval {interval} is not positive"
         )));
     }
-    let d_max = d_min + (max_d - 2.0) * interval;
+    let valid = valid_depths(d_min, interval, max_d);
     let mut pool = ErrorPool::default();
     // Serial, in row-major order: the f64 sum is the same bits on every run.
     Zip::from(pred.view()).and(gt.view()).for_each(|&p, &g| {
         let g = g as f64;
-        if g >= d_min && g <= d_max {
+        if valid.contains(&g) {
             pool.add((p as f64 - g).abs() / interval);
         }
     });
@@ -141,13 +147,13 @@ pub fn visibility_split(
             gt.height()
         )));
     }
-    let d_max = d_min + (max_d - 2.0) * interval;
+    let valid = valid_depths(d_min, interval, max_d);
     let mut pools = [ErrorPool::default(); 2];
     Zip::indexed(pred.view())
         .and(gt.view())
         .for_each(|(y, x), &p, &g| {
             let g = g as f64;
-            if g >= d_min && g <= d_max {
+            if valid.contains(&g) {
                 let seen_by_all = masks.iter().all(|m| m[[y, x]] >= 0.5);
                 pools[usize::from(!seen_by_all)].add((p as f64 - g).abs() / interval);
             }
@@ -408,13 +414,12 @@ fn evaluate_view_inner(
             .to_luma8();
         let occ_small = resize_nearest(crate::io::image::luma_view(&occ), u.width(), u.height());
         let g = resize_bilinear(&gt_depth, u.width(), u.height());
-        let d_max = range.start + (max_d - 2.0) * interval;
+        let valid = valid_depths(range.start, interval, max_d);
         Zip::from(u.view())
             .and(g.view())
             .and(&occ_small)
             .for_each(|&s, &gd, &o| {
-                let gd = gd as f64;
-                if gd >= range.start && gd <= d_max {
+                if valid.contains(&(gd as f64)) {
                     scores.push(s);
                     labels.push(o < 128);
                 }

@@ -166,35 +166,27 @@ impl Tally {
     fn add(&mut self, sample: &Sample, out: &ModelOutput, gt: &Tensor) -> Result<()> {
         let d_min = sample.cams.double_value(&[0, 1, 3, 0]);
         let interval = sample.cams.double_value(&[0, 1, 3, 1]);
+        // The last stage's maps stay for the visibility split and the AUROC.
+        let mut last = None;
         for (s, stage) in out.stages.iter().enumerate() {
             let size = stage.depth.size();
-            let gt_k = gt.upsample_bilinear2d([size[2], size[3]], false, None, None);
-            let m = crate::metrics::depth_metrics(
-                &Map::from_tensor(&stage.depth)?,
-                &Map::from_tensor(&gt_k)?,
-                d_min,
-                interval,
-                self.max_d,
-            )?;
+            let depth = Map::from_tensor(&stage.depth)?;
+            let gt_k =
+                Map::from_tensor(&gt.upsample_bilinear2d([size[2], size[3]], false, None, None))?;
+            let m = crate::metrics::depth_metrics(&depth, &gt_k, d_min, interval, self.max_d)?;
             if m.l1.is_finite() {
                 self.sums[s][0] += m.l1;
                 self.sums[s][1] += m.less1;
                 self.sums[s][2] += m.less3;
                 self.counts[s] += 1;
             }
+            last = Some((size, depth, gt_k));
         }
-        let last = out.stages.last().expect("at least one stage");
-        let Some(occ) = &sample.occlusion else {
+        let (Some(occ), Some((size, depth, gt_k))) = (&sample.occlusion, last) else {
             return Ok(());
         };
-        let size = last.depth.size();
-        let gt_k =
-            Map::from_tensor(&gt.upsample_bilinear2d([size[2], size[3]], false, None, None))?;
-        let d_max = d_min + (self.max_d - 2.0) * interval;
-        let valid: Vec<bool> = gt_k
-            .iter()
-            .map(|&g| (g as f64) >= d_min && (g as f64) <= d_max)
-            .collect();
+        let pairs = &out.stages.last().expect("at least one stage").pairs;
+        let valid = crate::metrics::valid_depths(d_min, interval, self.max_d);
         // [n_src, 1, h, w] at the stage size: 1 where the source sees the reference pixel.
         let masks = occ
             .to_kind(Kind::Float)
@@ -202,20 +194,14 @@ impl Tally {
         let masks: Vec<Map> = (0..masks.size()[0])
             .map(|v| Map::from_tensor(&masks.get(v)))
             .collect::<Result<_>>()?;
-        let [vis, occ] = crate::metrics::visibility_split(
-            &Map::from_tensor(&last.depth)?,
-            &gt_k,
-            &masks,
-            d_min,
-            interval,
-            self.max_d,
-        )?;
+        let [vis, occ] =
+            crate::metrics::visibility_split(&depth, &gt_k, &masks, d_min, interval, self.max_d)?;
         self.visible_pool.merge(&vis);
         self.occluded_pool.merge(&occ);
-        for (pair, mask) in last.pairs.iter().zip(&masks) {
+        for (pair, mask) in pairs.iter().zip(&masks) {
             let s_map = Map::from_tensor(&pair.log_uncertainty)?;
-            for ((&ok, &vis), &s) in valid.iter().zip(mask.iter()).zip(s_map.iter()) {
-                if ok {
+            for ((&g, &vis), &s) in gt_k.iter().zip(mask.iter()).zip(s_map.iter()) {
+                if valid.contains(&(g as f64)) {
                     self.scores.push(s);
                     self.occluded.push(vis < 0.5);
                 }
