@@ -20,16 +20,8 @@ bash scripts/setup.sh
 bash scripts/fetch_photos.sh
 cargo build --release --bins
 BIN=target/release
-render() { # out seed scenes
-  if [ ! -f "$1/synth.json" ]; then
-    rm -rf "$1.partial"
-    $BIN/vismvs-synth --out "$1.partial" --scenes "$3" --views 10 --width 160 --height 128 \
-      --seed "$2" --photos data/photos > /dev/null
-    mv "$1.partial" "$1"
-  fi
-}
-render data/ablation_train 3000 120
-render data/ablation_test 61000 16
+bash scripts/render_once.sh data/ablation_train 120 10 160 128 3000
+bash scripts/render_once.sh data/ablation_test 16 10 160 128 61000
 mkdir -p runs/ablation checkpoints/ablation
 
 one() { # variant: train (or resume), copy the final weights, evaluate

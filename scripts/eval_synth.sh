@@ -10,10 +10,5 @@ DATA=data/synth_test
 bash scripts/setup.sh
 bash scripts/fetch_photos.sh
 cargo build --release --bins
-if [ ! -f "$DATA/synth.json" ]; then
-  rm -rf "$DATA.partial"
-  target/release/vismvs-synth --out "$DATA.partial" --scenes 8 --views 10 --width 320 --height 256 \
-    --seed 60000 --photos data/photos > /dev/null
-  mv "$DATA.partial" "$DATA"
-fi
+bash scripts/render_once.sh "$DATA" 8 10 320 256 60000
 target/release/vismvs-train --config configs/train/synth_test.yaml --evaluate "$CKPT" --val-samples 0

@@ -14,13 +14,7 @@ bash scripts/setup.sh
 bash scripts/fetch_photos.sh
 cargo build --release --bins
 BIN=target/release
-if [ ! -f "$DATA/synth.json" ]; then
-  echo "train_synth: rendering $DATA (240 scenes, 12 views, 320x256)" >&2
-  rm -rf "$DATA.partial"
-  $BIN/vismvs-synth --out "$DATA.partial" --scenes 240 --views 12 --width 320 --height 256 \
-    --seed 1000 --photos data/photos > /dev/null
-  mv "$DATA.partial" "$DATA"
-fi
+bash scripts/render_once.sh "$DATA" 240 12 320 256 1000
 RUN_DIR=$(awk '/^  run_dir:/ { print $2 }' "$CONFIG")
 if ls "$RUN_DIR"/step_*.json > /dev/null 2>&1; then
   exec $BIN/vismvs-train --config "$CONFIG" --resume
