@@ -6,7 +6,8 @@
 //! depth is sampled there, and that source point is projected back into the reference. The source
 //! agrees when the round trip lands within `pixel_threshold` pixels of the start and its depth in
 //! the reference camera is within `depth_threshold` (relative) of the reference depth.
-use ndarray::{Array2, ArrayView2, Zip};
+use ndarray::{Array2, ArrayView1, ArrayView2, CowArray, Ix2, Zip};
+use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::io::Map;
@@ -77,6 +78,23 @@ impl Transfer {
         }
     }
 
+    /// [`Transfer::map`] of the pixels `(x[j], y)` at depths `d[j]` into `u`, `v`, `z`.
+    #[inline(always)]
+    fn map_row(&self, x: &[f64], y: f64, d: &[f64], u: &mut [f64], v: &mut [f64], z: &mut [f64]) {
+        for ((((&x, &d), u), v), z) in x.iter().zip(d).zip(u).zip(v).zip(z) {
+            (*u, *v, *z) = self.map(x, y, d);
+        }
+    }
+
+    /// [`Transfer::map`] of the pixels `(u[j], v[j])` at depths `d[j]`, in place: `(u, v)`
+    /// becomes the target pixel, `z` the target depth.
+    #[inline(always)]
+    fn map_in_place(&self, u: &mut [f64], v: &mut [f64], d: &[f64], z: &mut [f64]) {
+        for (((u, v), &d), z) in u.iter_mut().zip(v.iter_mut()).zip(d).zip(z) {
+            (*u, *v, *z) = self.map(*u, *v, d);
+        }
+    }
+
     /// `(u, v, z)` in the target view of the continuous pixel `(x, y)` at depth `d`.
     #[inline(always)]
     fn map(&self, x: f64, y: f64, d: f64) -> (f64, f64, f64) {
@@ -101,43 +119,73 @@ fn floor(x: f64) -> f64 {
     }
 }
 
-/// The source depth at continuous pixel `(u, v)`: bilinear when the four neighbours all have a
-/// depth, otherwise the nearest pixel's depth when it has one. `None` outside the image.
-#[inline(always)]
-fn sample_depth(src: &SourceView, u: f64, v: f64) -> Option<f64> {
-    let (rows, cols) = src.depth.dim();
-    let (w, h) = (cols as f64, rows as f64);
-    // NaN fails these comparisons too.
-    if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
-        return None;
+/// A source depth map as one standard-layout slice `[H * W]` (borrowed when the view already is).
+struct DepthGrid<'a> {
+    data: CowArray<'a, f32, Ix2>,
+    width: usize,
+    height: usize,
+}
+
+impl<'a> DepthGrid<'a> {
+    fn new(depth: &'a ArrayView2<'_, f32>) -> DepthGrid<'a> {
+        let (height, width) = depth.dim();
+        DepthGrid {
+            data: depth.as_standard_layout(),
+            width,
+            height,
+        }
     }
-    let x = u - 0.5;
-    let y = v - 0.5;
-    let x0 = floor(x);
-    let y0 = floor(y);
-    let fx = x - x0;
-    let fy = y - y0;
-    let last_x = cols as isize - 1;
-    let last_y = rows as isize - 1;
-    let xa = (x0 as isize).clamp(0, last_x) as usize;
-    let xb = (x0 as isize + 1).clamp(0, last_x) as usize;
-    let ya = (y0 as isize).clamp(0, last_y) as usize;
-    let yb = (y0 as isize + 1).clamp(0, last_y) as usize;
-    let d00 = src.depth[[ya, xa]];
-    let d01 = src.depth[[ya, xb]];
-    let d10 = src.depth[[yb, xa]];
-    let d11 = src.depth[[yb, xb]];
-    if d00 > 0.0 && d01 > 0.0 && d10 > 0.0 && d11 > 0.0 {
-        let top = d00 as f64 * (1.0 - fx) + d01 as f64 * fx;
-        let bottom = d10 as f64 * (1.0 - fx) + d11 as f64 * fx;
-        return Some(top * (1.0 - fy) + bottom * fy);
+
+    /// The source depth at continuous pixel `(u, v)`: bilinear when the four neighbours all
+    /// have a depth, otherwise the nearest pixel's depth when it has one; NaN ("no sample")
+    /// outside the image or without a depth.
+    #[inline(always)]
+    fn sample(&self, u: f64, v: f64) -> f64 {
+        let (cols, rows) = (self.width, self.height);
+        let (w, h) = (cols as f64, rows as f64);
+        // NaN fails these comparisons too.
+        if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
+            return f64::NAN;
+        }
+        let data = self.data.as_slice().expect("standard layout");
+        let x = u - 0.5;
+        let y = v - 0.5;
+        let x0 = floor(x);
+        let y0 = floor(y);
+        let fx = x - x0;
+        let fy = y - y0;
+        let last_x = cols as isize - 1;
+        let last_y = rows as isize - 1;
+        let xa = (x0 as isize).clamp(0, last_x) as usize;
+        let xb = (x0 as isize + 1).clamp(0, last_x) as usize;
+        let ya = (y0 as isize).clamp(0, last_y) as usize * cols;
+        let yb = (y0 as isize + 1).clamp(0, last_y) as usize * cols;
+        let d00 = data[ya + xa];
+        let d01 = data[ya + xb];
+        let d10 = data[yb + xa];
+        let d11 = data[yb + xb];
+        if d00 > 0.0 && d01 > 0.0 && d10 > 0.0 && d11 > 0.0 {
+            let top = d00 as f64 * (1.0 - fx) + d01 as f64 * fx;
+            let bottom = d10 as f64 * (1.0 - fx) + d11 as f64 * fx;
+            return top * (1.0 - fy) + bottom * fy;
+        }
+        let d = data[v as usize * cols + u as usize];
+        if d > 0.0 && d.is_finite() {
+            d as f64
+        } else {
+            f64::NAN
+        }
     }
-    let d = src.depth[[v as usize, u as usize]];
-    (d > 0.0 && d.is_finite()).then_some(d as f64)
 }
 
 /// Runs one geometric pass for a reference depth map `[H, W]` against its sources. Pixels with
 /// depth <= 0 stay 0. Parallel over rows.
+///
+/// A row is tested source by source over all its undecided pixels at once ([`RowTest`]): the two
+/// projections of a batch are branch-free loops the compiler vectorises, where a pixel-by-pixel
+/// loop was one long dependency chain (projection, division, sample, projection, division) broken
+/// by data-dependent branches. Each pixel still sees its sources in the same order with the same
+/// early stop and the same arithmetic, so the result is the same to the bit.
 pub fn geometric_pass(
     camera: &Camera,
     depth: ArrayView2<f32>,
@@ -145,77 +193,201 @@ pub fn geometric_pass(
     thresholds: &ConsistencyThresholds,
     kind: PassKind,
 ) -> PassOutput {
-    let forward: Vec<Transfer> = sources
-        .iter()
-        .map(|s| Transfer::new(camera, s.camera))
-        .collect();
-    let backward: Vec<Transfer> = sources
-        .iter()
-        .map(|s| Transfer::new(s.camera, camera))
-        .collect();
-    let px2 = thresholds.pixel_threshold * thresholds.pixel_threshold;
-    let rel = thresholds.depth_threshold;
-    let need = thresholds.min_consistent;
+    let test = PassSetup {
+        forward: sources
+            .iter()
+            .map(|s| Transfer::new(camera, s.camera))
+            .collect(),
+        backward: sources
+            .iter()
+            .map(|s| Transfer::new(s.camera, camera))
+            .collect(),
+        sources,
+        grids: sources.iter().map(|s| DepthGrid::new(&s.depth)).collect(),
+        px2: thresholds.pixel_threshold * thresholds.pixel_threshold,
+        rel: thresholds.depth_threshold,
+        need: thresholds.min_consistent,
+        kind,
+    };
     let (height, width) = depth.dim();
     let mut out_depth = Map::filled(width, height, 0.0);
     let mut consistent = Array2::<u8>::zeros((height, width));
     Zip::indexed(depth.rows())
         .and(out_depth.view_mut().rows_mut())
         .and(consistent.rows_mut())
-        .par_for_each(|row, depth_row, mut out_row, mut count_row| {
-            let mut values: Vec<f64> = Vec::with_capacity(sources.len() + 1);
-            let y = row as f64 + 0.5;
-            for (col, &d) in depth_row.iter().enumerate() {
-                if !(d > 0.0 && d.is_finite()) {
-                    continue;
-                }
-                let d = d as f64;
-                let x = col as f64 + 0.5;
-                values.clear();
-                for (s, src) in sources.iter().enumerate() {
-                    // Stop once the outcome is decided: a check needs no more than enough
-                    // agreeing sources, and no pass can reach the minimum with too few left.
-                    let n = values.len();
-                    if (kind == PassKind::Check && n >= need) || n + (sources.len() - s) < need {
-                        break;
-                    }
-                    let (u, v, z) = forward[s].map(x, y, d);
-                    if z <= 0.0 {
-                        continue;
-                    }
-                    let Some(ds) = sample_depth(src, u, v) else {
-                        continue;
-                    };
-                    let (xr, yr, zr) = backward[s].map(u, v, ds);
-                    let dx = xr - x;
-                    let dy = yr - y;
-                    if zr > 0.0 && dx * dx + dy * dy < px2 && (d - zr).abs() < rel * d.max(zr) {
-                        values.push(zr);
+        .into_par_iter()
+        .for_each_init(
+            || RowTest::new(sources.len()),
+            |scratch, (row, depth_row, mut out_row, mut count_row)| {
+                scratch.run(&test, row, depth_row);
+                for k in 0..scratch.cols.len() {
+                    let col = scratch.cols[k] as usize;
+                    let n = scratch.counts[k] as usize;
+                    count_row[col] = n.min(u8::MAX as usize) as u8;
+                    if let Some(out) = test.update(scratch.depth[k], scratch.values_of(k)) {
+                        out_row[col] = out;
                     }
                 }
-                let n = values.len();
-                count_row[col] = n.min(u8::MAX as usize) as u8;
-                if n < thresholds.min_consistent {
-                    continue;
-                }
-                out_row[col] = match kind {
-                    PassKind::Check => d as f32,
-                    PassKind::Average => ((values.iter().sum::<f64>() + d) / (n + 1) as f64) as f32,
-                    PassKind::Median => {
-                        values.push(d);
-                        // The official pick: index floor(m/2) of the m values sorted descending,
-                        // i.e. the lower middle for an even count.
-                        let m = values.len();
-                        let k = m / 2;
-                        let (_, kth, _) = values.select_nth_unstable_by(k, |a, b| b.total_cmp(a));
-                        *kth as f32
-                    }
-                };
-            }
-        });
+            },
+        );
     PassOutput {
         depth: out_depth,
         consistent,
+    }
+}
+
+/// The transfers and thresholds of one pass.
+struct PassSetup<'s, 'a> {
+    forward: Vec<Transfer>,
+    backward: Vec<Transfer>,
+    sources: &'s [SourceView<'a>],
+    grids: Vec<DepthGrid<'s>>,
+    px2: f64,
+    rel: f64,
+    need: usize,
+    kind: PassKind,
+}
+
+impl PassSetup<'_, '_> {
+    /// Whether a pixel with `n` agreeing sources still needs source `s`: a check needs no more
+    /// than enough agreeing sources, and no pass can reach the minimum with too few left.
+    #[inline(always)]
+    fn undecided(&self, n: usize, s: usize) -> bool {
+        !((self.kind == PassKind::Check && n >= self.need)
+            || n + (self.sources.len() - s) < self.need)
+    }
+
+    /// The new depth of a pixel at reference depth `d` whose agreeing sources re-projected to
+    /// `values` (in source order), or `None` when too few agree.
+    fn update(&self, d: f64, values: &mut [f64]) -> Option<f32> {
+        let n = values.len() - 1;
+        if n < self.need {
+            return None;
+        }
+        Some(match self.kind {
+            PassKind::Check => d as f32,
+            PassKind::Average => ((values[..n].iter().sum::<f64>() + d) / (n + 1) as f64) as f32,
+            PassKind::Median => {
+                values[n] = d;
+                // The official pick: index floor(m/2) of the m values sorted descending, i.e.
+                // the lower middle for an even count.
+                let k = values.len() / 2;
+                let (_, kth, _) = values.select_nth_unstable_by(k, |a, b| b.total_cmp(a));
+                *kth as f32
+            }
+        })
+    }
+}
+
+/// Scratch space of one row: its pixels with a depth, their agreeing re-projected depths, and
+/// the batch of the source under test.
+struct RowTest {
+    /// Column of each pixel with a depth.
+    cols: Vec<u32>,
+    /// Its reference depth.
+    depth: Vec<f64>,
+    /// Agreeing sources so far.
+    counts: Vec<u32>,
+    /// `stride` slots per pixel: the agreeing re-projected depths, then room for the reference
+    /// depth (the median's last value).
+    values: Vec<f64>,
+    stride: usize,
+    /// The batch: pixel index, then its pixel centre and depth, the source pixel and depth, the
+    /// sampled source depth and its point back in the reference.
+    batch: Vec<u32>,
+    x: Vec<f64>,
+    d: Vec<f64>,
+    u: Vec<f64>,
+    v: Vec<f64>,
+    z: Vec<f64>,
+    sampled: Vec<f64>,
+}
+
+impl RowTest {
+    fn new(sources: usize) -> RowTest {
+        RowTest {
+            cols: Vec::new(),
+            depth: Vec::new(),
+            counts: Vec::new(),
+            values: Vec::new(),
+            stride: sources + 1,
+            batch: Vec::new(),
+            x: Vec::new(),
+            d: Vec::new(),
+            u: Vec::new(),
+            v: Vec::new(),
+            z: Vec::new(),
+            sampled: Vec::new(),
+        }
+    }
+
+    /// The values slot of pixel `k`: its agreeing depths and one free slot.
+    fn values_of(&mut self, k: usize) -> &mut [f64] {
+        let n = self.counts[k] as usize;
+        &mut self.values[k * self.stride..k * self.stride + n + 1]
+    }
+
+    /// Tests every pixel with a depth of row `row` against the sources, in source order.
+    fn run(&mut self, setup: &PassSetup, row: usize, depth_row: ArrayView1<f32>) {
+        self.cols.clear();
+        self.depth.clear();
+        for (col, &d) in depth_row.iter().enumerate() {
+            if d > 0.0 && d.is_finite() {
+                self.cols.push(col as u32);
+                self.depth.push(d as f64);
+            }
+        }
+        let pixels = self.cols.len();
+        let y = row as f64 + 0.5;
+        self.counts.clear();
+        self.counts.resize(pixels, 0);
+        self.values.resize(pixels * self.stride, 0.0);
+        for (s, grid) in setup.grids.iter().enumerate() {
+            self.batch.clear();
+            self.x.clear();
+            self.d.clear();
+            for k in 0..pixels {
+                if setup.undecided(self.counts[k] as usize, s) {
+                    self.batch.push(k as u32);
+                    self.x.push(self.cols[k] as f64 + 0.5);
+                    self.d.push(self.depth[k]);
+                }
+            }
+            if self.batch.is_empty() {
+                break;
+            }
+            let n = self.batch.len();
+            for buffer in [&mut self.u, &mut self.v, &mut self.z, &mut self.sampled] {
+                buffer.resize(n, 0.0);
+            }
+            let (u, v, z) = (&mut self.u, &mut self.v, &mut self.z);
+            setup.forward[s].map_row(&self.x, y, &self.d, u, v, z);
+            // "No sample" is NaN, which fails every comparison below.
+            for j in 0..n {
+                self.sampled[j] = if self.z[j] > 0.0 {
+                    grid.sample(self.u[j], self.v[j])
+                } else {
+                    f64::NAN
+                };
+            }
+            // The back-projection overwrites the batch's source pixel with the reference one.
+            let (u, v, z) = (&mut self.u, &mut self.v, &mut self.z);
+            setup.backward[s].map_in_place(u, v, &self.sampled, z);
+            for j in 0..n {
+                let (xr, yr, zr) = (self.u[j], self.v[j], self.z[j]);
+                let (x, d) = (self.x[j], self.d[j]);
+                let dx = xr - x;
+                let dy = yr - y;
+                if zr > 0.0
+                    && dx * dx + dy * dy < setup.px2
+                    && (d - zr).abs() < setup.rel * d.max(zr)
+                {
+                    let k = self.batch[j] as usize;
+                    self.values[k * self.stride + self.counts[k] as usize] = zr;
+                    self.counts[k] += 1;
+                }
+            }
+        }
     }
 }
 
@@ -274,6 +446,110 @@ mod tests {
         let (u, v, z) = t.map(10.5, 7.5, 4.0);
         let (u2, v2, z2) = b.project(a.unproject(10.5, 7.5, 4.0));
         assert!((u - u2).abs() < 1e-9 && (v - v2).abs() < 1e-9 && (z - z2).abs() < 1e-9);
+    }
+
+    /// The pixel-by-pixel form of the pass (the official loop order: pixel, then sources).
+    fn pass_pixel_by_pixel(
+        camera: &Camera,
+        depth: &Map,
+        sources: &[SourceView],
+        th: &ConsistencyThresholds,
+        kind: PassKind,
+    ) -> (Map, Array2<u8>) {
+        let grids: Vec<DepthGrid> = sources.iter().map(|s| DepthGrid::new(&s.depth)).collect();
+        let (height, width) = depth.dim();
+        let mut out = Map::filled(width, height, 0.0);
+        let mut counts = Array2::<u8>::zeros((height, width));
+        for ((row, col), &d) in depth.view().indexed_iter() {
+            if !(d > 0.0 && d.is_finite()) {
+                continue;
+            }
+            let (x, y, d) = (col as f64 + 0.5, row as f64 + 0.5, d as f64);
+            let mut values = Vec::new();
+            for (s, src) in sources.iter().enumerate() {
+                let n = values.len();
+                if (kind == PassKind::Check && n >= th.min_consistent)
+                    || n + (sources.len() - s) < th.min_consistent
+                {
+                    break;
+                }
+                let (u, v, z) = Transfer::new(camera, src.camera).map(x, y, d);
+                let ds = if z > 0.0 {
+                    grids[s].sample(u, v)
+                } else {
+                    f64::NAN
+                };
+                let (xr, yr, zr) = Transfer::new(src.camera, camera).map(u, v, ds);
+                let (dx, dy) = (xr - x, yr - y);
+                let px2 = th.pixel_threshold * th.pixel_threshold;
+                if zr > 0.0
+                    && dx * dx + dy * dy < px2
+                    && (d - zr).abs() < th.depth_threshold * d.max(zr)
+                {
+                    values.push(zr);
+                }
+            }
+            counts[[row, col]] = values.len() as u8;
+            if values.len() < th.min_consistent {
+                continue;
+            }
+            let n = values.len() as f64;
+            out[[row, col]] = match kind {
+                PassKind::Check => d as f32,
+                PassKind::Average => ((values.iter().sum::<f64>() + d) / (n + 1.0)) as f32,
+                PassKind::Median => {
+                    values.push(d);
+                    values.sort_by(|a, b| b.total_cmp(a));
+                    values[values.len() / 2] as f32
+                }
+            };
+        }
+        (out, counts)
+    }
+
+    /// The batched pass equals the pixel-by-pixel one to the bit, for every kind, on noisy
+    /// depths with holes (so that sources agree, disagree, sample the nearest pixel or fall
+    /// outside).
+    #[test]
+    fn batched_pass_equals_pixel_by_pixel() {
+        let (w, h) = (40, 30);
+        let cams = [cam(0.0), cam(0.15), cam(-0.1), cam(0.3)];
+        let noisy = |seed: u32| {
+            let mut m = Map::filled(w, h, 0.0);
+            for ((y, x), d) in m.view_mut().indexed_iter_mut() {
+                let k = (x as u32 * 7919 + y as u32 * 104_729 + seed * 15_485_863) % 1000;
+                // 5 % holes, otherwise a fronto-parallel plane with +-0.4 % noise.
+                if k >= 50 {
+                    *d = 5.0 * (1.0 + (k as f32 - 500.0) * 8e-6);
+                }
+            }
+            m
+        };
+        let maps: Vec<Map> = (0..4).map(noisy).collect();
+        let sources: Vec<SourceView> = (1..4)
+            .map(|i| SourceView {
+                camera: &cams[i],
+                depth: maps[i].view(),
+            })
+            .collect();
+        let th = ConsistencyThresholds {
+            pixel_threshold: 1.0,
+            depth_threshold: 0.004,
+            min_consistent: 2,
+        };
+        for kind in [PassKind::Median, PassKind::Average, PassKind::Check] {
+            let out = geometric_pass(&cams[0], maps[0].view(), &sources, &th, kind);
+            let (depth, counts) = pass_pixel_by_pixel(&cams[0], &maps[0], &sources, &th, kind);
+            let kept = depth.iter().filter(|&&d| d > 0.0).count();
+            assert!(kept > 100 && kept < w * h * 9 / 10, "{kind:?}: {kept} kept");
+            assert_eq!(out.consistent, counts, "{kind:?}");
+            let same = out
+                .depth
+                .iter()
+                .zip(depth.iter())
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "{kind:?}");
+        }
     }
 
     /// Fronto-parallel plane seen by three translated cameras: every pixel whose projection stays
