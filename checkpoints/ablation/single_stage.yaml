@@ -1,0 +1,75 @@
+model:
+  stages:
+  - feature_scale: 2
+    depth_num: 64
+    interval_scale: 2.0
+  fusion: visibility
+data:
+  layout: blended
+  root: data/ablation_train
+  paths: null
+  scenes: []
+  scene_list: training_list.txt
+  lights: []
+  mode: train
+  num_src: 3
+  max_d: 128
+  interval_scale: 1.0
+  range_from_max: false
+  resize:
+    kind: keep
+  crop: null
+  random_sources: true
+  random_sources_from: 5
+  num_src_min: null
+  augment: true
+  allow_fewer: false
+  skip_invalid: true
+val:
+  layout: blended
+  root: data/ablation_train
+  paths: null
+  scenes: []
+  scene_list: validation_list.txt
+  lights: []
+  mode: val
+  num_src: 3
+  max_d: 128
+  interval_scale: 1.0
+  range_from_max: false
+  resize:
+    kind: keep
+  crop: null
+  random_sources: false
+  random_sources_from: 10
+  num_src_min: null
+  augment: false
+  allow_fewer: false
+  skip_invalid: true
+train:
+  run_dir: runs/ablation/single_stage
+  steps: 1000
+  batch_size: 1
+  learning_rate: 0.001
+  lr_milestones:
+  - 0.6
+  - 0.8
+  - 0.9
+  lr_factor: 0.5
+  betas:
+  - 0.9
+  - 0.999
+  eps: 1e-8
+  weight_decay: 0.0
+  stage_weights:
+  - 2.0
+  seed: 7
+  threads: 1
+  device: cpu
+  workers: 1
+  checkpoint_every: 100
+  keep_last: 1
+  validate_every: 250
+  val_samples: 30
+  log_every: 10
+  init: null
