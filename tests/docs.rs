@@ -151,3 +151,25 @@ fn every_shipped_training_config_loads_and_validates() {
     }
     assert!(n >= 9, "only {n} configs found");
 }
+
+/// Every shipped ablation checkpoint (`checkpoints/ablation/V.safetensors`) loads strictly into
+/// the network its `.yaml` describes: the five variants of docs/ablation.md are all there.
+#[test]
+fn every_ablation_checkpoint_loads_into_its_network() {
+    let dir = root().join("checkpoints/ablation");
+    for v in [
+        "variance",
+        "average",
+        "max_pool",
+        "visibility",
+        "single_stage",
+    ] {
+        let yaml = dir.join(format!("{v}.yaml"));
+        let cfg = TrainConfig::load(&yaml).unwrap_or_else(|e| panic!("{}: {e}", yaml.display()));
+        let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let _net = vismvsnet::model::VisMvsNet::new(&vs.root(), &cfg.model);
+        let weights = dir.join(format!("{v}.safetensors"));
+        vismvsnet::checkpoint::load_weights(&mut vs, &weights)
+            .unwrap_or_else(|e| panic!("{}: {e}", weights.display()));
+    }
+}

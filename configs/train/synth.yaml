@@ -9,8 +9,11 @@
 # 0.5/1/2 and Adam. Per sample, 1 to 5 sources (uniform count, mean 3: the official trainer's
 # cost) drawn from the view's top 5 of pair.txt (the official trainer takes the top 3): the network
 # sees two-view stereo, wide and narrow baselines and many-view fusion alike.
-# Batch 1 on 2 CPU cores; a constant learning rate of 1e-3 for the first 60 % of the steps, then
-# halved at 60/80/90 %: the total is far beyond one session, the run resumes exactly across them.
+# Batch 1 on 2 CPU cores; a learning rate of 1e-3, halved at 50/75/90 % of the 3000 steps (1500,
+# 2250, 2700); the run resumes exactly across sessions. The run started with 40 000 steps (halving
+# at 60 %); at step 1400 its validation had flattened at 1e-3 (< 1 interval 55.0 % at step 1000,
+# 55.2 % at 1250), so the schedule was shortened to this one there (a resume keeps the weights,
+# the Adam state and the data position, and takes the schedule from this file).
 # Warm start (train.init): the average-fusion network of the ablation (checkpoints/ablation/
 # average.safetensors, 1000 steps at 160x128, docs/ablation.md; the two fusions share every
 # weight). From scratch, visibility fusion's first hundreds of steps are unstable (the untrained
@@ -48,10 +51,10 @@ val:
 train:
   run_dir: runs/synth_from_average
   init: checkpoints/ablation/average.safetensors
-  steps: 40000
+  steps: 3000
   batch_size: 1
   learning_rate: 1.0e-3
-  lr_milestones: [0.6, 0.8, 0.9]
+  lr_milestones: [0.5, 0.75, 0.9]
   lr_factor: 0.5
   stage_weights: [0.5, 1.0, 2.0]
   seed: 7

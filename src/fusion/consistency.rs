@@ -181,7 +181,7 @@ impl<'a> DepthGrid<'a> {
 /// Runs one geometric pass for a reference depth map `[H, W]` against its sources. Pixels with
 /// depth <= 0 stay 0. Parallel over rows.
 ///
-/// A row is tested source by source over all its undecided pixels at once ([`RowTest`]): the two
+/// A row is tested source by source over all its undecided pixels at once: the two
 /// projections of a batch are branch-free loops the compiler vectorises, where a pixel-by-pixel
 /// loop was one long dependency chain (projection, division, sample, projection, division) broken
 /// by data-dependent branches. Each pixel still sees its sources in the same order with the same

@@ -395,8 +395,11 @@ impl BasicBlock {
 
     /// `[N, cin, ...] -> [N, cout, .../stride]`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let out = relu(self.conv1.forward_bn(x, &self.bn1, train));
-        let out = self.conv2.forward_bn(&out, &self.bn2, train);
+        let mid = relu(self.conv1.forward_bn(x, &self.bn1, train));
+        let out = self.conv2.forward_bn(&mid, &self.bn2, train);
+        // Freed before the residual (in eval; autograd keeps what it needs): at 1/2 of
+        // 1920x1056 with 16 hypotheses each 8-channel volume is 260 MB.
+        drop(mid);
         let residual = match &self.downsample {
             Some((conv, bn)) => conv.forward_bn(x, bn, train),
             None => x.shallow_clone(),
@@ -513,34 +516,54 @@ impl UNet {
     }
 
     /// Returns the bottom (coarsest encoder output) followed by every decoder output,
-    /// coarse to fine: `[bottom, dec_0, dec_1, ...]`.
-    pub fn forward_t(&self, x: &Tensor, train: bool) -> Vec<Tensor> {
+    /// coarse to fine: `[bottom, dec_0, dec_1, ...]`. Takes `x` by value so that, in eval, the
+    /// input is freed once the first level has read it.
+    pub fn forward_t(&self, x: Tensor, train: bool) -> Vec<Tensor> {
+        self.run(x, train, true)
+    }
+
+    /// The finest output only (multi_scale = 1); drops the coarser ones as soon as possible.
+    pub fn forward_last(&self, x: Tensor, train: bool) -> Tensor {
+        self.run(x, train, false)
+            .pop()
+            .expect("a UNet has an output")
+    }
+
+    /// [`UNet::forward_t`]; without `keep_coarse` only the finest output is kept. Every
+    /// intermediate is dropped as soon as it is used: in eval the peak of a full-resolution
+    /// decoder level is then its concatenation and its output, not also the upsampled input, the
+    /// skip and the network's input (in training autograd keeps them whatever is dropped here).
+    fn run(&self, x: Tensor, train: bool, keep_coarse: bool) -> Vec<Tensor> {
         let mut skips = Vec::with_capacity(self.encoder.len());
-        let mut x = x.shallow_clone();
+        let mut x = x;
         for level in &self.encoder {
             x = level.forward_t(&x, train);
             skips.push(x.shallow_clone());
         }
         // The bottom is not a skip connection of any decoder level.
         skips.pop();
-        let mut outputs = vec![x.shallow_clone()];
+        let mut outputs = Vec::with_capacity(self.decoder.len() + 1);
+        if keep_coarse || self.decoder.is_empty() {
+            outputs.push(x.shallow_clone());
+        }
         for level in &self.decoder {
             let skip = skips.pop().expect("one skip per decoder level");
             let up = level.upsample.forward(&x);
-            x = level.fuse.forward(&Tensor::cat(&[up, skip], 1));
+            drop(x);
+            let joined = Tensor::cat(&[up, skip], 1);
+            x = level.fuse.forward(&joined);
+            drop(joined);
             if let Some(refine) = &level.refine {
                 x = refine.forward_t(&x, train);
             }
-            outputs.push(x.shallow_clone());
+            if keep_coarse {
+                outputs.push(x.shallow_clone());
+            }
+        }
+        if !keep_coarse && !self.decoder.is_empty() {
+            outputs.push(x);
         }
         outputs
-    }
-
-    /// The finest output only (multi_scale = 1); drops the coarser ones as soon as possible.
-    pub fn forward_last(&self, x: &Tensor, train: bool) -> Tensor {
-        self.forward_t(x, train)
-            .pop()
-            .expect("a UNet has an output")
     }
 }
 

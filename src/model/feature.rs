@@ -56,7 +56,7 @@ impl FeatExt {
     /// `[N, 32, H/2, W/2]`, in the layout of `images` (channels-last or contiguous, blocks.rs).
     pub fn forward_t(&self, images: &Tensor, train: bool) -> [Tensor; 3] {
         let x = relu(self.init_conv.forward_bn(images, &self.init_bn, train)); // [N, 16, H/2, W/2]
-        let outs = self.unet.forward_t(&x, train); // bottom H/8, dec H/4, dec H/2
+        let outs = self.unet.forward_t(x, train); // bottom H/8, dec H/4, dec H/2
         [
             self.final_conv_1.forward(&outs[0]),
             self.final_conv_2.forward(&outs[1]),

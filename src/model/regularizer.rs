@@ -45,8 +45,9 @@ impl PairRegularizer {
         }
     }
 
-    /// `[N, 8, D, h, w]` correlation -> `[N, 8, D, h, w]` latent volume (D, h, w even).
-    pub fn forward_t(&self, volume: &Tensor, train: bool) -> Tensor {
+    /// `[N, 8, D, h, w]` correlation -> `[N, 8, D, h, w]` latent volume (D, h, w even). Takes
+    /// the volume by value: in eval it is freed once the first block has read it.
+    pub fn forward_t(&self, volume: Tensor, train: bool) -> Tensor {
         self.unet.forward_last(volume, train)
     }
 }
@@ -88,7 +89,7 @@ impl FusedRegularizer {
     }
 
     /// `[N, 8, D, h, w]` fused volume -> `[N, D, h, w]` score.
-    pub fn forward_t(&self, fused: &Tensor, train: bool) -> Tensor {
+    pub fn forward_t(&self, fused: Tensor, train: bool) -> Tensor {
         let x = self.unet.forward_last(fused, train);
         self.final_conv.forward(&x).squeeze_dim(1)
     }

@@ -438,8 +438,7 @@ impl Stage {
             WARP_CHUNK_BYTES,
         );
         drop(grid);
-        let latent = self.reg.forward_t(&volume, train);
-        drop(volume);
+        let latent = self.reg.forward_t(volume, train);
         let (prob, expectation) = soft_argmax(&self.reg_pair.forward(&latent).to_kind(kind));
         let depth = expectation * &hyp.interval + &hyp.start; // [B, 1, h, w]
         let log_uncertainty = self.uncert_net.forward_t(&entropy(&prob), train);
@@ -463,11 +462,11 @@ impl Stage {
         pairs: Vec<PairOutput>,
         train: bool,
     ) -> StageOutput {
-        let score = self
-            .reg_fuse
-            .forward_t(&fused.to_kind(volume_kind), train)
-            .to_kind(kind);
+        // `to_kind` to the same kind shares the storage: `fused` goes too, so that the
+        // regulariser can free its input.
+        let input = fused.to_kind(volume_kind);
         drop(fused);
+        let score = self.reg_fuse.forward_t(input, train).to_kind(kind);
         let (prob, expectation) = soft_argmax(&score);
         let prob = prob_map(&prob, &expectation);
         StageOutput {
