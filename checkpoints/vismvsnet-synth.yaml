@@ -54,12 +54,12 @@ val:
   skip_invalid: true
 train:
   run_dir: runs/synth_from_average
-  steps: 40000
+  steps: 3000
   batch_size: 1
   learning_rate: 0.001
   lr_milestones:
-  - 0.6
-  - 0.8
+  - 0.5
+  - 0.75
   - 0.9
   lr_factor: 0.5
   betas:

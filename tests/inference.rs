@@ -425,9 +425,10 @@ fn explicit_size_and_max_dim_resize_and_crop_with_the_intrinsics_adjusted() {
 }
 
 /// The shipped synthetic checkpoint on a held-out scene (a seed the training set does not use):
-/// the final depth is within 3 depth intervals of the ground truth on at least 45 % of the valid
-/// pixels. Measured 2026-12-16 with the shipped weights (warm start, step 500): 68.4 % (l1 8.2
-/// intervals; step 250: 58.0 %; the run from scratch at step 1250: 14.3 %, l1 37.2); the
+/// the final depth is within 3 depth intervals of the ground truth on at least 65 % of the valid
+/// pixels. Measured 2026-12-16 with the shipped weights (warm start, step 2000): 82.1 % (l1 4.05
+/// intervals; step 500: 68.4 %, l1 8.2; step 250: 58.0 %; the run from scratch at step 1250:
+/// 14.3 %, l1 37.2); the
 /// untrained network scored 2.8 % on validation scenes of the plain generator, so the floor
 /// separates a trained from a broken network. Raise it as the shipped checkpoint improves.
 #[test]
@@ -467,8 +468,8 @@ fn synthetic_checkpoint_is_accurate_on_a_held_out_scene() {
     let (_, l1, _, less3, views) = *report.mean.iter().find(|m| m.0 == 3).expect("stage 3");
     eprintln!("synthetic checkpoint, held-out scene: l1 {l1:.2} intervals, <3 intervals {less3:.3} ({views} views)");
     assert!(
-        less3 >= 0.45,
-        "<3-interval accuracy {less3:.3} is below the floor 0.45"
+        less3 >= 0.65,
+        "<3-interval accuracy {less3:.3} is below the floor 0.65"
     );
 }
 
