@@ -6,7 +6,9 @@
 //! depth is sampled there, and that source point is projected back into the reference. The source
 //! agrees when the round trip lands within `pixel_threshold` pixels of the start and its depth in
 //! the reference camera is within `depth_threshold` (relative) of the reference depth.
-use ndarray::{Array2, ArrayView1, ArrayView2, CowArray, Ix2, Zip};
+use std::borrow::Cow;
+
+use ndarray::{Array2, ArrayView1, ArrayView2, Zip};
 use rayon::prelude::*;
 
 use crate::camera::Camera;
@@ -119,18 +121,22 @@ fn floor(x: f64) -> f64 {
     }
 }
 
-/// A source depth map as one standard-layout slice `[H * W]` (borrowed when the view already is).
+/// A source depth map as one row-major slice `[H * W]` (borrowed when the view already is one).
 struct DepthGrid<'a> {
-    data: CowArray<'a, f32, Ix2>,
+    data: Cow<'a, [f32]>,
     width: usize,
     height: usize,
 }
 
 impl<'a> DepthGrid<'a> {
-    fn new(depth: &'a ArrayView2<'_, f32>) -> DepthGrid<'a> {
+    fn new(depth: &ArrayView2<'a, f32>) -> DepthGrid<'a> {
         let (height, width) = depth.dim();
+        let data = match depth.to_slice() {
+            Some(slice) => Cow::Borrowed(slice),
+            None => Cow::Owned(depth.iter().copied().collect()),
+        };
         DepthGrid {
-            data: depth.as_standard_layout(),
+            data,
             width,
             height,
         }
@@ -147,7 +153,7 @@ impl<'a> DepthGrid<'a> {
         if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
             return f64::NAN;
         }
-        let data = self.data.as_slice().expect("standard layout");
+        let data = &self.data;
         let x = u - 0.5;
         let y = v - 0.5;
         let x0 = floor(x);
@@ -202,7 +208,6 @@ pub fn geometric_pass(
             .iter()
             .map(|s| Transfer::new(s.camera, camera))
             .collect(),
-        sources,
         grids: sources.iter().map(|s| DepthGrid::new(&s.depth)).collect(),
         px2: thresholds.pixel_threshold * thresholds.pixel_threshold,
         rel: thresholds.depth_threshold,
@@ -237,24 +242,24 @@ pub fn geometric_pass(
 }
 
 /// The transfers and thresholds of one pass.
-struct PassSetup<'s, 'a> {
+struct PassSetup<'a> {
     forward: Vec<Transfer>,
     backward: Vec<Transfer>,
-    sources: &'s [SourceView<'a>],
-    grids: Vec<DepthGrid<'s>>,
+    /// One per source, in source order.
+    grids: Vec<DepthGrid<'a>>,
     px2: f64,
     rel: f64,
     need: usize,
     kind: PassKind,
 }
 
-impl PassSetup<'_, '_> {
+impl PassSetup<'_> {
     /// Whether a pixel with `n` agreeing sources still needs source `s`: a check needs no more
     /// than enough agreeing sources, and no pass can reach the minimum with too few left.
     #[inline(always)]
     fn undecided(&self, n: usize, s: usize) -> bool {
         !((self.kind == PassKind::Check && n >= self.need)
-            || n + (self.sources.len() - s) < self.need)
+            || n + (self.grids.len() - s) < self.need)
     }
 
     /// The new depth of a pixel at reference depth `d` whose agreeing sources re-projected to
