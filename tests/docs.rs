@@ -142,9 +142,8 @@ fn every_shipped_training_config_loads_and_validates() {
         for e in std::fs::read_dir(root().join(dir)).unwrap() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|e| e == "yaml") {
-                let cfg = TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-                cfg.validate()
-                    .unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                // `load` validates too.
+                TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
                 n += 1;
             }
         }

@@ -214,7 +214,14 @@ pub fn select_views(
 }
 
 /// An image that will be imported: its model entry, camera, depth range, file and observed points.
-type KeptImage<'a> = (&'a ColmapImage, Camera, DepthRange, PathBuf, HashSet<u64>);
+/// An image that will be imported: its camera, depth range, file and observed 3D points.
+struct KeptImage<'a> {
+    image: &'a ColmapImage,
+    camera: Camera,
+    depth: DepthRange,
+    file: PathBuf,
+    observed: HashSet<u64>,
+}
 
 /// Imports the sparse model in `sparse` (text or binary; see [`SparseModel::read`]) with its
 /// images in `images` into the general layout under `out`: `images/%08d.jpg`,
@@ -236,8 +243,8 @@ pub fn import_sparse(
     let (model, format) = SparseModel::read(sparse)?;
     model.validate(sparse)?;
     let (kept, skipped) = usable_images(&model, format, sparse, images, opts)?;
-    let observed: Vec<HashSet<u64>> = kept.iter().map(|v| v.4.clone()).collect();
-    let centers: Vec<Vec3> = kept.iter().map(|v| v.1.center()).collect();
+    let observed: Vec<HashSet<u64>> = kept.iter().map(|v| v.observed.clone()).collect();
+    let centers: Vec<Vec3> = kept.iter().map(|v| v.camera.center()).collect();
     let points: BTreeMap<u64, Vec3> = model.points.iter().map(|(id, p)| (*id, p.xyz)).collect();
     let sources = select_views(&observed, &centers, &points, opts);
 
@@ -245,12 +252,16 @@ pub fn import_sparse(
         let d = out.join(sub);
         std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
     }
-    kept.par_iter().enumerate().try_for_each(
-        |(index, (_, cam, range, file, _))| -> Result<()> {
-            write_cam(&out.join(format!("cams/{index:08}_cam.txt")), cam, range)?;
-            copy_as_jpeg(file, &out.join(format!("images/{index:08}.jpg")))
-        },
-    )?;
+    kept.par_iter()
+        .enumerate()
+        .try_for_each(|(index, v)| -> Result<()> {
+            write_cam(
+                &out.join(format!("cams/{index:08}_cam.txt")),
+                &v.camera,
+                &v.depth,
+            )?;
+            copy_as_jpeg(&v.file, &out.join(format!("images/{index:08}.jpg")))
+        })?;
     let pairs = PairList {
         entries: sources
             .iter()
@@ -264,8 +275,8 @@ pub fn import_sparse(
     write_pair(&out.join("pair.txt"), &pairs)?;
     atomic_write(&out.join("image_ids.txt"), |w| {
         writeln!(w, "# VIEW_INDEX COLMAP_IMAGE_ID NAME")?;
-        for (index, (image, ..)) in kept.iter().enumerate() {
-            writeln!(w, "{index} {} {}", image.id, image.name)?;
+        for (index, v) in kept.iter().enumerate() {
+            writeln!(w, "{index} {} {}", v.image.id, v.image.name)?;
         }
         Ok(())
     })?;
@@ -274,13 +285,13 @@ pub fn import_sparse(
         .iter()
         .zip(&sources)
         .enumerate()
-        .map(|(index, ((image, cam, range, _, obs), src))| ImportedView {
+        .map(|(index, (v, src))| ImportedView {
             index,
-            image_id: image.id,
-            name: image.name.clone(),
-            camera: *cam,
-            depth: *range,
-            num_points: obs.len(),
+            image_id: v.image.id,
+            name: v.image.name.clone(),
+            camera: v.camera,
+            depth: v.depth,
+            num_points: v.observed.len(),
             num_sources: src.len(),
         })
         .collect();
@@ -346,7 +357,13 @@ fn usable_images<'m>(
             .map(|id| cam.world_to_camera(model.points[id].xyz)[2])
             .collect();
         match depth_range(&mut depths, k[0][0], opts) {
-            Ok(range) => kept.push((image, cam, range, file, observed)),
+            Ok(depth) => kept.push(KeptImage {
+                image,
+                camera: cam,
+                depth,
+                file,
+                observed,
+            }),
             Err(reason) => skipped.push(skip(reason)),
         }
     }

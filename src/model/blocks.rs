@@ -543,10 +543,11 @@ impl UNet {
         // The bottom is not a skip connection of any decoder level.
         skips.pop();
         let mut outputs = Vec::with_capacity(self.decoder.len() + 1);
-        if keep_coarse || self.decoder.is_empty() {
-            outputs.push(x.shallow_clone());
-        }
         for level in &self.decoder {
+            // The bottom, then each decoder output but the last (pushed below).
+            if keep_coarse {
+                outputs.push(x.shallow_clone());
+            }
             let skip = skips.pop().expect("one skip per decoder level");
             let up = level.upsample.forward(&x);
             drop(x);
@@ -556,13 +557,8 @@ impl UNet {
             if let Some(refine) = &level.refine {
                 x = refine.forward_t(&x, train);
             }
-            if keep_coarse {
-                outputs.push(x.shallow_clone());
-            }
         }
-        if !keep_coarse && !self.decoder.is_empty() {
-            outputs.push(x);
-        }
+        outputs.push(x);
         outputs
     }
 }

@@ -388,14 +388,13 @@ impl Stage {
         };
         let mut pairs = Vec::new();
         let fused = if fusion == VolumeFusion::Variance {
-            let cl = spec.channels_last;
             variance_volume(
                 ref_feat,
                 src_feats,
                 grid,
                 hyp.num,
                 spec.kind,
-                cl,
+                spec.channels_last,
                 WARP_CHUNK_BYTES,
             )
         } else {
