@@ -8,7 +8,7 @@
 //! the reference camera is within `depth_threshold` (relative) of the reference depth.
 use std::borrow::Cow;
 
-use ndarray::{Array2, ArrayView1, ArrayView2, Zip};
+use ndarray::{Array2, ArrayView1, ArrayView2, ArrayViewMut1, Zip};
 use rayon::prelude::*;
 
 use crate::camera::Camera;
@@ -223,16 +223,8 @@ pub fn geometric_pass(
         .into_par_iter()
         .for_each_init(
             || RowTest::new(sources.len()),
-            |scratch, (row, depth_row, mut out_row, mut count_row)| {
-                scratch.run(&test, row, depth_row);
-                for k in 0..scratch.cols.len() {
-                    let col = scratch.cols[k] as usize;
-                    let n = scratch.counts[k] as usize;
-                    count_row[col] = n.min(u8::MAX as usize) as u8;
-                    if let Some(out) = test.update(scratch.depth[k], scratch.values_of(k)) {
-                        out_row[col] = out;
-                    }
-                }
+            |scratch, (row, depth_row, out_row, count_row)| {
+                scratch.run(&test, row, depth_row, (out_row, count_row));
             },
         );
     PassOutput {
@@ -264,6 +256,7 @@ impl PassSetup<'_> {
 
     /// The new depth of a pixel at reference depth `d` whose agreeing sources re-projected to
     /// `values` (in source order), or `None` when too few agree.
+    #[inline(always)]
     fn update(&self, d: f64, values: &mut [f64]) -> Option<f32> {
         let n = values.len() - 1;
         if n < self.need {
@@ -283,6 +276,9 @@ impl PassSetup<'_> {
         })
     }
 }
+
+/// A row's outputs: the new depths and the consistent-source counts.
+type Out<'a> = (ArrayViewMut1<'a, f32>, ArrayViewMut1<'a, u8>);
 
 /// Scratch space of one row: its pixels with a depth, their agreeing re-projected depths, and
 /// the batch of the source under test.
@@ -332,8 +328,58 @@ impl RowTest {
         &mut self.values[k * self.stride..k * self.stride + n + 1]
     }
 
-    /// Tests every pixel with a depth of row `row` against the sources, in source order.
-    fn run(&mut self, setup: &PassSetup, row: usize, depth_row: ArrayView1<f32>) {
+    /// Tests every pixel with a depth of row `row` against the sources, in source order, and
+    /// writes the row's new depths and consistent-source counts.
+    ///
+    /// On x86-64 CPUs with AVX2 the loops run as AVX2 code (four lanes of f64 instead of SSE2's
+    /// two); the operations and their order are the same, so the result is the same to the bit
+    /// (Rust never fuses a multiply and an add on its own).
+    fn run(&mut self, setup: &PassSetup, row: usize, depth_row: ArrayView1<f32>, out: Out) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.run_avx2(setup, row, depth_row, out) };
+        }
+        self.run_portable(setup, row, depth_row, out);
+    }
+
+    /// [`RowTest::run`] compiled for AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(
+        &mut self,
+        setup: &PassSetup,
+        row: usize,
+        depth_row: ArrayView1<f32>,
+        out: Out,
+    ) {
+        self.run_portable(setup, row, depth_row, out);
+    }
+
+    /// The body of [`RowTest::run`], inlined into each instruction-set variant.
+    #[inline(always)]
+    fn run_portable(
+        &mut self,
+        setup: &PassSetup,
+        row: usize,
+        depth_row: ArrayView1<f32>,
+        out: Out,
+    ) {
+        self.test(setup, row, depth_row);
+        let (mut out_row, mut count_row) = out;
+        for k in 0..self.cols.len() {
+            let col = self.cols[k] as usize;
+            let n = self.counts[k] as usize;
+            count_row[col] = n.min(u8::MAX as usize) as u8;
+            if let Some(depth) = setup.update(self.depth[k], self.values_of(k)) {
+                out_row[col] = depth;
+            }
+        }
+    }
+
+    /// The consistency test of [`RowTest::run`]: fills `cols`, `depth`, `counts` and `values`.
+    #[inline(always)]
+    fn test(&mut self, setup: &PassSetup, row: usize, depth_row: ArrayView1<f32>) {
         self.cols.clear();
         self.depth.clear();
         for (col, &d) in depth_row.iter().enumerate() {
@@ -347,51 +393,63 @@ impl RowTest {
         self.counts.clear();
         self.counts.resize(pixels, 0);
         self.values.resize(pixels * self.stride, 0.0);
+        // The batch starts as every pixel and, after each source, keeps the pixels still
+        // undecided for the next one (in column order, as a rebuild would list them).
+        self.batch.clear();
+        self.x.clear();
+        self.d.clear();
+        if setup.undecided(0, 0) {
+            self.batch.extend(0..pixels as u32);
+            self.x.extend(self.cols.iter().map(|&c| c as f64 + 0.5));
+            self.d.extend_from_slice(&self.depth);
+        }
         for (s, grid) in setup.grids.iter().enumerate() {
-            self.batch.clear();
-            self.x.clear();
-            self.d.clear();
-            for k in 0..pixels {
-                if setup.undecided(self.counts[k] as usize, s) {
-                    self.batch.push(k as u32);
-                    self.x.push(self.cols[k] as f64 + 0.5);
-                    self.d.push(self.depth[k]);
-                }
-            }
-            if self.batch.is_empty() {
+            let n = self.batch.len();
+            if n == 0 {
                 break;
             }
-            let n = self.batch.len();
             for buffer in [&mut self.u, &mut self.v, &mut self.z, &mut self.sampled] {
                 buffer.resize(n, 0.0);
             }
             let (u, v, z) = (&mut self.u, &mut self.v, &mut self.z);
             setup.forward[s].map_row(&self.x, y, &self.d, u, v, z);
             // "No sample" is NaN, which fails every comparison below.
-            for j in 0..n {
-                self.sampled[j] = if self.z[j] > 0.0 {
-                    grid.sample(self.u[j], self.v[j])
-                } else {
-                    f64::NAN
-                };
+            for (((sampled, &u), &v), &z) in self
+                .sampled
+                .iter_mut()
+                .zip(&self.u)
+                .zip(&self.v)
+                .zip(&self.z)
+            {
+                *sampled = if z > 0.0 { grid.sample(u, v) } else { f64::NAN };
             }
             // The back-projection overwrites the batch's source pixel with the reference one.
             let (u, v, z) = (&mut self.u, &mut self.v, &mut self.z);
             setup.backward[s].map_in_place(u, v, &self.sampled, z);
+            let mut kept = 0;
             for j in 0..n {
                 let (xr, yr, zr) = (self.u[j], self.v[j], self.z[j]);
                 let (x, d) = (self.x[j], self.d[j]);
                 let dx = xr - x;
                 let dy = yr - y;
+                let k = self.batch[j] as usize;
                 if zr > 0.0
                     && dx * dx + dy * dy < setup.px2
                     && (d - zr).abs() < setup.rel * d.max(zr)
                 {
-                    let k = self.batch[j] as usize;
                     self.values[k * self.stride + self.counts[k] as usize] = zr;
                     self.counts[k] += 1;
                 }
+                if setup.undecided(self.counts[k] as usize, s + 1) {
+                    self.batch[kept] = k as u32;
+                    self.x[kept] = x;
+                    self.d[kept] = d;
+                    kept += 1;
+                }
             }
+            self.batch.truncate(kept);
+            self.x.truncate(kept);
+            self.d.truncate(kept);
         }
     }
 }

@@ -45,12 +45,12 @@ impl DepthStore {
     /// the pass being read, which writes would only evict.
     pub fn put(&self, pass: usize, view: usize, depth: &Map) -> Result<()> {
         let path = self.path(pass, view);
-        let mut bytes = Vec::with_capacity(16 + 4 * depth.len());
-        for n in [depth.width(), depth.height()] {
-            bytes.extend_from_slice(&(n as u64).to_le_bytes());
-        }
-        for v in depth.as_slice() {
-            bytes.extend_from_slice(&v.to_le_bytes());
+        let mut bytes = vec![0u8; 16 + 4 * depth.len()];
+        bytes[..8].copy_from_slice(&(depth.width() as u64).to_le_bytes());
+        bytes[8..16].copy_from_slice(&(depth.height() as u64).to_le_bytes());
+        // Fixed-size chunks: a vectorised copy instead of a growing Vec per value.
+        for (b, v) in bytes[16..].chunks_exact_mut(4).zip(depth.as_slice()) {
+            b.copy_from_slice(&v.to_le_bytes());
         }
         std::fs::write(&path, bytes).map_err(|e| Error::io(&path, e))
     }

@@ -27,7 +27,7 @@ pub use ply::{read_ply, write_ply, PointCloud};
 /// and renamed over `path`, so a reader never sees a half-written file.
 pub fn atomic_write(
     path: &Path,
-    write: impl FnOnce(&mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()>,
+    write: impl FnOnce(&mut std::io::BufWriter<WritebackFile>) -> std::io::Result<()>,
 ) -> Result<()> {
     let dir = path
         .parent()
@@ -41,11 +41,11 @@ pub fn atomic_write(
     tmp_name.push(format!(".tmp{}", std::process::id()));
     let tmp: PathBuf = dir.join(tmp_name);
     let result = (|| {
-        let file = std::fs::File::create(&tmp)?;
+        let file = WritebackFile::new(std::fs::File::create(&tmp)?);
         let mut w = std::io::BufWriter::new(file);
         write(&mut w)?;
         w.flush()?;
-        w.get_ref().sync_all()?;
+        w.get_ref().file.sync_all()?;
         std::fs::rename(&tmp, path)
     })();
     if let Err(e) = result {
@@ -53,6 +53,68 @@ pub fn atomic_write(
         return Err(Error::io(path, e));
     }
     Ok(())
+}
+
+/// The file [`atomic_write`] fills. On Linux it asks the kernel to start writing each further
+/// 32 MiB to disk as soon as they are written (`sync_file_range`, which does not wait), so the
+/// final sync of a large output (a fused cloud of hundreds of MB) waits for the tail only,
+/// instead of for the whole file after the last byte.
+pub struct WritebackFile {
+    file: std::fs::File,
+    written: u64,
+    started: u64,
+}
+
+impl WritebackFile {
+    /// Bytes between two write-back requests.
+    const CHUNK: u64 = 32 << 20;
+
+    fn new(file: std::fs::File) -> Self {
+        WritebackFile {
+            file,
+            written: 0,
+            started: 0,
+        }
+    }
+}
+
+impl std::io::Write for WritebackFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        self.written += n as u64;
+        if self.written - self.started >= Self::CHUNK {
+            #[cfg(target_os = "linux")]
+            {
+                use std::os::fd::AsRawFd;
+                // SAFETY: a valid open descriptor; the call only starts write-back of pages of
+                // this range. Its result is a hint's: a failure to write shows in the final sync.
+                unsafe {
+                    libc::sync_file_range(
+                        self.file.as_raw_fd(),
+                        self.started as libc::off64_t,
+                        (self.written - self.started) as libc::off64_t,
+                        libc::SYNC_FILE_RANGE_WRITE,
+                    );
+                }
+            }
+            self.started = self.written;
+        }
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+/// Encoders that patch a header (PNG, TIFF) seek back; the write-back requests then go on
+/// from the new position (the final sync covers everything anyway).
+impl std::io::Seek for WritebackFile {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        let at = self.file.seek(pos)?;
+        (self.written, self.started) = (at, at);
+        Ok(at)
+    }
 }
 
 /// Reads a whole file, naming it in the error.

@@ -69,21 +69,26 @@ pub fn ply_records(cloud: &PointCloud) -> Vec<u8> {
 
 /// Writes the records of [`ply_records`] to `w`, one point at a time (no copy of the cloud).
 pub fn write_ply_records(w: &mut impl Write, cloud: &PointCloud) -> std::io::Result<()> {
-    let mut rec = Vec::with_capacity(27);
-    for (i, p) in cloud.points.iter().enumerate() {
-        rec.clear();
-        for v in p {
-            rec.extend_from_slice(&v.to_le_bytes());
+    // One fixed-size record on the stack, filled at constant offsets (a cloud has tens of
+    // millions of points).
+    fn put(rec: &mut [u8], v: &[f32; 3]) {
+        for (k, x) in v.iter().enumerate() {
+            rec[4 * k..4 * k + 4].copy_from_slice(&x.to_le_bytes());
         }
+    }
+    let mut rec = [0u8; 27];
+    for (i, p) in cloud.points.iter().enumerate() {
+        put(&mut rec[..12], p);
+        let mut len = 12;
         if let Some(normals) = &cloud.normals {
-            for v in normals[i] {
-                rec.extend_from_slice(&v.to_le_bytes());
-            }
+            put(&mut rec[12..24], &normals[i]);
+            len = 24;
         }
         if let Some(colors) = &cloud.colors {
-            rec.extend_from_slice(&colors[i]);
+            rec[len..len + 3].copy_from_slice(&colors[i]);
+            len += 3;
         }
-        w.write_all(&rec)?;
+        w.write_all(&rec[..len])?;
     }
     Ok(())
 }
