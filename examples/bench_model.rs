@@ -99,7 +99,8 @@ fn main() -> Result<()> {
     println!(
         "{}",
         serde_json::json!({
-            "median_s": (sorted[sorted.len() / 2] * 1000.0).round() / 1000.0,
+            // None with --repeats 0 (the warm-up only, e.g. under a heap profiler).
+            "median_s": sorted.get(sorted.len() / 2).map(|m| (m * 1000.0).round() / 1000.0),
             "runs_s": runs.iter().map(|r| (r * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
             "peak_rss_gib": (vismvsnet::runtime::peak_rss_bytes() as f64 / (1u64 << 30) as f64 * 1000.0).round() / 1000.0,
             "mode": if args.train { "train" } else { "eval" },

@@ -45,6 +45,9 @@ pub fn keep_freed_memory() -> Vec<String> {
                 let _ = set(format!("arena.{i}.{kind}_decay_ms"));
             }
         }
+        if let Err(e) = purge_huge_blocks_at_once(n) {
+            problems.push(format!("jemalloc huge arena: {e}"));
+        }
     }
     #[cfg(not(feature = "jemalloc"))]
     // SAFETY: mallopt only changes allocator tunables; it is safe to call at any time.
@@ -58,6 +61,36 @@ pub fn keep_freed_memory() -> Vec<String> {
         }
     }
     problems
+}
+
+/// The opt-in memory mode: started with an oversize threshold (`MALLOC_CONF=
+/// oversize_threshold:67108864`, bytes), jemalloc serves blocks of at least that size from its
+/// dedicated huge arena, and this makes that arena return freed pages at once (decay 0) while
+/// every other arena keeps them. The huge blocks are the cost volumes of large images: at
+/// 1920x1056 with 7 sources the peak RSS falls from 2.82 to 2.44 GiB, but the run takes 1.4x
+/// as long, the pages of every new volume faulting in again (docs/performance.md); so it is
+/// off by default (`.cargo/config.toml` builds with threshold 0). `narenas` is
+/// `arenas.narenas`, whose last index the huge arena reserves; the arena exists only after its
+/// first block, so one is allocated and freed here.
+#[cfg(feature = "jemalloc")]
+fn purge_huge_blocks_at_once(narenas: u32) -> Result<(), String> {
+    use tikv_jemalloc_ctl::raw;
+    // SAFETY: a NUL-terminated name of a jemalloc control of type size_t.
+    let threshold: usize =
+        unsafe { raw::read(b"opt.oversize_threshold\0") }.map_err(|e| e.to_string())?;
+    if threshold == 0 || narenas == 0 {
+        return Ok(());
+    }
+    // SAFETY: malloc/free of a block nobody else sees (black_box: the compiler would remove
+    // an allocation that is never used).
+    unsafe { libc::free(std::hint::black_box(libc::malloc(threshold))) };
+    let huge = narenas - 1;
+    for kind in ["dirty", "muzzy"] {
+        let name = format!("arena.{huge}.{kind}_decay_ms\0");
+        // SAFETY: a NUL-terminated name of a jemalloc control of type ssize_t.
+        unsafe { raw::write(name.as_bytes(), 0isize) }.map_err(|e| format!("{name}: {e}"))?;
+    }
+    Ok(())
 }
 
 /// Sets libtorch's intra-op threads when `threads` > 0 (0 keeps libtorch's default, the core count).

@@ -575,3 +575,20 @@ fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
     assert!(stderr.contains("1 view(s) failed: 00000001"), "{stderr}");
     assert_eq!(read_summary(&out).views_failed[0].view, 1);
 }
+
+/// The opt-in memory mode (`runtime::keep_freed_memory` with jemalloc's huge arena): started
+/// with an oversize threshold, the binary sets the huge arena's decay without a warning (a
+/// failure, e.g. the arena never created, is printed as one); the default start warns neither.
+#[test]
+fn the_huge_arena_memory_mode_starts_without_a_warning() {
+    for conf in ["oversize_threshold:67108864", ""] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+            .arg("--help")
+            .env("MALLOC_CONF", conf)
+            .output()
+            .expect("vismvs-infer runs");
+        assert!(out.status.success(), "MALLOC_CONF={conf}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("warning"), "MALLOC_CONF={conf}: {stderr}");
+    }
+}

@@ -533,6 +533,15 @@ impl UNet {
     /// intermediate is dropped as soon as it is used: in eval the peak of a full-resolution
     /// decoder level is then its concatenation and its output, not also the upsampled input, the
     /// skip and the network's input (in training autograd keeps them whatever is dropped here).
+    ///
+    /// In eval the first (coarsest) decoder level's concatenation is built early: as soon as
+    /// the bottom is computed its skip is copied into the second half of the concatenation
+    /// buffer and freed, and the upsampled map is copied into the first half when it is ready.
+    /// The buffer holds the same values with the same strides as `Tensor::cat` would give (the
+    /// fuse convolution's input is the same to the bit) and the copies are the two that the
+    /// concatenation makes, but the skip, the upsampled map and the buffer are never alive at
+    /// once: for the 3D regularisers, whose only level this is, the peak falls by one
+    /// full-resolution volume (260 MB at 1920x1056 with 16 hypotheses).
     fn run(&self, x: Tensor, train: bool, keep_coarse: bool) -> Vec<Tensor> {
         let mut skips = Vec::with_capacity(self.encoder.len());
         let mut x = x;
@@ -542,16 +551,28 @@ impl UNet {
         }
         // The bottom is not a skip connection of any decoder level.
         skips.pop();
+        let mut early = match (train, skips.pop()) {
+            (false, Some(skip)) => Some(EarlyConcat::new(skip)),
+            (_, skip) => {
+                skips.extend(skip);
+                None
+            }
+        };
         let mut outputs = Vec::with_capacity(self.decoder.len() + 1);
         for level in &self.decoder {
             // The bottom, then each decoder output but the last (pushed below).
             if keep_coarse {
                 outputs.push(x.shallow_clone());
             }
-            let skip = skips.pop().expect("one skip per decoder level");
             let up = level.upsample.forward(&x);
             drop(x);
-            let joined = Tensor::cat(&[up, skip], 1);
+            let joined = match early.take() {
+                Some(buffer) => buffer.join(up),
+                None => {
+                    let skip = skips.pop().expect("one skip per decoder level");
+                    Tensor::cat(&[up, skip], 1)
+                }
+            };
             x = level.fuse.forward(&joined);
             drop(joined);
             if let Some(refine) = &level.refine {
@@ -563,10 +584,86 @@ impl UNet {
     }
 }
 
+/// A decoder level's concatenation `[up, skip]` along the channels, filled before `up` exists
+/// (see [`UNet::run`]).
+enum EarlyConcat {
+    /// The buffer, the skip already in its second half.
+    Buffer(Tensor),
+    /// A layout `Tensor::cat` might not keep (neither contiguous nor channels-last): the skip
+    /// as it is, for a plain concatenation.
+    Skip(Tensor),
+}
+
+impl EarlyConcat {
+    /// Moves `skip` `[N, C, ...]` into a `[N, 2C, ...]` buffer laid out as the concatenation of
+    /// two tensors of its layout would be (a decoder level's upsampled map has as many channels
+    /// as its skip, and the skip's layout: the deconvolution keeps its input's).
+    fn new(skip: Tensor) -> Self {
+        let cl = is_channels_last(&skip);
+        if !cl && !skip.is_contiguous() {
+            return EarlyConcat::Skip(skip);
+        }
+        let mut size = skip.size();
+        let c = size[1];
+        size[1] *= 2;
+        let buffer = empty(&size, cl, (skip.kind(), skip.device()));
+        buffer.narrow(1, c, c).copy_(&skip);
+        EarlyConcat::Buffer(buffer)
+    }
+
+    /// The concatenation `[up, skip]` (`Tensor::cat` where `up` does not match the buffer's
+    /// first half in shape, kind or layout).
+    fn join(self, up: Tensor) -> Tensor {
+        match self {
+            EarlyConcat::Buffer(buffer) => {
+                let c = buffer.size()[1] / 2;
+                let mut first = buffer.narrow(1, 0, c);
+                if up.size() == first.size()
+                    && up.kind() == buffer.kind()
+                    && is_channels_last(&up) == is_channels_last(&buffer)
+                    && (is_channels_last(&up) || up.is_contiguous())
+                {
+                    first.copy_(&up);
+                    buffer
+                } else {
+                    Tensor::cat(&[up, buffer.narrow(1, c, c)], 1)
+                }
+            }
+            EarlyConcat::Skip(skip) => Tensor::cat(&[up, skip], 1),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use tch::{Device, Kind};
+
+    /// The early concatenation equals `Tensor::cat` in values and strides, for contiguous and
+    /// channels-last maps and volumes.
+    #[test]
+    fn early_concat_equals_cat() {
+        tch::manual_seed(3);
+        let opts = (Kind::Float, Device::Cpu);
+        for size in [vec![1, 8, 6, 10], vec![2, 8, 4, 6, 10]] {
+            for cl in [false, true] {
+                let make = || {
+                    let t = Tensor::randn(&size, opts);
+                    if cl {
+                        channels_last(&t)
+                    } else {
+                        t
+                    }
+                };
+                let (up, skip) = (make(), make());
+                let want = Tensor::cat(&[up.shallow_clone(), skip.shallow_clone()], 1);
+                let got = EarlyConcat::new(skip).join(up);
+                assert_eq!(got.size(), want.size());
+                assert_eq!(got.stride(), want.stride(), "{size:?}, channels-last {cl}");
+                assert!(got.equal(&want));
+            }
+        }
+    }
 
     /// `empty` has the requested shape, with the strides `channels_last` gives (or contiguous).
     #[test]
