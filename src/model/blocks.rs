@@ -534,14 +534,15 @@ impl UNet {
     /// decoder level is then its concatenation and its output, not also the upsampled input, the
     /// skip and the network's input (in training autograd keeps them whatever is dropped here).
     ///
-    /// In eval the first (coarsest) decoder level's concatenation is built early: as soon as
+    /// In eval, for a skip of at least [`EARLY_CONCAT_BYTES`], the first (coarsest) decoder
+    /// level's concatenation is built early: as soon as
     /// the bottom is computed its skip is copied into the second half of the concatenation
     /// buffer and freed, and the upsampled map is copied into the first half when it is ready.
     /// The buffer holds the same values with the same strides as `Tensor::cat` would give (the
     /// fuse convolution's input is the same to the bit) and the copies are the two that the
     /// concatenation makes, but the skip, the upsampled map and the buffer are never alive at
-    /// once: for the 3D regularisers, whose only level this is, the peak falls by one
-    /// full-resolution volume (260 MB at 1920x1056 with 16 hypotheses).
+    /// once (for the 3D regularisers, whose only level this is, one full-resolution volume
+    /// less: 260 MB at 1920x1056 with 16 hypotheses).
     fn run(&self, x: Tensor, train: bool, keep_coarse: bool) -> Vec<Tensor> {
         let mut skips = Vec::with_capacity(self.encoder.len());
         let mut x = x;
@@ -552,7 +553,9 @@ impl UNet {
         // The bottom is not a skip connection of any decoder level.
         skips.pop();
         let mut early = match (train, skips.pop()) {
-            (false, Some(skip)) => Some(EarlyConcat::new(skip)),
+            (false, Some(skip)) if bytes(&skip) >= EARLY_CONCAT_BYTES => {
+                Some(EarlyConcat::new(skip))
+            }
             (_, skip) => {
                 skips.extend(skip);
                 None
@@ -582,6 +585,19 @@ impl UNet {
         outputs.push(x);
         outputs
     }
+}
+
+/// The skip size from which [`UNet::run`] builds its first concatenation early. For every skip
+/// (the small ones included) it cost 1.04x the time at 640x512 with 4 sources (the two copies
+/// into halves of the buffer against `Tensor::cat`'s one kernel); from 16 MiB the time there is
+/// unchanged within noise and the peak RSS falls 0.89 -> 0.83 GiB, and at 1920x1056 with 7
+/// sources 3.24 -> 2.82 GiB. From 32 MiB the latter stayed at 3.24 GiB: the feature net's
+/// coarsest level (31 MiB per view there) matters to how jemalloc reuses the heap afterwards.
+const EARLY_CONCAT_BYTES: i64 = 16 << 20;
+
+/// The bytes of a tensor's elements.
+fn bytes(t: &Tensor) -> i64 {
+    t.numel() as i64 * t.kind().elt_size_in_bytes() as i64
 }
 
 /// A decoder level's concatenation `[up, skip]` along the channels, filled before `up` exists
