@@ -53,14 +53,13 @@ val:
   allow_fewer: false
   skip_invalid: true
 train:
-  run_dir: runs/synth_from_average
-  steps: 3000
+  run_dir: runs/synth_finetune
+  steps: 1500
   batch_size: 1
-  learning_rate: 0.001
+  learning_rate: 0.00025
   lr_milestones:
-  - 0.5
-  - 0.75
-  - 0.9
+  - 0.4
+  - 0.7
   lr_factor: 0.5
   betas:
   - 0.9
@@ -71,7 +70,7 @@ train:
   - 0.5
   - 1.0
   - 2.0
-  seed: 7
+  seed: 8
   threads: 2
   device: cpu
   workers: 1
@@ -80,4 +79,4 @@ train:
   validate_every: 250
   val_samples: 40
   log_every: 10
-  init: checkpoints/ablation/average.safetensors
+  init: checkpoints/vismvsnet-synth.safetensors
