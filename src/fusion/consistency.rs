@@ -199,7 +199,33 @@ pub fn geometric_pass(
     thresholds: &ConsistencyThresholds,
     kind: PassKind,
 ) -> PassOutput {
+    geometric_pass_with(camera, depth, sources, thresholds, kind, true)
+}
+
+/// Whether this CPU runs the AVX2 variant of [`RowTest::run`].
+fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// [`geometric_pass`], with the AVX2 variant only where `avx2` asks for it and the CPU has it
+/// (the tests run the portable variant too).
+fn geometric_pass_with(
+    camera: &Camera,
+    depth: ArrayView2<f32>,
+    sources: &[SourceView],
+    thresholds: &ConsistencyThresholds,
+    kind: PassKind,
+    avx2: bool,
+) -> PassOutput {
     let test = PassSetup {
+        avx2: avx2 && has_avx2(),
         forward: sources
             .iter()
             .map(|s| Transfer::new(camera, s.camera))
@@ -235,6 +261,8 @@ pub fn geometric_pass(
 
 /// The transfers and thresholds of one pass.
 struct PassSetup<'a> {
+    /// Run the AVX2 variant of [`RowTest::run`]: only true where the CPU has AVX2.
+    avx2: bool,
     forward: Vec<Transfer>,
     backward: Vec<Transfer>,
     /// One per source, in source order.
@@ -336,8 +364,8 @@ impl RowTest {
     /// (Rust never fuses a multiply and an add on its own).
     fn run(&mut self, setup: &PassSetup, row: usize, depth_row: ArrayView1<f32>, out: Out) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
+        if setup.avx2 {
+            // SAFETY: `avx2` is true only where the CPU has AVX2 (`geometric_pass_with`).
             return unsafe { self.run_avx2(setup, row, depth_row, out) };
         }
         self.run_portable(setup, row, depth_row, out);
@@ -570,9 +598,9 @@ mod tests {
         (out, counts)
     }
 
-    /// The batched pass equals the pixel-by-pixel one to the bit, for every kind, on noisy
-    /// depths with holes (so that sources agree, disagree, sample the nearest pixel or fall
-    /// outside).
+    /// The batched pass equals the pixel-by-pixel one to the bit, for every kind and in both
+    /// variants (AVX2, portable), on noisy depths with holes (so that sources agree, disagree,
+    /// sample the nearest pixel or fall outside).
     #[test]
     fn batched_pass_equals_pixel_by_pixel() {
         let (w, h) = (40, 30);
@@ -600,18 +628,22 @@ mod tests {
             depth_threshold: 0.004,
             min_consistent: 2,
         };
-        for kind in [PassKind::Median, PassKind::Average, PassKind::Check] {
-            let out = geometric_pass(&cams[0], maps[0].view(), &sources, &th, kind);
+        // The AVX2 variant (where the CPU has it) and the portable one.
+        for (kind, avx2) in [PassKind::Median, PassKind::Average, PassKind::Check]
+            .into_iter()
+            .flat_map(|k| [(k, true), (k, false)])
+        {
+            let out = geometric_pass_with(&cams[0], maps[0].view(), &sources, &th, kind, avx2);
             let (depth, counts) = pass_pixel_by_pixel(&cams[0], &maps[0], &sources, &th, kind);
             let kept = depth.iter().filter(|&&d| d > 0.0).count();
             assert!(kept > 100 && kept < w * h * 9 / 10, "{kind:?}: {kept} kept");
-            assert_eq!(out.consistent, counts, "{kind:?}");
+            assert_eq!(out.consistent, counts, "{kind:?}, avx2 {avx2}");
             let same = out
                 .depth
                 .iter()
                 .zip(depth.iter())
                 .all(|(a, b)| a.to_bits() == b.to_bits());
-            assert!(same, "{kind:?}");
+            assert!(same, "{kind:?}, avx2 {avx2}");
         }
     }
 
