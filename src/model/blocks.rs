@@ -552,15 +552,12 @@ impl UNet {
         }
         // The bottom is not a skip connection of any decoder level.
         skips.pop();
-        let mut early = match (train, skips.pop()) {
-            (false, Some(skip)) if bytes(&skip) >= EARLY_CONCAT_BYTES => {
-                Some(EarlyConcat::new(skip))
-            }
-            (_, skip) => {
-                skips.extend(skip);
-                None
-            }
+        // A convolution's output is contiguous or channels-last, the layouts `empty` makes.
+        let early_fits = |s: &Tensor| {
+            bytes(s) >= EARLY_CONCAT_BYTES && (s.is_contiguous() || is_channels_last(s))
         };
+        let mut early = (!train && skips.last().is_some_and(early_fits))
+            .then(|| EarlyConcat::new(skips.pop().expect("checked above")));
         let mut outputs = Vec::with_capacity(self.decoder.len() + 1);
         for level in &self.decoder {
             // The bottom, then each decoder output but the last (pushed below).
@@ -601,51 +598,40 @@ fn bytes(t: &Tensor) -> i64 {
 }
 
 /// A decoder level's concatenation `[up, skip]` along the channels, filled before `up` exists
-/// (see [`UNet::run`]).
-enum EarlyConcat {
-    /// The buffer, the skip already in its second half.
-    Buffer(Tensor),
-    /// A layout `Tensor::cat` might not keep (neither contiguous nor channels-last): the skip
-    /// as it is, for a plain concatenation.
-    Skip(Tensor),
-}
+/// (see [`UNet::run`]): the buffer, the skip already in its second half.
+struct EarlyConcat(Tensor);
 
 impl EarlyConcat {
-    /// Moves `skip` `[N, C, ...]` into a `[N, 2C, ...]` buffer laid out as the concatenation of
-    /// two tensors of its layout would be (a decoder level's upsampled map has as many channels
-    /// as its skip, and the skip's layout: the deconvolution keeps its input's).
+    /// Moves `skip` `[N, C, ...]` (contiguous or channels-last) into a `[N, 2C, ...]` buffer
+    /// laid out as the concatenation of two tensors of its layout would be (a decoder level's
+    /// upsampled map has as many channels as its skip, and the skip's layout: the
+    /// deconvolution keeps its input's).
     fn new(skip: Tensor) -> Self {
-        let cl = is_channels_last(&skip);
-        if !cl && !skip.is_contiguous() {
-            return EarlyConcat::Skip(skip);
-        }
         let mut size = skip.size();
         let c = size[1];
         size[1] *= 2;
-        let buffer = empty(&size, cl, (skip.kind(), skip.device()));
+        let buffer = empty(&size, is_channels_last(&skip), (skip.kind(), skip.device()));
         buffer.narrow(1, c, c).copy_(&skip);
-        EarlyConcat::Buffer(buffer)
+        EarlyConcat(buffer)
     }
 
     /// The concatenation `[up, skip]` (`Tensor::cat` where `up` does not match the buffer's
     /// first half in shape, kind or layout).
     fn join(self, up: Tensor) -> Tensor {
-        match self {
-            EarlyConcat::Buffer(buffer) => {
-                let c = buffer.size()[1] / 2;
-                let mut first = buffer.narrow(1, 0, c);
-                if up.size() == first.size()
-                    && up.kind() == buffer.kind()
-                    && is_channels_last(&up) == is_channels_last(&buffer)
-                    && (is_channels_last(&up) || up.is_contiguous())
-                {
-                    first.copy_(&up);
-                    buffer
-                } else {
-                    Tensor::cat(&[up, buffer.narrow(1, c, c)], 1)
-                }
-            }
-            EarlyConcat::Skip(skip) => Tensor::cat(&[up, skip], 1),
+        let buffer = self.0;
+        let c = buffer.size()[1] / 2;
+        let mut first = buffer.narrow(1, 0, c);
+        let cl = is_channels_last(&buffer);
+        let same_layout = if cl {
+            is_channels_last(&up)
+        } else {
+            up.is_contiguous() && !is_channels_last(&up)
+        };
+        if up.size() == first.size() && up.kind() == buffer.kind() && same_layout {
+            first.copy_(&up);
+            buffer
+        } else {
+            Tensor::cat(&[up, buffer.narrow(1, c, c)], 1)
         }
     }
 }
@@ -656,7 +642,7 @@ mod tests {
     use tch::{Device, Kind};
 
     /// The early concatenation equals `Tensor::cat` in values and strides, for contiguous and
-    /// channels-last maps and volumes.
+    /// channels-last maps and volumes, and where the upsampled map's layout differs.
     #[test]
     fn early_concat_equals_cat() {
         tch::manual_seed(3);
@@ -676,6 +662,21 @@ mod tests {
                 let got = EarlyConcat::new(skip).join(up);
                 assert_eq!(got.size(), want.size());
                 assert_eq!(got.stride(), want.stride(), "{size:?}, channels-last {cl}");
+                assert!(got.equal(&want));
+                // An upsampled map of the other layout falls back to the concatenation.
+                let skip = make();
+                let other = if cl {
+                    Tensor::randn(&size, opts)
+                } else {
+                    channels_last(&Tensor::randn(&size, opts))
+                };
+                let want = Tensor::cat(&[other.shallow_clone(), skip.shallow_clone()], 1);
+                let got = EarlyConcat::new(skip).join(other);
+                assert_eq!(
+                    got.stride(),
+                    want.stride(),
+                    "{size:?}, mixed, channels-last {cl}"
+                );
                 assert!(got.equal(&want));
             }
         }
