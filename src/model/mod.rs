@@ -6,6 +6,7 @@
 //! `stage1.reg.unet...`, `refine.sobel_conv.weight`); BatchNorm has no `num_batches_tracked`.
 //! The stage module of config entry k (0-based) is `stage{k+1}`.
 pub mod blocks;
+pub mod correlate;
 pub mod feature;
 pub mod loss;
 pub mod refine;

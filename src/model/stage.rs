@@ -7,6 +7,7 @@ use tch::nn;
 use tch::{Kind, Tensor};
 
 use super::blocks::{add, channels_last, empty, is_channels_last};
+use super::correlate;
 use super::regularizer::{FusedRegularizer, PairRegularizer, PairScore, VOLUME_CHANNELS};
 use super::uncertainty::UncertNet;
 use super::{PairOutput, StageOutput, VolumeFusion};
@@ -96,19 +97,43 @@ fn reference_groups(reference: &Tensor) -> Tensor {
         .reshape([s[0], groups, s[1] / groups, 1, s[2], s[3]])
 }
 
+/// A stage's reference features as the two ways of correlating read them: as given
+/// (`[B, 32, h, w]`, for [`correlate::correlate`]) and as [`reference_groups`], made on first
+/// use (for libtorch's kernels).
+struct ReferenceFeatures<'a> {
+    features: &'a Tensor,
+    groups: std::cell::OnceCell<Tensor>,
+}
+
+impl<'a> ReferenceFeatures<'a> {
+    fn new(features: &'a Tensor) -> Self {
+        ReferenceFeatures {
+            features,
+            groups: std::cell::OnceCell::new(),
+        }
+    }
+
+    fn groups(&self) -> &Tensor {
+        self.groups.get_or_init(|| reference_groups(self.features))
+    }
+}
+
 /// The source features warped to every hypothesis and correlated with the reference in groups.
 ///
-/// `reference`: `[B, 8, 4, 1, h, w]` from [`reference_groups`]; `src`: `[B, 32, h, w]`
-/// (channels-last in eval: grid_sampler then gathers a source pixel's channels at once); `grid`:
-/// `[B, D*h, w, 2]` from [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]` of `out_kind`,
-/// channels-last when `channels_last_out`: per group of 4 channels the sum (not the mean) of
-/// reference x warped source. The sampling, the products and the sums run in the kind of `src`
-/// (float32 also for bfloat16 inference); only the sums are rounded to `out_kind`. The hypotheses
-/// are warped a few at a time (at most `chunk_bytes` of warped features, but one hypothesis at
-/// least); without gradient the group sums are written straight into the output, with gradient
-/// the chunks are concatenated.
+/// `reference`: `[B, 32, h, w]`; `src`: `[B, 32, h, w]` (channels-last in eval: a source pixel's
+/// channels are then gathered at once); `grid`: `[B, D*h, w, 2]` from
+/// [`geometry::homography_grid`]. Returns `[B, 8, D, h, w]` of `out_kind`, channels-last when
+/// `channels_last_out`: per group of 4 channels the sum (not the mean) of reference x warped
+/// source. The sampling, the products and the sums run in the kind of `src` (float32 also for
+/// bfloat16 inference); only the sums are rounded to `out_kind`.
+///
+/// Channels-last float32 on the CPU without gradient (eval) runs [`correlate::correlate`], one
+/// pass with the same bits. Otherwise libtorch's kernels: the hypotheses are warped a few at a
+/// time (at most `chunk_bytes` of warped features, but one hypothesis at least); without gradient
+/// the group sums are written straight into the output, with gradient the chunks are
+/// concatenated.
 fn warp_correlate(
-    reference: &Tensor,
+    reference: &ReferenceFeatures,
     src: &Tensor,
     grid: &Tensor,
     out_kind: Kind,
@@ -121,6 +146,12 @@ fn warp_correlate(
     let groups = VOLUME_CHANNELS;
     let per_group = c / groups;
     let kind = src.kind();
+    if channels_last_out && correlate::applies(reference.features, src, grid) {
+        let threads = tch::get_num_threads().max(1) as usize;
+        let volume = correlate::correlate(reference.features, src, grid, threads);
+        return volume.to_kind(out_kind);
+    }
+    let groups_of_reference = reference.groups();
     // grid_sampler's output is NCHW, so the group sums reduce over an outer axis (vectorised
     // along pixels).
     let chunk = hypotheses_per_chunk(src, d, chunk_bytes);
@@ -130,11 +161,11 @@ fn warp_correlate(
         let warped = src
             .grid_sampler(&grid.narrow(1, d0 * h, k * h), 0, 0, false) // [B, 32, k*h, w]
             .view([b, groups, per_group, k, h, w]);
-        let product = warped * reference;
+        let product = warped * groups_of_reference;
         reduce_group_channels(&product, GroupReduction::Sum, out.map(|o| (o, d0)), kind)
     };
     let starts = (0..d).step_by(chunk as usize);
-    let volume = if src.requires_grad() || reference.requires_grad() {
+    let volume = if src.requires_grad() || reference.features.requires_grad() {
         Tensor::cat(&starts.map(|d0| correlate(d0, None)).collect::<Vec<_>>(), 2).to_kind(out_kind)
     } else {
         let out = Tensor::empty([b, groups, d, h, w], (out_kind, src.device()));
@@ -400,11 +431,11 @@ impl Stage {
         } else {
             // One source view at a time: memory stays flat in the number of views, and in
             // training BatchNorm's batch statistics are per pair, as in the official code.
-            let ref_groups = reference_groups(ref_feat);
+            let reference = ReferenceFeatures::new(ref_feat);
             let mut acc = Accumulator::new(fusion, src_feats.len() as i64);
             for (v, src) in src_feats.iter().enumerate() {
                 let (latent, pair) =
-                    self.pair_step(&ref_groups, src, grid(v, 0, hyp.num), hyp, spec, train);
+                    self.pair_step(&reference, src, grid(v, 0, hyp.num), hyp, spec, train);
                 acc = acc.add(latent, &pair.log_uncertainty, ref_feat.kind());
                 pairs.push(pair);
             }
@@ -414,22 +445,22 @@ impl Stage {
         self.fused_step(fused, hyp, spec.kind, ref_feat.kind(), pairs, train)
     }
 
-    /// One source view: the group-wise correlation volume against the reference (`ref_groups`
-    /// from [`reference_groups`], `grid` the homography sampling grid of every hypothesis), the
+    /// One source view: the group-wise correlation volume against the reference (`grid` the
+    /// homography sampling grid of every hypothesis), the
     /// pair regulariser's latent volume `[B, 8, D, h, w]` (returned for the fusion), the pair
     /// depth by soft-argmax and the log-uncertainty S from the entropy of the pair probability.
     fn pair_step(
         &self,
-        ref_groups: &Tensor,
+        reference: &ReferenceFeatures,
         src: &Tensor,
         grid: Tensor,
         hyp: &Hypotheses,
         spec: VolumeSpec,
         train: bool,
     ) -> (Tensor, PairOutput) {
-        let kind = ref_groups.kind();
+        let kind = reference.features.kind();
         let volume = warp_correlate(
-            ref_groups,
+            reference,
             src,
             &grid,
             spec.kind,
@@ -508,8 +539,9 @@ mod tests {
     }
 
     /// The chunked warp-and-correlate equals warping the whole volume, multiplying and summing
-    /// each group of 4 channels, for a batch of 2, with and without gradient, in both layouts,
-    /// in one chunk and in three, and so are its gradients with respect to both feature maps.
+    /// each group of 4 channels, for a batch of 2, with and without gradient, in both layouts
+    /// (the channels-last one by the fused pass), in one chunk and in three, and so are its
+    /// gradients with respect to both feature maps.
     #[test]
     fn warp_correlate_equals_the_plain_formula() {
         tch::manual_seed(11);
@@ -528,9 +560,16 @@ mod tests {
         assert_eq!(hypotheses_per_chunk(&src, d, chunks[1]), 2);
         for chunk_bytes in chunks {
             for cl in [false, true] {
+                // Channels-last without gradient is correlate::correlate's one pass; NCHW
+                // libtorch's kernels.
+                let reference_cl = if cl {
+                    channels_last(&reference)
+                } else {
+                    reference.shallow_clone()
+                };
                 let got = tch::no_grad(|| {
                     warp_correlate(
-                        &reference_groups(&reference),
+                        &ReferenceFeatures::new(&reference_cl),
                         &channels_last(&src),
                         &grid,
                         Kind::Float,
@@ -547,7 +586,7 @@ mod tests {
                 );
                 let got = tch::no_grad(|| {
                     warp_correlate(
-                        &reference_groups(&reference),
+                        &ReferenceFeatures::new(&reference_cl),
                         &channels_last(&src),
                         &grid,
                         Kind::BFloat16,
@@ -562,7 +601,7 @@ mod tests {
         let r = reference.set_requires_grad(true);
         let s = src.set_requires_grad(true);
         let got = warp_correlate(
-            &reference_groups(&r),
+            &ReferenceFeatures::new(&r),
             &s,
             &grid,
             Kind::Float,
