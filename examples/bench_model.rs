@@ -45,17 +45,33 @@ fn parse_fusion(s: &str) -> Result<VolumeFusion, String> {
     serde_json::from_value(serde_json::Value::String(s.into())).map_err(|e| e.to_string())
 }
 
+// The memory mode of vismvs-infer (src/runtime.rs); scripts/bench_model.sh times training with
+// MALLOC_CONF=oversize_threshold:0, the mode of vismvs-train.
+vismvsnet::lean_memory_by_default!();
+
 fn main() -> Result<()> {
     for w in vismvsnet::runtime::keep_freed_memory() {
         eprintln!("warning: {w}");
     }
     let args = Args::parse();
     vismvsnet::runtime::set_threads(args.threads);
-    let tensors: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&args.inputs)
-        .with_context(|| args.inputs.display().to_string())?
-        .into_iter()
-        .collect();
-    let (images, cams, gt) = (&tensors["images"], &tensors["cams"], &tensors["gt"]);
+    let load = || -> Result<std::collections::HashMap<String, Tensor>> {
+        Ok(Tensor::read_safetensors(&args.inputs)
+            .with_context(|| args.inputs.display().to_string())?
+            .into_iter()
+            .collect())
+    };
+    // The images are read again for every run and handed to the network, which frees them after
+    // the feature net, as vismvs-infer does: no copy of them is held during the cost volumes.
+    let take_images = |mut t: std::collections::HashMap<String, Tensor>| {
+        t.remove("images").context("inputs without `images`")
+    };
+    let mut tensors = load()?;
+    let first = tensors
+        .remove("images")
+        .context("inputs without `images`")?;
+    let (cams, gt) = (&tensors["cams"], &tensors["gt"]);
+    let size = first.size();
     let stages: Vec<StageSpec> = [(8, 4.0), (4, 2.0), (2, 1.0)]
         .iter()
         .zip(&args.depth_nums)
@@ -74,28 +90,31 @@ fn main() -> Result<()> {
         max_d,
         ..LossConfig::default()
     };
-    let step = || {
+    let step = |images: Tensor| {
         if args.train {
             for mut v in vs.trainable_variables() {
                 v.zero_grad();
             }
-            let out = net.forward_t(images, cams, &stages, true);
+            let out = net.forward_owned_t(images, cams, &stages, true);
             let l = loss(&out, gt, cams, &lcfg, cfg.fusion);
             l.total.backward();
         } else {
-            drop(tch::no_grad(|| net.forward_t(images, cams, &stages, false)));
+            drop(tch::no_grad(|| {
+                net.forward_owned_t(images, cams, &stages, false)
+            }));
         }
     };
-    step(); // warm-up
+    step(first); // warm-up
     let mut runs = Vec::new();
     for _ in 0..args.repeats {
+        let images = take_images(load()?)?;
         let t = Instant::now();
-        step();
+        step(images);
         runs.push(t.elapsed().as_secs_f64());
     }
     let mut sorted = runs.clone();
     sorted.sort_by(f64::total_cmp);
-    let s = images.size();
+    let s = size;
     println!(
         "{}",
         serde_json::json!({

@@ -7,7 +7,9 @@
 //! allocates from jemalloc (unprefixed `malloc`; large blocks from the ordinary arenas,
 //! `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for the network
 //! binaries: the same speed with less peak memory. Other binaries (fusion) keep jemalloc's decay,
-//! which returns idle pages after about 10 s. The measurements are in docs/performance.md.
+//! which returns idle pages after about 10 s. vismvs-infer starts in a leaner mode
+//! ([`lean_memory_by_default!`]): the blocks of 64 MiB and more, the cost volumes of large images,
+//! go back to the kernel as soon as they are freed. The measurements are in docs/performance.md.
 
 #[cfg(feature = "jemalloc")]
 #[global_allocator]
@@ -91,6 +93,37 @@ fn purge_huge_blocks_at_once(narenas: u32) -> Result<(), String> {
         unsafe { raw::write(name.as_bytes(), 0isize) }.map_err(|e| format!("{name}: {e}"))?;
     }
     Ok(())
+}
+
+/// The jemalloc options of [`lean_memory_by_default!`]: blocks of 64 MiB and more (the cost
+/// volumes of large images) come from jemalloc's huge arena, which [`keep_freed_memory`] makes
+/// return freed pages at once, and jemalloc asks for transparent huge pages (2 MB), which make
+/// faulting those pages in again cheap where the kernel grants them (`madvise` or `always` in
+/// `/sys/kernel/mm/transparent_hugepage/enabled`).
+pub const LEAN_MALLOC_CONF: &str = "oversize_threshold:67108864,thp:always";
+
+/// A C string pointer that may live in a static (jemalloc's `malloc_conf`).
+#[repr(transparent)]
+pub struct MallocConf(pub *const std::ffi::c_char);
+// SAFETY: it points to a string literal, immutable for the whole program.
+unsafe impl Sync for MallocConf {}
+
+/// Makes [`LEAN_MALLOC_CONF`] the jemalloc default of the binary it is expanded in (at most
+/// once per binary, at the top level): its `malloc_conf` overrides jemalloc's weak symbol, is read
+/// before `main`, and comes after the options built in (`.cargo/config.toml`) but before the
+/// `MALLOC_CONF` environment variable, which still overrides it (`MALLOC_CONF=
+/// oversize_threshold:0` restores the fastest mode). At 1920x1056 with 7 sources it takes the peak
+/// RSS from 2.9 to 2.2 GiB for 1.13x the time; at 640x512 time and memory are the same within
+/// noise (docs/performance.md).
+#[macro_export]
+macro_rules! lean_memory_by_default {
+    () => {
+        #[cfg(feature = "jemalloc")]
+        #[no_mangle]
+        #[used]
+        static malloc_conf: $crate::runtime::MallocConf =
+            $crate::runtime::MallocConf(c"oversize_threshold:67108864,thp:always".as_ptr());
+    };
 }
 
 /// Sets libtorch's intra-op threads when `threads` > 0 (0 keeps libtorch's default, the core count).

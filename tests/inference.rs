@@ -576,19 +576,30 @@ fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
     assert_eq!(read_summary(&out).views_failed[0].view, 1);
 }
 
-/// The opt-in memory mode (`runtime::keep_freed_memory` with jemalloc's huge arena): started
-/// with an oversize threshold, the binary sets the huge arena's decay without a warning (a
-/// failure, e.g. the arena never created, is printed as one); the default start warns neither.
+/// vismvs-infer starts in the lean memory mode (`runtime::lean_memory_by_default!`: blocks of
+/// 64 MiB and more from jemalloc's huge arena, which returns freed pages at once) and in the fast
+/// one with `MALLOC_CONF=oversize_threshold:0,thp:default`, both without a warning (setting the
+/// huge arena's decay fails, and warns, if the arena was never created). jemalloc's statistics
+/// at exit say which threshold was in force.
 #[test]
-fn the_huge_arena_memory_mode_starts_without_a_warning() {
-    for conf in ["oversize_threshold:67108864", ""] {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
-            .arg("--help")
-            .env("MALLOC_CONF", conf)
-            .output()
-            .expect("vismvs-infer runs");
-        assert!(out.status.success(), "MALLOC_CONF={conf}");
-        let stderr = String::from_utf8_lossy(&out.stderr);
+fn vismvs_infer_starts_in_the_lean_memory_mode() {
+    if !cfg!(feature = "jemalloc") {
+        return;
+    }
+    for (conf, threshold) in [("", 67108864), ("oversize_threshold:0,thp:default", 0)] {
+        let run = |conf: &str| {
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+                .arg("--help")
+                .env("MALLOC_CONF", conf)
+                .output()
+                .expect("vismvs-infer runs");
+            assert!(out.status.success(), "MALLOC_CONF={conf}");
+            String::from_utf8_lossy(&out.stderr).into_owned()
+        };
+        let stderr = run(conf);
         assert!(!stderr.contains("warning"), "MALLOC_CONF={conf}: {stderr}");
+        let stats = run(&[conf, "stats_print:true"].join(if conf.is_empty() { "" } else { "," }));
+        let line = format!("opt.oversize_threshold: {threshold}\n");
+        assert!(stats.contains(&line), "MALLOC_CONF={conf}: no {line:?}");
     }
 }

@@ -2,8 +2,10 @@
 //! depth map last, so that a view whose files all exist is complete.
 use std::path::PathBuf;
 
+use tch::Tensor;
+
 use super::InferConfig;
-use crate::data::{Sample, Size};
+use crate::data::{SampleMeta, Size};
 use crate::io::{ColmapArray, Map};
 use crate::viz::{colorize, ColorMap};
 use crate::Result;
@@ -40,21 +42,21 @@ pub(super) struct ViewMaps {
     pub uncertainties: Vec<Map>,
 }
 
-/// Writes the files of `sample`'s reference view: image and camera at depth resolution (the
-/// intrinsics divided by `depth_scale`), probabilities, uncertainties, previews, COLMAP depth,
-/// then the depth map.
+/// Writes the files of a reference view (`ref_image` `[3, H, W]`, as the network took it): image
+/// and camera at depth resolution (the intrinsics divided by `depth_scale`), probabilities,
+/// uncertainties, previews, COLMAP depth, then the depth map.
 pub(super) fn write_view(
     names: &OutputNames,
     cfg: &InferConfig,
-    sample: &Sample,
+    meta: &SampleMeta,
+    ref_image: &Tensor,
     maps: &ViewMaps,
     depth_scale: i64,
 ) -> Result<()> {
-    let meta = &sample.meta;
     let id = meta.ref_id;
     let depth = &maps.depth;
     let depth_size = Size::new(depth.width(), depth.height());
-    let ref_small = crate::data::transform::resize_bilinear(&sample.ref_image(), depth_size);
+    let ref_small = crate::data::transform::resize_bilinear(ref_image, depth_size);
     crate::io::write_rgb(&names.image(id), &crate::io::network_to_rgb(&ref_small)?)?;
     let (cam, range) = &meta.cameras[0];
     let s = 1.0 / depth_scale as f64;

@@ -1,6 +1,6 @@
 //! One reference view: checks, the network under no-grad, the maps on the CPU, the files; a
 //! failure (error or panic) is the view's, not the run's.
-use tch::Device;
+use tch::{Device, Tensor};
 
 use super::network::Network;
 use super::outputs::{write_view, OutputNames, ViewMaps};
@@ -29,7 +29,7 @@ pub(super) fn attempt(
     cfg: &InferConfig,
 ) -> Result<ViewResult> {
     let attempt = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        infer_view(net, &load()?, device, names, cfg)
+        infer_view(net, load()?, device, names, cfg)
     }));
     attempt.unwrap_or_else(|payload| {
         Err(Error::Msg(format!(
@@ -42,7 +42,7 @@ pub(super) fn attempt(
 /// Runs the network on one sample and writes its files (the depth map last).
 fn infer_view(
     net: &Network,
-    sample: &Sample,
+    sample: Sample,
     device: Device,
     names: &OutputNames,
     cfg: &InferConfig,
@@ -66,12 +66,21 @@ fn infer_view(
             ),
         ));
     }
-    let maps = run_network(net, sample, device, cfg.write_uncertainty)?;
+    // The reference image is written beside the depth map; the block of all images goes to the
+    // network, which frees it after the feature net.
+    let ref_image = sample.ref_image().copy(); // [3, H, W]
+    let maps = run_network(
+        net,
+        sample.images,
+        &sample.cams,
+        device,
+        cfg.write_uncertainty,
+    )?;
     let bad = crate::io::count_non_finite(maps.depth.as_slice());
     if bad > 0 {
         warnings.push(format!("{bad} non-finite depth value(s)"));
     }
-    write_view(names, cfg, sample, &maps, net.depth_scale())?;
+    write_view(names, cfg, meta, &ref_image, &maps, net.depth_scale())?;
     Ok(ViewResult {
         sources: meta.source_ids.clone(),
         geometry: describe(&meta.geometry),
@@ -79,17 +88,20 @@ fn infer_view(
     })
 }
 
-/// The network's maps of one sample, on the CPU; nothing of the network's output is kept.
+/// The network's maps of one sample (`images` `[V+1, 3, H, W]`, taken and freed after the
+/// feature net; `cams` `[V+1, 2, 4, 4]`), on the CPU; nothing of the network's output is kept.
 fn run_network(
     net: &Network,
-    sample: &Sample,
+    images: Tensor,
+    cams: &Tensor,
     device: Device,
     with_uncertainty: bool,
 ) -> Result<ViewMaps> {
     let output = tch::no_grad(|| {
-        let images = sample.images.unsqueeze(0).to_device(device); // [1, V+1, 3, H, W]
-        let cams = sample.cams.unsqueeze(0).to_device(device); // [1, V+1, 2, 4, 4]
-        net.net.forward_t(&images, &cams, &net.stages, false)
+        let batch = images.unsqueeze(0).to_device(device); // [1, V+1, 3, H, W]
+        drop(images);
+        let cams = cams.unsqueeze(0).to_device(device); // [1, V+1, 2, 4, 4]
+        net.net.forward_owned_t(batch, &cams, &net.stages, false)
     });
     let depth = Map::from_tensor(&output.depth)?;
     let probs = output

@@ -324,6 +324,19 @@ impl VisMvsNet {
         stages: &[StageSpec],
         train: bool,
     ) -> ModelOutput {
+        self.run(images.shallow_clone(), cams, stages, train, false)
+    }
+
+    /// [`VisMvsNet::forward_t`] that takes the images and lets them go once the feature net has
+    /// run: where the caller keeps no other handle on them, their memory is free for the cost
+    /// volumes (195 MB of the peak at 1920x1056 with 8 views).
+    pub fn forward_owned_t(
+        &self,
+        images: Tensor,
+        cams: &Tensor,
+        stages: &[StageSpec],
+        train: bool,
+    ) -> ModelOutput {
         self.run(images, cams, stages, train, false)
     }
 
@@ -335,7 +348,7 @@ impl VisMvsNet {
         stages: &[StageSpec],
         train: bool,
     ) -> ModelOutput {
-        self.run(images, cams, stages, train, true)
+        self.run(images.shallow_clone(), cams, stages, train, true)
     }
 
     /// The features of all views, one block per scale: `[(V+1)*B, 32, H/s, W/s]` for s = 8, 4, 2,
@@ -377,7 +390,7 @@ impl VisMvsNet {
 
     fn run(
         &self,
-        images: &Tensor,
+        images: Tensor,
         cams: &Tensor,
         stages: &[StageSpec],
         train: bool,
@@ -387,7 +400,7 @@ impl VisMvsNet {
             panic!("{e}");
         }
         let n_views = images.size()[1];
-        let feats = self.features(images, train);
+        let feats = self.features(&images, train);
         // The kind of the cost volumes and their regularisers.
         let volume_kind = if train {
             images.kind()
@@ -395,6 +408,7 @@ impl VisMvsNet {
             self.precision.conv_kind(images.kind())
         };
         let b = images.size()[0];
+        drop(images);
         let features = keep_features.then(|| feats.each_ref().map(|f| f.contiguous()));
         // Each scale's block is dropped after the last stage that uses it.
         let last_use = |i: usize| {

@@ -16,6 +16,8 @@ struct Args {
     infer: InferArgs,
 }
 
+vismvsnet::lean_memory_by_default!();
+
 fn main() {
     for w in vismvsnet::runtime::keep_freed_memory() {
         eprintln!("warning: {w}");
