@@ -65,15 +65,15 @@ pub fn keep_freed_memory() -> Vec<String> {
     problems
 }
 
-/// The opt-in memory mode: started with an oversize threshold (`MALLOC_CONF=
-/// oversize_threshold:67108864`, bytes), jemalloc serves blocks of at least that size from its
-/// dedicated huge arena, and this makes that arena return freed pages at once (decay 0) while
-/// every other arena keeps them. The huge blocks are the cost volumes of large images: at
-/// 1920x1056 with 7 sources the peak RSS falls from 2.82 to 2.44 GiB, but the run takes 1.4x
-/// as long, the pages of every new volume faulting in again (docs/performance.md); so it is
-/// off by default (`.cargo/config.toml` builds with threshold 0). `narenas` is
-/// `arenas.narenas`, whose last index the huge arena reserves; the arena exists only after its
-/// first block, so one is allocated and freed here.
+/// The lean memory mode: started with an oversize threshold ([`lean_memory_by_default!`], or
+/// `MALLOC_CONF=oversize_threshold:67108864`, bytes), jemalloc serves blocks of at least that size
+/// from its dedicated huge arena, and this makes that arena return freed pages at once (decay 0)
+/// while every other arena keeps them. The huge blocks are the cost volumes of large images: the
+/// peak RSS follows their live size instead of where freed blocks happen to lie, for the cost of
+/// faulting the pages of every new volume in again (docs/performance.md). `.cargo/config.toml`
+/// builds with threshold 0 (no huge arena), the mode of the binaries that do not ask for the lean
+/// one. `narenas` is `arenas.narenas`, whose last index the huge arena reserves; the arena exists
+/// only after its first block, so one is allocated and freed here.
 #[cfg(feature = "jemalloc")]
 fn purge_huge_blocks_at_once(narenas: u32) -> Result<(), String> {
     use tikv_jemalloc_ctl::raw;
