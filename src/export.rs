@@ -59,10 +59,12 @@ fn example_inputs(shape: &ExportShape) -> (Tensor, Tensor) {
 
 /// Traces `net` (whose variables are in `vs`) in eval mode with `stages` for `shape` and saves
 /// TorchScript at `out` (atomically: a temporary file beside it, then a rename). The variables are
-/// frozen while tracing (a trace stores them as constants) and unfrozen afterwards.
+/// frozen while tracing (a trace stores them as constants) and unfrozen afterwards. A trace
+/// records libtorch operations only, so the network's own fused kernels are off while tracing
+/// (libtorch's kernels give the same values) and on again afterwards.
 pub fn export_torchscript(
     vs: &mut nn::VarStore,
-    net: &VisMvsNet,
+    net: &mut VisMvsNet,
     stages: &[StageSpec],
     shape: &ExportShape,
     out: &Path,
@@ -80,6 +82,8 @@ pub fn export_torchscript(
     }
     let (images, cams) = example_inputs(shape);
     vs.freeze();
+    let fused = net.fused_kernels();
+    net.set_fused_kernels(false);
     let module = tch::no_grad(|| {
         CModule::create_by_tracing("VisMvsNet", "forward", &[images, cams], &mut |inputs| {
             vec![stack_outputs(
@@ -92,6 +96,7 @@ pub fn export_torchscript(
         .map_err(Error::from)
         .and_then(|m| save_atomically(&m, out));
     vs.unfreeze();
+    net.set_fused_kernels(fused);
     saved
 }
 

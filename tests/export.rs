@@ -91,7 +91,7 @@ fn export_rejects_bad_shapes_and_mismatched_stages() {
         stages: ModelConfig::single_stage(8),
         fusion: VolumeFusion::Average,
     };
-    let net = VisMvsNet::new(&vs.root(), &cfg);
+    let mut net = VisMvsNet::new(&vs.root(), &cfg);
     let dir = common::tmpdir();
     let out = dir.path().join("m.pt");
     let shape = vismvsnet::export::ExportShape {
@@ -100,7 +100,8 @@ fn export_rejects_bad_shapes_and_mismatched_stages() {
         width: 80,
     };
     assert!(
-        vismvsnet::export::export_torchscript(&mut vs, &net, &cfg.stages, &shape, &out).is_err()
+        vismvsnet::export::export_torchscript(&mut vs, &mut net, &cfg.stages, &shape, &out)
+            .is_err()
     );
     let shape = vismvsnet::export::ExportShape {
         num_src: 2,
@@ -108,8 +109,10 @@ fn export_rejects_bad_shapes_and_mismatched_stages() {
         width: 80,
     };
     let wrong = vec![StageSpec::new(8, 8, 4.0)];
-    assert!(vismvsnet::export::export_torchscript(&mut vs, &net, &wrong, &shape, &out).is_err());
-    vismvsnet::export::export_torchscript(&mut vs, &net, &cfg.stages, &shape, &out).unwrap();
+    assert!(
+        vismvsnet::export::export_torchscript(&mut vs, &mut net, &wrong, &shape, &out).is_err()
+    );
+    vismvsnet::export::export_torchscript(&mut vs, &mut net, &cfg.stages, &shape, &out).unwrap();
     assert!(out.exists());
 }
 

@@ -82,14 +82,14 @@ fn main() {
 fn run(args: Args) -> Result<()> {
     let cfg = model_config(&args)?;
     let mut vs = nn::VarStore::new(Device::Cpu);
-    let net = VisMvsNet::new(&vs.root(), &cfg);
+    let mut net = VisMvsNet::new(&vs.root(), &cfg);
     load_weights(&mut vs, &args.checkpoint)?;
     let shape = ExportShape {
         num_src: args.num_src,
         height: args.height,
         width: args.width,
     };
-    export_torchscript(&mut vs, &net, &cfg.stages, &shape, &args.out)?;
+    export_torchscript(&mut vs, &mut net, &cfg.stages, &shape, &args.out)?;
     println!(
         "wrote {} (images [1, {}, 3, {}, {}], cams [1, {}, 2, 4, 4] -> [1, {}, h, w])",
         args.out.display(),

@@ -247,6 +247,7 @@ pub struct VisMvsNet {
     cfg: ModelConfig,
     eval_layout: EvalLayout,
     precision: Precision,
+    fused_kernels: bool,
 }
 
 impl VisMvsNet {
@@ -265,6 +266,7 @@ impl VisMvsNet {
             cfg: cfg.clone(),
             eval_layout: EvalLayout::Auto,
             precision: Precision::Fp32,
+            fused_kernels: true,
         }
     }
 
@@ -277,6 +279,18 @@ impl VisMvsNet {
     /// Sets the eval-mode precision (default [`Precision::Fp32`]); training ignores it.
     pub fn set_precision(&mut self, precision: Precision) {
         self.precision = precision;
+    }
+
+    /// Whether eval on the CPU may use the crate's own fused kernels (default true: the pair cost
+    /// volume in one pass, [`correlate`], the same values as libtorch's kernels). A TorchScript
+    /// trace records libtorch operations only, so [`crate::export`] turns them off while tracing.
+    pub fn set_fused_kernels(&mut self, on: bool) {
+        self.fused_kernels = on;
+    }
+
+    /// See [`VisMvsNet::set_fused_kernels`].
+    pub fn fused_kernels(&self) -> bool {
+        self.fused_kernels
     }
 
     /// The eval-mode precision.
@@ -460,6 +474,7 @@ impl VisMvsNet {
                 &hyp,
                 self.cfg.fusion,
                 volume_kind,
+                self.fused_kernels,
                 train,
             ));
             drop(srcs);

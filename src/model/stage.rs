@@ -128,7 +128,7 @@ impl<'a> ReferenceFeatures<'a> {
 /// bfloat16 inference); only the sums are rounded to `out_kind`.
 ///
 /// Channels-last float32 on the CPU without gradient (eval) runs [`correlate::correlate`], one
-/// pass with the same bits. Otherwise libtorch's kernels: the hypotheses are warped a few at a
+/// pass with the same bits, when `fused`. Otherwise libtorch's kernels: the hypotheses are warped a few at a
 /// time (at most `chunk_bytes` of warped features, but one hypothesis at least); without gradient
 /// the group sums are written straight into the output, with gradient the chunks are
 /// concatenated.
@@ -138,6 +138,7 @@ fn warp_correlate(
     grid: &Tensor,
     out_kind: Kind,
     channels_last_out: bool,
+    fused: bool,
     chunk_bytes: i64,
 ) -> Tensor {
     let s = src.size();
@@ -146,7 +147,7 @@ fn warp_correlate(
     let groups = VOLUME_CHANNELS;
     let per_group = c / groups;
     let kind = src.kind();
-    if channels_last_out && correlate::applies(reference.features, src, grid) {
+    if fused && channels_last_out && correlate::applies(reference.features, src, grid) {
         let threads = tch::get_num_threads().max(1) as usize;
         let volume = correlate::correlate(reference.features, src, grid, threads);
         return volume.to_kind(out_kind);
@@ -376,6 +377,8 @@ impl Accumulator {
 struct VolumeSpec {
     kind: Kind,
     channels_last: bool,
+    /// Whether [`correlate::correlate`] may build the pair volumes (not while tracing).
+    fused: bool,
 }
 
 impl Stage {
@@ -395,7 +398,8 @@ impl Stage {
     /// `ref_feat` `[B, 32, h, w]`, `src_feats` one `[B, 32, h, w]` per source view.
     /// `volume_kind`: the kind the cost volumes are regularised in (bfloat16 inference); the
     /// warping, the fused-volume sums and every read-out (depth, probability, uncertainty) stay in
-    /// the features' kind.
+    /// the features' kind. `fused_kernels`: whether the pair volumes may come from
+    /// [`correlate::correlate`] where it applies (false while tracing).
     #[allow(clippy::too_many_arguments)]
     pub fn forward_t(
         &self,
@@ -405,6 +409,7 @@ impl Stage {
         hyp: &Hypotheses,
         fusion: VolumeFusion,
         volume_kind: Kind,
+        fused_kernels: bool,
         train: bool,
     ) -> StageOutput {
         let s = ref_feat.size();
@@ -416,6 +421,7 @@ impl Stage {
         let spec = VolumeSpec {
             kind: volume_kind,
             channels_last: is_channels_last(ref_feat),
+            fused: fused_kernels,
         };
         let mut pairs = Vec::new();
         let fused = if fusion == VolumeFusion::Variance {
@@ -465,6 +471,7 @@ impl Stage {
             &grid,
             spec.kind,
             spec.channels_last,
+            spec.fused,
             WARP_CHUNK_BYTES,
         );
         drop(grid);
@@ -559,9 +566,9 @@ mod tests {
         let chunks = chunkings(&src);
         assert_eq!(hypotheses_per_chunk(&src, d, chunks[1]), 2);
         for chunk_bytes in chunks {
-            for cl in [false, true] {
-                // Channels-last without gradient is correlate::correlate's one pass; NCHW
-                // libtorch's kernels.
+            for (cl, fused) in [(false, true), (true, false), (true, true)] {
+                // Channels-last without gradient and `fused` is correlate::correlate's one pass;
+                // the others libtorch's kernels.
                 let reference_cl = if cl {
                     channels_last(&reference)
                 } else {
@@ -574,6 +581,7 @@ mod tests {
                         &grid,
                         Kind::Float,
                         cl,
+                        fused,
                         chunk_bytes,
                     )
                 });
@@ -582,7 +590,7 @@ mod tests {
                 let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
                 assert!(
                     diff < 1e-5,
-                    "no grad, channels-last {cl}, {chunk_bytes} B: {diff}"
+                    "no grad, channels-last {cl}, fused {fused}, {chunk_bytes} B: {diff}"
                 );
                 let got = tch::no_grad(|| {
                     warp_correlate(
@@ -591,6 +599,7 @@ mod tests {
                         &grid,
                         Kind::BFloat16,
                         cl,
+                        fused,
                         chunk_bytes,
                     )
                 });
@@ -606,6 +615,7 @@ mod tests {
             &grid,
             Kind::Float,
             false,
+            true,
             chunks[1],
         );
         let diff = f64::try_from((&got - &plain).abs().max()).unwrap();
