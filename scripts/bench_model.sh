@@ -6,9 +6,10 @@
 # Each measurement is a fresh process (peak RSS includes one warm-up run), median of $REPEATS runs.
 # Both sides keep freed memory (GLIBC_TUNABLES below for Python's glibc malloc; the Rust binary uses jemalloc
 # with page decay off, src/runtime.rs),
-# which is worth ~2x to either (docs/performance.md). The Rust eval runs in vismvs-infer's memory mode (blocks
-# of 64 MiB and more returned at once, runtime::lean_memory_by_default!), the training step in vismvs-train's
-# (every freed page kept: MALLOC_CONF=oversize_threshold:0,thp:default). Takes several minutes.
+# which is worth ~2x to either (docs/performance.md). The Rust eval runs in vismvs-infer's memory mode
+# (blocks of 64 MiB and more returned at once: lean_memory_by_default! in src/runtime.rs), the training
+# step in vismvs-train's (every freed page kept: MALLOC_CONF=oversize_threshold:0,thp:default).
+# Takes several minutes.
 #   usage: scripts/bench_model.sh [OUT.md]
 #   env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10"), SIZE (640x512), PROFILE (release; "dev" reuses the test
 #   build: all the time is spent inside libtorch, whose wrapper is unoptimised in both profiles),

@@ -8,8 +8,9 @@
 //! `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for the network
 //! binaries: the same speed with less peak memory. Other binaries (fusion) keep jemalloc's decay,
 //! which returns idle pages after about 10 s. vismvs-infer starts in a leaner mode
-//! ([`lean_memory_by_default!`]): the blocks of 64 MiB and more, the cost volumes of large images,
-//! go back to the kernel as soon as they are freed. The measurements are in docs/performance.md.
+//! ([`crate::lean_memory_by_default!`]): the blocks of 64 MiB and more, the cost volumes of
+//! large images, go back to the kernel as soon as they are freed. The measurements are in
+//! docs/performance.md.
 
 #[cfg(feature = "jemalloc")]
 #[global_allocator]
@@ -65,8 +66,9 @@ pub fn keep_freed_memory() -> Vec<String> {
     problems
 }
 
-/// The lean memory mode: started with an oversize threshold ([`lean_memory_by_default!`], or
-/// `MALLOC_CONF=oversize_threshold:67108864`, bytes), jemalloc serves blocks of at least that size
+/// The lean memory mode: started with an oversize threshold
+/// ([`crate::lean_memory_by_default!`], or `MALLOC_CONF=oversize_threshold:67108864`, bytes),
+/// jemalloc serves blocks of at least that size
 /// from its dedicated huge arena, and this makes that arena return freed pages at once (decay 0)
 /// while every other arena keeps them. The huge blocks are the cost volumes of large images: the
 /// peak RSS follows their live size instead of where freed blocks happen to lie, for the cost of
@@ -95,21 +97,19 @@ fn purge_huge_blocks_at_once(narenas: u32) -> Result<(), String> {
     Ok(())
 }
 
-/// The jemalloc options of [`lean_memory_by_default!`]: blocks of 64 MiB and more (the cost
-/// volumes of large images) come from jemalloc's huge arena, which [`keep_freed_memory`] makes
-/// return freed pages at once, and jemalloc asks for transparent huge pages (2 MB), which make
-/// faulting those pages in again cheap where the kernel grants them (`madvise` or `always` in
-/// `/sys/kernel/mm/transparent_hugepage/enabled`).
-pub const LEAN_MALLOC_CONF: &str = "oversize_threshold:67108864,thp:always";
-
 /// A C string pointer that may live in a static (jemalloc's `malloc_conf`).
 #[repr(transparent)]
 pub struct MallocConf(pub *const std::ffi::c_char);
 // SAFETY: it points to a string literal, immutable for the whole program.
 unsafe impl Sync for MallocConf {}
 
-/// Makes [`LEAN_MALLOC_CONF`] the jemalloc default of the binary it is expanded in (at most
-/// once per binary, at the top level): its `malloc_conf` overrides jemalloc's weak symbol, is read
+/// Makes the lean memory mode jemalloc's default in the binary it is expanded in (at most once
+/// per binary, at the top level): `oversize_threshold:67108864,thp:always`, i.e. blocks of 64 MiB
+/// and more (the cost volumes of large images) come from jemalloc's huge arena, which
+/// [`keep_freed_memory`] makes return freed pages at once, and jemalloc asks for transparent huge
+/// pages (2 MB), which make faulting those pages in again cheap where the kernel grants them
+/// (`madvise` or `always` in `/sys/kernel/mm/transparent_hugepage/enabled`). The binary's
+/// `malloc_conf` overrides jemalloc's weak symbol, is read
 /// before `main`, and comes after the options built in (`.cargo/config.toml`) but before the
 /// `MALLOC_CONF` environment variable, which still overrides it (`MALLOC_CONF=
 /// oversize_threshold:0` restores the fastest mode). At 1920x1056 with 7 sources it takes the peak

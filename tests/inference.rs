@@ -576,9 +576,9 @@ fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
     assert_eq!(read_summary(&out).views_failed[0].view, 1);
 }
 
-/// vismvs-infer starts in the lean memory mode (`runtime::lean_memory_by_default!`: blocks of
-/// 64 MiB and more from jemalloc's huge arena, which returns freed pages at once) and in the fast
-/// one with `MALLOC_CONF=oversize_threshold:0,thp:default`, both without a warning (setting the
+/// vismvs-infer starts in the lean memory mode (`lean_memory_by_default!` of src/runtime.rs:
+/// blocks of 64 MiB and more from jemalloc's huge arena, which returns freed pages at once) and
+/// in the fast one with `MALLOC_CONF=oversize_threshold:0,thp:default`, both without a warning (setting the
 /// huge arena's decay fails, and warns, if the arena was never created). jemalloc's statistics
 /// at exit say which threshold was in force.
 #[test]
