@@ -578,9 +578,9 @@ fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
 
 /// vismvs-infer starts in the lean memory mode (`lean_memory_by_default!` of src/runtime.rs:
 /// blocks of 64 MiB and more from jemalloc's huge arena, which returns freed pages at once) and
-/// in the fast one with `MALLOC_CONF=oversize_threshold:0,thp:default`, both without a warning (setting the
-/// huge arena's decay fails, and warns, if the arena was never created). jemalloc's statistics
-/// at exit say which threshold was in force.
+/// in the fast one with `MALLOC_CONF=oversize_threshold:0,thp:default`, both without a warning
+/// (setting the huge arena's decay fails, and warns, if the arena was never created).
+/// jemalloc's statistics at exit say which threshold was in force.
 #[test]
 fn vismvs_infer_starts_in_the_lean_memory_mode() {
     if !cfg!(feature = "jemalloc") {
