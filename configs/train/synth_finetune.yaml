@@ -6,8 +6,8 @@
 # takes its rate from where the first leg was when its run stopped (2.5e-4, after the halving at
 # 2250), halved at 40 % and 70 % of 1500 steps (600, 1050).
 # train.init held the first leg's step-2000 weights when this leg started; the file now holds this
-# leg's step 500 (the shipped checkpoint, 2500 steps in all), so a new run of this config goes on
-# from there. To redo this leg exactly, start it from the first leg's step-2000 weights
+# leg's last step, 1500 (the shipped checkpoint, 3500 steps in all; configs/train/synth_leg3.yaml
+# goes on from it). To redo this leg exactly, start it from the first leg's step-2000 weights
 # (vismvs-train --init runs/synth_from_average/step_00002000.safetensors).
 #   TRAIN_CONFIG=configs/train/synth_finetune.yaml bash scripts/train_synth.sh
 # Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
