@@ -79,12 +79,16 @@ pub fn homography_grid(
         let a = sk.matmul(&r_rel).matmul(&rk.inverse()).to_kind(kind);
         let t = sk.matmul(&(t_src - r_rel.matmul(&t_ref))).to_kind(kind); // [B, 3, 1]
         let pix = pixel_grid(h, w, kind, depths.device()); // [3, hw]
-        let rays = a.matmul(&pix).unsqueeze(1); // [B, 1, 3, hw]
-        let inv_depth = (depths.reshape([b, d, 1, h * w]) + 1e-9).reciprocal(); // [B, D, 1, hw]
-        let proj = rays + t.unsqueeze(1) * inv_depth; // [B, D, 3, hw]
-        let z = proj.select(2, 2) + 1e-9;
-        let x = proj.select(2, 0) / &z * (2.0 / w as f64) - 1.0;
-        let y = proj.select(2, 1) / &z * (2.0 / h as f64) - 1.0;
+        let rays = a.matmul(&pix); // [B, 3, hw]
+        let inv_depth = (depths.reshape([b, d, h * w]) + 1e-9).reciprocal(); // [B, D, hw]
+                                                                             // One projected coordinate at a time ([B, D, hw] each, the same operations as on the
+                                                                             // stacked [B, D, 3, hw]): at 1/2 of 1920x1056 with 16 hypotheses the stacked one is a
+                                                                             // 97 MB block per source, which the lean memory mode (runtime.rs) would fault in anew.
+        let proj =
+            |c: i64| rays.select(1, c).unsqueeze(1) + t.select(1, c).unsqueeze(-1) * &inv_depth;
+        let z = proj(2) + 1e-9;
+        let x = proj(0) / &z * (2.0 / w as f64) - 1.0;
+        let y = proj(1) / &z * (2.0 / h as f64) - 1.0;
         Tensor::stack(&[x, y], -1)
             .clamp(-1.1, 1.1)
             .view([b, d * h, w, 2])
@@ -100,4 +104,62 @@ pub fn warp(src: &Tensor, grid: &Tensor) -> Tensor {
     let d = grid.size()[1] / h;
     // interpolation 0 = bilinear, padding 0 = zeros.
     src.grid_sampler(grid, 0, 0, false).view([b, c, d, h, w])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The grid equals, bit for bit, the same formula on the stacked `[B, D, 3, hw]` projection
+    /// (how it was computed before), for random cameras (rotations perturbed, so only nearly
+    /// orthonormal: the formula does not care) and per-pixel depths.
+    #[test]
+    fn homography_grid_equals_the_stacked_formula() {
+        tch::manual_seed(3);
+        let opts = (Kind::Float, Device::Cpu);
+        let (b, d, h, w) = (2, 5, 6, 7);
+        let k = Tensor::from_slice(&[60.0f32, 0.0, 3.5, 0.0, 55.0, 3.0, 0.0, 0.0, 1.0])
+            .view([1, 3, 3])
+            .repeat([b, 1, 1]);
+        let pose = |shift: f64| {
+            let e = Tensor::eye(4, opts).unsqueeze(0).repeat([b, 1, 1]);
+            let r = Tensor::randn([b, 3, 3], opts) * 0.05 + Tensor::eye(3, opts);
+            e.narrow(1, 0, 3).narrow(2, 0, 3).copy_(&r);
+            e.narrow(1, 0, 3)
+                .narrow(2, 3, 1)
+                .copy_(&(Tensor::randn([b, 3, 1], opts) * shift));
+            e
+        };
+        let (ref_e, src_e) = (pose(0.1), pose(0.5));
+        let depths = Tensor::rand([b, d, h, w], opts) * 4.0 + 0.5;
+        let got = homography_grid(&k, &ref_e, &k, &src_e, &depths);
+        let want = tch::no_grad(|| {
+            let f64_ = |t: &Tensor| t.to_kind(Kind::Double);
+            let (rk, re, sk, se) = (f64_(&k), f64_(&ref_e), f64_(&k), f64_(&src_e));
+            let r_ref = re.narrow(1, 0, 3).narrow(2, 0, 3);
+            let t_ref = re.narrow(1, 0, 3).narrow(2, 3, 1);
+            let r_src = se.narrow(1, 0, 3).narrow(2, 0, 3);
+            let t_src = se.narrow(1, 0, 3).narrow(2, 3, 1);
+            let r_rel = r_src.matmul(&r_ref.transpose(1, 2));
+            let a = sk.matmul(&r_rel).matmul(&rk.inverse()).to_kind(Kind::Float);
+            let t = sk
+                .matmul(&(t_src - r_rel.matmul(&t_ref)))
+                .to_kind(Kind::Float);
+            let rays = a
+                .matmul(&pixel_grid(h, w, Kind::Float, Device::Cpu))
+                .unsqueeze(1);
+            let inv_depth = (depths.reshape([b, d, 1, h * w]) + 1e-9).reciprocal();
+            let proj = rays + t.unsqueeze(1) * inv_depth;
+            let z = proj.select(2, 2) + 1e-9;
+            let x = proj.select(2, 0) / &z * (2.0 / w as f64) - 1.0;
+            let y = proj.select(2, 1) / &z * (2.0 / h as f64) - 1.0;
+            Tensor::stack(&[x, y], -1)
+                .clamp(-1.1, 1.1)
+                .view([b, d * h, w, 2])
+        });
+        assert_eq!(got.size(), [b, d * h, w, 2]);
+        assert!(bool::try_from(got.eq_tensor(&want).all()).unwrap());
+        // Not a trivial grid: points inside and outside the source.
+        assert!(bool::try_from(got.abs().lt(1.0).any()).unwrap());
+    }
 }
