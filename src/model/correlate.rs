@@ -260,6 +260,18 @@ mod tests {
     use super::*;
     use crate::model::blocks::channels_last;
 
+    /// Whether libtorch dispatches to its AVX2 kernels here: it takes the best the CPU has.
+    fn libtorch_runs_avx2_kernels() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            has_avx2() && !std::arch::is_x86_feature_detected!("avx512f")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
     /// libtorch's three kernels: grid_sampler, the product, the group sums.
     fn three_kernels(reference: &Tensor, src: &Tensor, grid: &Tensor) -> Tensor {
         let r = reference.size();
@@ -277,8 +289,8 @@ mod tests {
     /// Bit-identical to libtorch's kernels, on a batch of 2, a source map of another size than
     /// the reference, grid points inside, on the border, outside (up to ±1.1, as the homography
     /// grid is clamped) and NaN; on 1, 2 and 3 threads; in the AVX2 and the portable variant.
-    /// (Bit for bit where libtorch runs its AVX2 kernels, whose compiler fused the multiply-adds;
-    /// on a CPU without AVX2 its portable build may not, and the bound is float32 noise.)
+    /// (Bit for bit where libtorch runs its AVX2 kernels, whose fused multiply-adds were measured;
+    /// elsewhere, its portable or AVX-512 build, the bound is float32 noise.)
     #[test]
     fn correlate_equals_grid_sampler_product_and_sums_bit_for_bit() {
         tch::manual_seed(5);
@@ -306,9 +318,12 @@ mod tests {
             assert_eq!(got.size(), [b, 8, d, h, w]);
             assert!(crate::model::blocks::is_channels_last(&got));
             // NaN where libtorch has NaN, equal bits elsewhere.
-            let same = got
-                .eq_tensor(&want)
-                .logical_or(&got.isnan().logical_and(&want.isnan()));
+            let close = if libtorch_runs_avx2_kernels() {
+                got.eq_tensor(&want)
+            } else {
+                (&got - &want).abs().le(1e-5)
+            };
+            let same = close.logical_or(&got.isnan().logical_and(&want.isnan()));
             assert!(bool::try_from(same.all()).unwrap(), "{threads} threads");
             assert!(bool::try_from(want.isnan().any()).unwrap());
         }
