@@ -46,7 +46,7 @@ fn parse_fusion(s: &str) -> Result<VolumeFusion, String> {
 }
 
 // The memory mode of vismvs-infer (src/runtime.rs); scripts/bench_model.sh times training with
-// MALLOC_CONF=oversize_threshold:0, the mode of vismvs-train.
+// MALLOC_CONF=oversize_threshold:0,thp:default, the mode of vismvs-train.
 vismvsnet::lean_memory_by_default!();
 
 fn main() -> Result<()> {
@@ -63,13 +63,11 @@ fn main() -> Result<()> {
     };
     // The images are read again for every run and handed to the network, which frees them after
     // the feature net, as vismvs-infer does: no copy of them is held during the cost volumes.
-    let take_images = |mut t: std::collections::HashMap<String, Tensor>| {
+    let take_images = |t: &mut std::collections::HashMap<String, Tensor>| {
         t.remove("images").context("inputs without `images`")
     };
     let mut tensors = load()?;
-    let first = tensors
-        .remove("images")
-        .context("inputs without `images`")?;
+    let first = take_images(&mut tensors)?;
     let (cams, gt) = (&tensors["cams"], &tensors["gt"]);
     let size = first.size();
     let stages: Vec<StageSpec> = [(8, 4.0), (4, 2.0), (2, 1.0)]
@@ -107,7 +105,7 @@ fn main() -> Result<()> {
     step(first); // warm-up
     let mut runs = Vec::new();
     for _ in 0..args.repeats {
-        let images = take_images(load()?)?;
+        let images = take_images(&mut load()?)?;
         let t = Instant::now();
         step(images);
         runs.push(t.elapsed().as_secs_f64());

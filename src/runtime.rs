@@ -68,9 +68,8 @@ pub fn keep_freed_memory() -> Vec<String> {
 
 /// The lean memory mode: started with an oversize threshold
 /// ([`crate::lean_memory_by_default!`], or `MALLOC_CONF=oversize_threshold:67108864`, bytes),
-/// jemalloc serves blocks of at least that size
-/// from its dedicated huge arena, and this makes that arena return freed pages at once (decay 0)
-/// while every other arena keeps them. The huge blocks are the cost volumes of large images: the
+/// jemalloc serves blocks of at least that size from its dedicated huge arena, and this makes
+/// that arena return freed pages at once (decay 0) while every other arena keeps them. The huge blocks are the cost volumes of large images: the
 /// peak RSS follows their live size instead of where freed blocks happen to lie, for the cost of
 /// faulting the pages of every new volume in again (docs/performance.md). `.cargo/config.toml`
 /// builds with threshold 0 (no huge arena), the mode of the binaries that do not ask for the lean
@@ -109,12 +108,12 @@ unsafe impl Sync for MallocConf {}
 /// [`keep_freed_memory`] makes return freed pages at once, and jemalloc asks for transparent huge
 /// pages (2 MB), which make faulting those pages in again cheap where the kernel grants them
 /// (`madvise` or `always` in `/sys/kernel/mm/transparent_hugepage/enabled`). The binary's
-/// `malloc_conf` overrides jemalloc's weak symbol, is read
-/// before `main`, and comes after the options built in (`.cargo/config.toml`) but before the
-/// `MALLOC_CONF` environment variable, which still overrides it (`MALLOC_CONF=
-/// oversize_threshold:0` restores the fastest mode). At 1920x1056 with 7 sources it takes the peak
-/// RSS from 2.9 to 2.2 GiB for 1.13x the time; at 640x512 time and memory are the same within
-/// noise (docs/performance.md).
+/// `malloc_conf` overrides jemalloc's weak symbol, is read before `main`, and comes after the
+/// options built in (`.cargo/config.toml`) but before the `MALLOC_CONF` environment variable,
+/// which still overrides it (`MALLOC_CONF=oversize_threshold:0,thp:default` restores the fastest
+/// mode). At 1920x1056 with 7 sources it takes the peak RSS from 2.9 to 2.2 GiB for 1.13-1.21x
+/// the time; at 640x512 time and memory are the same within noise (docs/performance.md). The
+/// `jemalloc` feature it tests is that of the package it is expanded in (this one's binaries).
 #[macro_export]
 macro_rules! lean_memory_by_default {
     () => {
@@ -177,6 +176,19 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+}
+
+/// Whether this CPU has AVX2 and FMA: the crate's own loops (the fusion's consistency test, the
+/// one-pass cost volume) then run their AVX2 variants.
+pub fn cpu_has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 

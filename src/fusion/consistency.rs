@@ -202,18 +202,6 @@ pub fn geometric_pass(
     geometric_pass_with(camera, depth, sources, thresholds, kind, true)
 }
 
-/// Whether this CPU runs the AVX2 variant of [`RowTest::run`].
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// [`geometric_pass`], with the AVX2 variant only where `avx2` asks for it and the CPU has it
 /// (the tests run the portable variant too).
 fn geometric_pass_with(
@@ -225,7 +213,7 @@ fn geometric_pass_with(
     avx2: bool,
 ) -> PassOutput {
     let test = PassSetup {
-        avx2: avx2 && has_avx2(),
+        avx2: avx2 && crate::runtime::cpu_has_avx2_fma(),
         forward: sources
             .iter()
             .map(|s| Transfer::new(camera, s.camera))
@@ -261,7 +249,8 @@ fn geometric_pass_with(
 
 /// The transfers and thresholds of one pass.
 struct PassSetup<'a> {
-    /// Run the AVX2 variant of [`RowTest::run`]: only true where the CPU has AVX2.
+    /// Run the AVX2 variant of [`RowTest::run`]: only true where the CPU has AVX2 (and FMA,
+    /// `runtime::cpu_has_avx2_fma`).
     avx2: bool,
     forward: Vec<Transfer>,
     backward: Vec<Transfer>,

@@ -153,7 +153,7 @@ impl Sampler {
             scale_x: ws as f32 / 2.0,
             scale_y: hs as f32 / 2.0,
             ws,
-            avx2: has_avx2(),
+            avx2: crate::runtime::cpu_has_avx2_fma(),
         }
     }
 
@@ -162,7 +162,7 @@ impl Sampler {
     fn row(&self, image: &[f32], ref_row: &[f32], grid_row: &[f32], out_row: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
-            // SAFETY: `avx2` is true only where the CPU has AVX2 and FMA (`has_avx2`).
+            // SAFETY: `avx2` is true only where the CPU has AVX2 and FMA (`cpu_has_avx2_fma`).
             return unsafe { self.row_avx2(image, ref_row, grid_row, out_row) };
         }
         self.row_portable(image, ref_row, grid_row, out_row)
@@ -243,18 +243,6 @@ impl Sampler {
     }
 }
 
-/// Whether the CPU has AVX2 and FMA.
-fn has_avx2() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -264,7 +252,7 @@ mod tests {
     fn libtorch_runs_avx2_kernels() -> bool {
         #[cfg(target_arch = "x86_64")]
         {
-            has_avx2() && !std::arch::is_x86_feature_detected!("avx512f")
+            crate::runtime::cpu_has_avx2_fma() && !std::arch::is_x86_feature_detected!("avx512f")
         }
         #[cfg(not(target_arch = "x86_64"))]
         {

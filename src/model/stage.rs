@@ -127,11 +127,11 @@ impl<'a> ReferenceFeatures<'a> {
 /// source. The sampling, the products and the sums run in the kind of `src` (float32 also for
 /// bfloat16 inference); only the sums are rounded to `out_kind`.
 ///
-/// Channels-last float32 on the CPU without gradient (eval) runs [`correlate::correlate`], one
-/// pass with the same bits, when `fused`. Otherwise libtorch's kernels: the hypotheses are warped a few at a
-/// time (at most `chunk_bytes` of warped features, but one hypothesis at least); without gradient
-/// the group sums are written straight into the output, with gradient the chunks are
-/// concatenated.
+/// When `fused`, channels-last float32 on the CPU without gradient (eval) runs
+/// [`correlate::correlate`], one pass with the same bits. Otherwise libtorch's kernels: the
+/// hypotheses are warped a few at a time (at most `chunk_bytes` of warped features, but one
+/// hypothesis at least); without gradient the group sums are written straight into the output,
+/// with gradient the chunks are concatenated.
 fn warp_correlate(
     reference: &ReferenceFeatures,
     src: &Tensor,
@@ -452,9 +452,9 @@ impl Stage {
     }
 
     /// One source view: the group-wise correlation volume against the reference (`grid` the
-    /// homography sampling grid of every hypothesis), the
-    /// pair regulariser's latent volume `[B, 8, D, h, w]` (returned for the fusion), the pair
-    /// depth by soft-argmax and the log-uncertainty S from the entropy of the pair probability.
+    /// homography sampling grid of every hypothesis), the pair regulariser's latent volume
+    /// `[B, 8, D, h, w]` (returned for the fusion), the pair depth by soft-argmax and the
+    /// log-uncertainty S from the entropy of the pair probability.
     fn pair_step(
         &self,
         reference: &ReferenceFeatures,
