@@ -81,9 +81,10 @@ pub fn homography_grid(
         let pix = pixel_grid(h, w, kind, depths.device()); // [3, hw]
         let rays = a.matmul(&pix); // [B, 3, hw]
         let inv_depth = (depths.reshape([b, d, h * w]) + 1e-9).reciprocal(); // [B, D, hw]
-                                                                             // One projected coordinate at a time ([B, D, hw] each, the same operations as on the
-                                                                             // stacked [B, D, 3, hw]): at 1/2 of 1920x1056 with 16 hypotheses the stacked one is a
-                                                                             // 97 MB block per source, which the lean memory mode (runtime.rs) would fault in anew.
+
+        // One projected coordinate at a time ([B, D, hw] each, the same operations as on the
+        // stacked [B, D, 3, hw]): at 1/2 of 1920x1056 with 16 hypotheses the stacked one is a
+        // 97 MB block per source, which the lean memory mode (runtime.rs) would fault in anew.
         let proj =
             |c: i64| rays.select(1, c).unsqueeze(1) + t.select(1, c).unsqueeze(-1) * &inv_depth;
         let z = proj(2) + 1e-9;

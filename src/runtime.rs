@@ -69,9 +69,10 @@ pub fn keep_freed_memory() -> Vec<String> {
 /// The lean memory mode: started with an oversize threshold
 /// ([`crate::lean_memory_by_default!`], or `MALLOC_CONF=oversize_threshold:67108864`, bytes),
 /// jemalloc serves blocks of at least that size from its dedicated huge arena, and this makes
-/// that arena return freed pages at once (decay 0) while every other arena keeps them. The huge blocks are the cost volumes of large images: the
-/// peak RSS follows their live size instead of where freed blocks happen to lie, for the cost of
-/// faulting the pages of every new volume in again (docs/performance.md). `.cargo/config.toml`
+/// that arena return freed pages at once (decay 0) while every other arena keeps them. The huge
+/// blocks are the cost volumes of large images: the peak RSS follows their live size instead of
+/// where freed blocks happen to lie, for the cost of faulting the pages of every new volume in
+/// again (docs/performance.md). `.cargo/config.toml`
 /// builds with threshold 0 (no huge arena), the mode of the binaries that do not ask for the lean
 /// one. `narenas` is `arenas.narenas`, whose last index the huge arena reserves; the arena exists
 /// only after its first block, so one is allocated and freed here.
@@ -146,39 +147,6 @@ pub fn peak_rss_bytes() -> u64 {
         .map_or(0, |kb| kb * 1024)
 }
 
-#[cfg(all(test, feature = "jemalloc"))]
-mod tests {
-    use tikv_jemalloc_ctl::raw;
-
-    /// After the call, the main thread's arena and the default of new arenas keep freed pages.
-    #[test]
-    fn keep_freed_memory_turns_off_jemalloc_decay() {
-        assert!(super::keep_freed_memory().is_empty());
-        for name in [
-            &b"arenas.dirty_decay_ms\0"[..],
-            b"arenas.muzzy_decay_ms\0",
-            b"arena.0.dirty_decay_ms\0",
-            b"arena.0.muzzy_decay_ms\0",
-        ] {
-            // SAFETY: NUL-terminated names of jemalloc controls of type ssize_t.
-            let v: isize = unsafe { raw::read(name) }.unwrap();
-            assert_eq!(v, -1, "{}", String::from_utf8_lossy(name));
-        }
-        // A thread started afterwards allocates from an arena that keeps its pages too.
-        std::thread::spawn(|| {
-            let v = vec![1u8; 1 << 20];
-            // SAFETY: as above; `thread.arena` is an unsigned.
-            let i: u32 = unsafe { raw::read(b"thread.arena\0") }.unwrap();
-            let name = format!("arena.{i}.dirty_decay_ms\0");
-            let d: isize = unsafe { raw::read(name.as_bytes()) }.unwrap();
-            assert_eq!(d, -1, "arena {i}");
-            drop(v);
-        })
-        .join()
-        .unwrap();
-    }
-}
-
 /// Whether this CPU has AVX2 and FMA: the crate's own loops (the fusion's consistency test, the
 /// one-pass cost volume) then run their AVX2 variants.
 pub fn cpu_has_avx2_fma() -> bool {
@@ -240,5 +208,38 @@ impl DeviceKind {
             )),
             DeviceKind::Auto => Ok(tch::Device::cuda_if_available()),
         }
+    }
+}
+
+#[cfg(all(test, feature = "jemalloc"))]
+mod tests {
+    use tikv_jemalloc_ctl::raw;
+
+    /// After the call, the main thread's arena and the default of new arenas keep freed pages.
+    #[test]
+    fn keep_freed_memory_turns_off_jemalloc_decay() {
+        assert!(super::keep_freed_memory().is_empty());
+        for name in [
+            &b"arenas.dirty_decay_ms\0"[..],
+            b"arenas.muzzy_decay_ms\0",
+            b"arena.0.dirty_decay_ms\0",
+            b"arena.0.muzzy_decay_ms\0",
+        ] {
+            // SAFETY: NUL-terminated names of jemalloc controls of type ssize_t.
+            let v: isize = unsafe { raw::read(name) }.unwrap();
+            assert_eq!(v, -1, "{}", String::from_utf8_lossy(name));
+        }
+        // A thread started afterwards allocates from an arena that keeps its pages too.
+        std::thread::spawn(|| {
+            let v = vec![1u8; 1 << 20];
+            // SAFETY: as above; `thread.arena` is an unsigned.
+            let i: u32 = unsafe { raw::read(b"thread.arena\0") }.unwrap();
+            let name = format!("arena.{i}.dirty_decay_ms\0");
+            let d: isize = unsafe { raw::read(name.as_bytes()) }.unwrap();
+            assert_eq!(d, -1, "arena {i}");
+            drop(v);
+        })
+        .join()
+        .unwrap();
     }
 }

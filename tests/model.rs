@@ -438,16 +438,23 @@ fn bf16_keeps_the_read_outs_in_float32() {
 }
 
 /// With the shipped synthetic checkpoint on a small held-out scene (160x128, 2 sources, seed
-/// 16_016, never seen in training), bfloat16 inference scores what float32 does: the <1 and <3 interval
-/// accuracy against the ground truth within 0.02 of float32's (the issue asks 0.01 over ten
-/// views, scripts/bench_precision.sh; one small view has ~5000 pixels, so its shares move more).
-/// Measured 2026-12-17 (the shipped weights, step 3500): <1 0.2303 -> 0.2311, <3 0.3020 ->
-/// 0.3023, 99.9 % of the pixels within one interval of float32, probability maps 0.0099 apart
-/// on average (step 2500: <1 0.2023 -> 0.2014, <3 0.3045 -> 0.3055, 98.5 %, 0.0076; step 2000: <1 0.2002 -> 0.2004, <3 0.3000 -> 0.3000, 95.9 %, 0.014; step 750: <1 0.2137 -> 0.2152, <3 0.3172 -> 0.3148, 88 % within one
-/// interval, 0.025 apart; the run from scratch at step 1000: <1 0.0199 -> 0.0223, 69 %): the
-/// less trained a network, the more pixels have a flat distribution, whose expectation any
-/// rounding moves. Their bounds (60 %, 0.08) still catch a broken bfloat16 path:
-/// unrelated depths over 64 hypotheses agree within one interval on a few per cent.
+/// 16_016, never seen in training), bfloat16 inference scores what float32 does: the <1 and <3
+/// interval accuracy against the ground truth within 0.02 of float32's (the issue asks 0.01 over
+/// ten views, scripts/bench_precision.sh; one small view has ~5000 pixels, so its shares move
+/// more). Measured 2026-12-17 (fp32 -> bf16 accuracy, pixels within one interval of float32,
+/// mean distance of the probability maps):
+///
+/// | weights | <1 | <3 | within 1 | prob |
+/// |---|---|---|---|---|
+/// | step 3500 (shipped) | 0.2303 -> 0.2311 | 0.3020 -> 0.3023 | 99.9 % | 0.0099 |
+/// | step 2500 | 0.2023 -> 0.2014 | 0.3045 -> 0.3055 | 98.5 % | 0.0076 |
+/// | step 2000 | 0.2002 -> 0.2004 | 0.3000 -> 0.3000 | 95.9 % | 0.014 |
+/// | step 750 | 0.2137 -> 0.2152 | 0.3172 -> 0.3148 | 88 % | 0.025 |
+/// | from scratch, step 1000 | 0.0199 -> 0.0223 | | 69 % | |
+///
+/// The less trained a network, the more pixels have a flat distribution, whose expectation any
+/// rounding moves. Their bounds (60 %, 0.08) still catch a broken bfloat16 path: unrelated
+/// depths over 64 hypotheses agree within one interval on a few per cent.
 #[test]
 fn bf16_inference_stays_close_to_fp32() {
     use vismvsnet::data::Layout;
