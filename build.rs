@@ -2,7 +2,9 @@
 //!
 //! torch-sys emits no rpath and rustc links with `--as-needed`, which would drop libtorch_cuda
 //! (and with it CUDA support) from every binary: so this emits the rpath of `$LIBTORCH/lib` and
-//! links libtorch_cuda with `--no-as-needed` when it exists.
+//! links libtorch_cuda with `--no-as-needed` when it exists. It also compiles the C++ shim that
+//! makes the crate's large-block cache libtorch's CPU allocator (`csrc/cpu_allocator.cpp`,
+//! src/runtime/large_blocks.rs) against the same libtorch's headers.
 use std::path::PathBuf;
 
 const EXPECTED: &str = "2.13.0";
@@ -10,6 +12,7 @@ const EXPECTED: &str = "2.13.0";
 fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-changed=csrc/cpu_allocator.cpp");
     let Some(root) = std::env::var_os("LIBTORCH").map(PathBuf::from) else {
         panic!("LIBTORCH is not set: run scripts/setup.sh (it makes .venv and .cargo/config.toml points there)");
     };
@@ -41,6 +44,15 @@ fn main() {
             root.display()
         ),
     }
+    // c10's headers only; nothing of the shim's interface crosses the std::string ABI.
+    cc::Build::new()
+        .cpp(true)
+        .std("c++17")
+        .include(root.join("include"))
+        .file("csrc/cpu_allocator.cpp")
+        .compile("vismvs_cpu_allocator");
+    println!("cargo:rustc-link-search=native={}", lib.display());
+    println!("cargo:rustc-link-lib=dylib=c10");
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
     if lib.join("libtorch_cuda.so").exists() {
         println!("cargo:rustc-link-arg=-Wl,--no-as-needed");

@@ -39,15 +39,15 @@ struct Args {
     threads: usize,
     #[arg(long, default_value_t = 3)]
     repeats: usize,
+    /// CPU tensors of at least this many MiB come from the large-block pool, as in vismvs-infer
+    /// (0 = libtorch's allocator, as in vismvs-train).
+    #[arg(long, default_value_t = vismvsnet::runtime::DEFAULT_BLOCK_POOL_MIB)]
+    block_pool_mib: f64,
 }
 
 fn parse_fusion(s: &str) -> Result<VolumeFusion, String> {
     serde_json::from_value(serde_json::Value::String(s.into())).map_err(|e| e.to_string())
 }
-
-// The memory mode of vismvs-infer (src/runtime.rs); scripts/bench_model.sh times training with
-// MALLOC_CONF=oversize_threshold:0,thp:default, the mode of vismvs-train.
-vismvsnet::lean_memory_by_default!();
 
 fn main() -> Result<()> {
     for w in vismvsnet::runtime::keep_freed_memory() {
@@ -55,6 +55,7 @@ fn main() -> Result<()> {
     }
     let args = Args::parse();
     vismvsnet::runtime::set_threads(args.threads);
+    vismvsnet::runtime::use_block_pool(args.block_pool_mib).map_err(anyhow::Error::msg)?;
     let load = || -> Result<std::collections::HashMap<String, Tensor>> {
         Ok(Tensor::read_safetensors(&args.inputs)
             .with_context(|| args.inputs.display().to_string())?
@@ -113,6 +114,9 @@ fn main() -> Result<()> {
     let mut sorted = runs.clone();
     sorted.sort_by(f64::total_cmp);
     let s = size;
+    if let Some(line) = vismvsnet::runtime::block_pool_report() {
+        eprintln!("{line}");
+    }
     println!(
         "{}",
         serde_json::json!({

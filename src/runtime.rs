@@ -7,10 +7,12 @@
 //! allocates from jemalloc (unprefixed `malloc`; large blocks from the ordinary arenas,
 //! `.cargo/config.toml`), and [`keep_freed_memory`] turns off its page decay for the network
 //! binaries: the same speed with less peak memory. Other binaries (fusion) keep jemalloc's decay,
-//! which returns idle pages after about 10 s. vismvs-infer starts in a leaner mode
-//! ([`crate::lean_memory_by_default!`]): the blocks of 64 MiB and more, the cost volumes of
-//! large images, go back to the kernel as soon as they are freed. The measurements are in
-//! docs/performance.md.
+//! which returns idle pages after about 10 s. vismvs-infer and the model benchmark also take
+//! libtorch's blocks of 64 MiB and more (the cost volumes of large images) from a pool of
+//! resident pages ([`large_blocks`]): no page of them faults in twice, and their memory stays
+//! within their live peak. The measurements are in docs/performance.md.
+
+pub mod large_blocks;
 
 #[cfg(feature = "jemalloc")]
 #[global_allocator]
@@ -66,16 +68,14 @@ pub fn keep_freed_memory() -> Vec<String> {
     problems
 }
 
-/// The lean memory mode: started with an oversize threshold
-/// ([`crate::lean_memory_by_default!`], or `MALLOC_CONF=oversize_threshold:67108864`, bytes),
-/// jemalloc serves blocks of at least that size from its dedicated huge arena, and this makes
-/// that arena return freed pages at once (decay 0) while every other arena keeps them. The huge
-/// blocks are the cost volumes of large images: the peak RSS follows their live size instead of
-/// where freed blocks happen to lie, for the cost of faulting the pages of every new volume in
-/// again (docs/performance.md). `.cargo/config.toml`
-/// builds with threshold 0 (no huge arena), the mode of the binaries that do not ask for the lean
-/// one. `narenas` is `arenas.narenas`, whose last index the huge arena reserves; the arena exists
-/// only after its first block, so one is allocated and freed here.
+/// jemalloc's lean memory mode, for runs without the large-block pool: started with an
+/// oversize threshold (`MALLOC_CONF=oversize_threshold:67108864,thp:always`, bytes), jemalloc
+/// serves blocks of at least that size from its dedicated huge arena, and this makes that arena
+/// return freed pages at once (decay 0) while every other arena keeps them. The peak RSS then
+/// follows the live size of the large blocks, for the cost of faulting the pages of every new
+/// one in again (docs/performance.md). `.cargo/config.toml` builds with threshold 0 (no huge
+/// arena). `narenas` is `arenas.narenas`, whose last index the huge arena reserves; the arena
+/// exists only after its first block, so one is allocated and freed here.
 #[cfg(feature = "jemalloc")]
 fn purge_huge_blocks_at_once(narenas: u32) -> Result<(), String> {
     use tikv_jemalloc_ctl::raw;
@@ -97,33 +97,36 @@ fn purge_huge_blocks_at_once(narenas: u32) -> Result<(), String> {
     Ok(())
 }
 
-/// A C string pointer that may live in a static (jemalloc's `malloc_conf`).
-#[repr(transparent)]
-pub struct MallocConf(pub *const std::ffi::c_char);
-// SAFETY: it points to a string literal, immutable for the whole program.
-unsafe impl Sync for MallocConf {}
+/// Default of `--block-pool-mib` (vismvs-infer, the model benchmark): the blocks of the cost
+/// volumes of large images, not the feature maps and volumes of ordinary sizes.
+pub const DEFAULT_BLOCK_POOL_MIB: f64 = 64.0;
 
-/// Makes the lean memory mode jemalloc's default in the binary it is expanded in (at most once
-/// per binary, at the top level): `oversize_threshold:67108864,thp:always`, i.e. blocks of 64 MiB
-/// and more (the cost volumes of large images) come from jemalloc's huge arena, which
-/// [`keep_freed_memory`] makes return freed pages at once, and jemalloc asks for transparent huge
-/// pages (2 MB), which make faulting those pages in again cheap where the kernel grants them
-/// (`madvise` or `always` in `/sys/kernel/mm/transparent_hugepage/enabled`). The binary's
-/// `malloc_conf` overrides jemalloc's weak symbol, is read before `main`, and comes after the
-/// options built in (`.cargo/config.toml`) but before the `MALLOC_CONF` environment variable,
-/// which still overrides it (`MALLOC_CONF=oversize_threshold:0,thp:default` restores the fastest
-/// mode). At 1920x1056 with 7 sources it takes the peak RSS from 2.9 to 2.2 GiB for 1.13-1.21x
-/// the time; at 640x512 time and memory are the same within noise (docs/performance.md). The
-/// `jemalloc` feature it tests is that of the package it is expanded in (this one's binaries).
-#[macro_export]
-macro_rules! lean_memory_by_default {
-    () => {
-        #[cfg(feature = "jemalloc")]
-        #[no_mangle]
-        #[used]
-        static malloc_conf: $crate::runtime::MallocConf =
-            $crate::runtime::MallocConf(c"oversize_threshold:67108864,thp:always".as_ptr());
-    };
+/// Takes libtorch's CPU tensors of at least `mib` MiB from the large-block pool
+/// ([`large_blocks`]) for the rest of the process; 0 leaves libtorch's allocator. Call once,
+/// before the first large tensor. An error names a size that is negative or not a number.
+pub fn use_block_pool(mib: f64) -> Result<(), String> {
+    if !mib.is_finite() || mib < 0.0 {
+        return Err(format!(
+            "block pool size {mib} MiB: expected 0 (off) or more"
+        ));
+    }
+    if mib > 0.0 {
+        large_blocks::install((mib * (1u64 << 20) as f64).ceil() as usize);
+    }
+    Ok(())
+}
+
+/// One line on the large-block pool's use, or None when it is off.
+pub fn block_pool_report() -> Option<String> {
+    let s = large_blocks::stats()?;
+    let gib = |b: f64| b / (1u64 << 30) as f64;
+    Some(format!(
+        "block pool: {} blocks reused, {} with new pages; peak {:.2} GiB, {:.2} GiB faulted in",
+        s.hits,
+        s.misses,
+        gib(s.peak_live_bytes as f64),
+        gib(s.fresh_bytes as f64)
+    ))
 }
 
 /// Sets libtorch's intra-op threads when `threads` > 0 (0 keeps libtorch's default, the core count).

@@ -576,17 +576,82 @@ fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
     assert_eq!(read_summary(&out).views_failed[0].view, 1);
 }
 
-/// vismvs-infer starts in the lean memory mode (`lean_memory_by_default!` of src/runtime.rs:
-/// blocks of 64 MiB and more from jemalloc's huge arena, which returns freed pages at once) and
-/// in the fast one with `MALLOC_CONF=oversize_threshold:0,thp:default`, both without a warning
-/// (setting the huge arena's decay fails, and warns, if the arena was never created).
-/// jemalloc's statistics at exit say which threshold was in force.
+/// The large-block pool (vismvs-infer's default for tensors of 64 MiB and more; here for every
+/// tensor of 100 KiB and more, so that the small test scene moves blocks through it hundreds of
+/// times: cut, joined with `mremap`, reused) changes no byte of the outputs against libtorch's
+/// own allocator, and says on stderr that it served the blocks.
 #[test]
-fn vismvs_infer_starts_in_the_lean_memory_mode() {
+fn the_block_pool_changes_no_output_byte() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 21);
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    let infer = |pool: &str, out: &Path| {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+            .args(["--layout", "blended", "--num-src", "2", "--threads", "2"])
+            .args(["--depth-nums", "16,8,4", "--block-pool-mib", pool])
+            .arg("--data")
+            .arg(&data)
+            .arg("--checkpoint")
+            .arg(&ckpt)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+        assert!(run.status.success(), "--block-pool-mib {pool}: {stderr}");
+        stderr
+    };
+    let (with, without) = (tmp.path().join("pool"), tmp.path().join("nopool"));
+    let said = infer("0.1", &with);
+    let line = said
+        .lines()
+        .find(|l| l.starts_with("block pool: "))
+        .unwrap_or_else(|| panic!("no pool report: {said}"));
+    let reused: u64 = line["block pool: ".len()..]
+        .split(' ')
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert!(reused > 100, "{line}");
+    assert!(!infer("0", &without).contains("block pool"));
+    let mut compared = 0;
+    let mut stack = vec![with.clone()];
+    while let Some(dir) = stack.pop() {
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let path = e.unwrap().path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.extension().is_some_and(|x| x != "json" && x != "yaml") {
+                let twin = without.join(path.strip_prefix(&with).unwrap());
+                let (a, b) = (std::fs::read(&path).unwrap(), std::fs::read(&twin).unwrap());
+                assert!(a == b, "{} differs with the pool", twin.display());
+                compared += 1;
+            }
+        }
+    }
+    // The run records (summary.json, infer.yaml) name their own folder and timings.
+    assert!(compared >= 4 * VIEWS, "only {compared} files");
+    let bad = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+        .args(["--block-pool-mib=-1", "--data", "x"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--block-pool-mib"));
+}
+
+/// vismvs-infer keeps freed pages without a warning both in the built-in jemalloc mode (no huge
+/// arena) and in jemalloc's lean mode asked for with `MALLOC_CONF` (setting the huge arena's
+/// decay fails, and warns, if the arena was never created); jemalloc's statistics at exit say
+/// which threshold was in force.
+#[test]
+fn vismvs_infer_starts_without_allocator_warnings() {
     if !cfg!(feature = "jemalloc") {
         return;
     }
-    for (conf, threshold) in [("", 67108864), ("oversize_threshold:0,thp:default", 0)] {
+    for (conf, threshold) in [
+        ("", 0),
+        ("oversize_threshold:67108864,thp:always", 67108864),
+    ] {
         let run = |conf: &str| {
             let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
                 .arg("--help")

@@ -14,15 +14,23 @@ use args::InferArgs;
 struct Args {
     #[command(flatten)]
     infer: InferArgs,
+    /// CPU tensors of at least this many MiB (the cost volumes of large images) come from a pool
+    /// of resident pages: none faults in twice, and the pool holds no more than their live peak
+    /// (docs/performance.md). 0 = libtorch's allocator.
+    #[arg(long, default_value_t = vismvsnet::runtime::DEFAULT_BLOCK_POOL_MIB)]
+    block_pool_mib: f64,
 }
-
-vismvsnet::lean_memory_by_default!();
 
 fn main() {
     for w in vismvsnet::runtime::keep_freed_memory() {
         eprintln!("warning: {w}");
     }
-    match main_inner(Args::parse()) {
+    let args = Args::parse();
+    if let Err(e) = vismvsnet::runtime::use_block_pool(args.block_pool_mib) {
+        eprintln!("error: --block-pool-mib: {e}");
+        std::process::exit(2);
+    }
+    match main_inner(args) {
         Ok(true) => {}
         Ok(false) => std::process::exit(1),
         Err(e) => {
@@ -96,5 +104,8 @@ fn main_inner(a: Args) -> anyhow::Result<bool> {
         summary.peak_rss_bytes as f64 / (1u64 << 30) as f64,
         cfg.out.join(summary_name(cfg.shard)).display()
     );
+    if let Some(line) = vismvsnet::runtime::block_pool_report() {
+        eprintln!("{line}");
+    }
     Ok(summary.views_failed.is_empty())
 }
