@@ -7,8 +7,8 @@
 # Both sides keep freed memory (GLIBC_TUNABLES below for Python's glibc malloc; the Rust binary uses jemalloc
 # with page decay off, src/runtime.rs),
 # which is worth ~2x to either (docs/performance.md). The Rust eval runs in vismvs-infer's memory mode
-# (blocks of 64 MiB and more returned at once: lean_memory_by_default! in src/runtime.rs), the training
-# step in vismvs-train's (every freed page kept: MALLOC_CONF=oversize_threshold:0,thp:default).
+# (tensors of 64 MiB and more from the large-block pool, src/runtime/large_blocks.rs), the training
+# step in vismvs-train's (no pool, every freed page kept: --block-pool-mib 0, MALLOC_CONF=oversize_threshold:0).
 # Takes several minutes.
 #   usage: scripts/bench_model.sh [OUT.md]
 #   env: REPEATS (3), THREADS (2), SOURCES ("2 4 7 10"), SIZE (640x512), PROFILE (release; "dev" reuses the test
@@ -48,8 +48,8 @@ run_case() { # mode num_src depth_nums WxH
     local mode=$1 n=$2 d=$3 w=${4%x*} h=${4#*x} dir="$tmp/$1-$2-$4"
     mkdir -p "$dir"
     write_inputs "$n" "$d" "$dir" "$h" "$w"
-    local flag=() precisions=$PRECISIONS conf=${MALLOC_CONF:-}
-    [ "$mode" = train ] && flag=(--train) && precisions=fp32 && conf=${MALLOC_CONF:-oversize_threshold:0,thp:default}
+    local flag=() rust_flag=() precisions=$PRECISIONS conf=${MALLOC_CONF:-}
+    [ "$mode" = train ] && flag=(--train) && rust_flag=(--block-pool-mib 0) && precisions=fp32 && conf=${MALLOC_CONF:-oversize_threshold:0,thp:default}
     echo "bench: $mode, $n sources, $d, ${w}x$h, reference ..." >&2
     local rust ref
     ref=$("$py" tests/parity/bench_ref.py --height "$h" --width "$w" --num-src "$n" --depth-nums "$d" \
@@ -57,7 +57,7 @@ run_case() { # mode num_src depth_nums WxH
     for p in $precisions; do
         echo "bench: $mode, $n sources, $d, ${w}x$h, Rust $p ..." >&2
         rust=$(MALLOC_CONF=$conf "$bench" --inputs "$dir/inputs.safetensors" --weights "$dir/weights.safetensors" --depth-nums "$d" \
-            --threads "$THREADS" --repeats "$REPEATS" --precision "$p" "${flag[@]}")
+            --threads "$THREADS" --repeats "$REPEATS" --precision "$p" "${flag[@]}" "${rust_flag[@]}")
         echo "{\"rust\": $rust, \"ref\": $ref}" >> "$results"
     done
 }

@@ -84,7 +84,7 @@ pub fn homography_grid(
 
         // One projected coordinate at a time ([B, D, hw] each, the same operations as on the
         // stacked [B, D, 3, hw]): at 1/2 of 1920x1056 with 16 hypotheses the stacked one is a
-        // 97 MB block per source, which the lean memory mode (runtime.rs) would fault in anew.
+        // 97 MB block per source, whose pages a mode that returns freed blocks faults in anew.
         let proj =
             |c: i64| rays.select(1, c).unsqueeze(1) + t.select(1, c).unsqueeze(-1) * &inv_depth;
         let z = proj(2) + 1e-9;
