@@ -3,7 +3,7 @@
 //! torch-sys emits no rpath and rustc links with `--as-needed`, which would drop libtorch_cuda
 //! (and with it CUDA support) from every binary: so this emits the rpath of `$LIBTORCH/lib` and
 //! links libtorch_cuda with `--no-as-needed` when it exists. It also compiles the C++ shim that
-//! makes the crate's large-block cache libtorch's CPU allocator (`csrc/cpu_allocator.cpp`,
+//! makes the crate's large-block pool libtorch's CPU allocator (`csrc/cpu_allocator.cpp`,
 //! src/runtime/large_blocks.rs) against the same libtorch's headers.
 use std::path::PathBuf;
 
