@@ -101,6 +101,8 @@ fn main() -> Result<()> {
             drop(tch::no_grad(|| {
                 net.forward_owned_t(images, cams, &stages, false)
             }));
+            // As vismvs-infer after each view (and inside the timing, as there).
+            vismvsnet::runtime::large_blocks::release_kept();
         }
     };
     step(first); // warm-up

@@ -6,7 +6,8 @@
 #   bash scripts/bench_infer.sh [OUT_DIR]            (default outputs/bench_infer)
 # Environment: BENCH_SIZES ("640x512 1280x720"), BENCH_SOURCES ("2 4 7 10"), BENCH_VIEWS (3 views
 # per run, the first a warm-up), BENCH_THREADS (2), BENCH_CKPT (default: checkpoints/vismvsnet-synth.safetensors
-# if present, else random weights with the official initialisation, made by the Python reference).
+# if present, else random weights with the official initialisation, made by the Python reference),
+# BENCH_INFER_ARGS (more vismvs-infer flags, e.g. "--block-pool-mib 0" for libtorch's allocator).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-outputs/bench_infer}
@@ -50,7 +51,7 @@ for size in $SIZES; do
     run="$OUT/run_${size}_$n"
     rm -rf "$run"
     $BIN/vismvs-infer --data "$scene/scene_000" --layout blended --checkpoint "$CKPT" --out "$run" \
-      --num-src "$n" --width "$w" --height "$h" --threads "$THREADS" --views "$views" >&2
+      --num-src "$n" --width "$w" --height "$h" --threads "$THREADS" --views "$views" ${BENCH_INFER_ARGS:-} >&2
     .venv/bin/python - "$run/summary.json" "$size" "$n" <<'EOF'
 import json, sys
 s = json.load(open(sys.argv[1]))

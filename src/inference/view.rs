@@ -76,6 +76,10 @@ fn infer_view(
         device,
         cfg.write_uncertainty,
     )?;
+    // The pool's kept pages would otherwise stay resident while the outputs are written and
+    // the next view is read; faulting them in once per view is cheap beside the reuse within
+    // the view (docs/performance.md, "Fifth round").
+    crate::runtime::large_blocks::release_kept();
     let bad = crate::io::count_non_finite(maps.depth.as_slice());
     if bad > 0 {
         warnings.push(format!("{bad} non-finite depth value(s)"));

@@ -14,7 +14,8 @@
 //!   the part that the pool cannot fill gets new pages.
 //!
 //! So the blocks' resident memory (in use plus kept) never exceeds the highest total they had in
-//! use at one time, and pages are faulted in only when that total grows. docs/performance.md
+//! use at one time, and pages are faulted in only when that total grows (or after
+//! [`release_kept`], which vismvs-infer calls after each view). docs/performance.md
 //! has the measurements. [`install`] makes the pool libtorch's CPU allocator for blocks of at
 //! least a given size (a small C++ shim, `csrc/cpu_allocator.cpp`, sends smaller ones to
 //! libtorch's own `alloc_cpu`).
@@ -259,24 +260,34 @@ impl Pages for Mmap {
             if tail > 0 {
                 libc::munmap((start + len) as *mut c_void, tail);
             }
+            #[cfg(target_os = "linux")]
             libc::madvise(start as *mut c_void, len, libc::MADV_HUGEPAGE);
         }
         start as *mut u8
     }
 
+    /// Linux only; elsewhere nothing moves, and the pool gives such requests new pages.
     fn move_to(&mut self, src: *mut u8, len: usize, dst: *mut u8) -> bool {
-        // SAFETY: both ranges are the pool's and nobody else uses them; MREMAP_FIXED replaces
-        // the fresh pages at `dst`, as the trait promises.
-        let moved = unsafe {
-            libc::mremap(
-                src as *mut c_void,
-                len,
-                len,
-                libc::MREMAP_MAYMOVE | libc::MREMAP_FIXED,
-                dst as *mut c_void,
-            )
-        };
-        moved != libc::MAP_FAILED
+        #[cfg(target_os = "linux")]
+        {
+            // SAFETY: both ranges are the pool's and nobody else uses them; MREMAP_FIXED
+            // replaces the fresh pages at `dst`, as the trait promises.
+            let moved = unsafe {
+                libc::mremap(
+                    src as *mut c_void,
+                    len,
+                    len,
+                    libc::MREMAP_MAYMOVE | libc::MREMAP_FIXED,
+                    dst as *mut c_void,
+                )
+            };
+            moved != libc::MAP_FAILED
+        }
+        #[cfg(not(target_os = "linux"))]
+        {
+            let _ = (src, len, dst);
+            false
+        }
     }
 
     fn unmap(&mut self, ptr: *mut u8, len: usize) {
@@ -335,7 +346,10 @@ pub fn stats() -> Option<Stats> {
     with_pool(|p| p.stats())
 }
 
-/// Returns the pool's kept pages to the system (between jobs of different sizes, for example).
+/// Returns the pool's kept pages to the system. vismvs-infer calls it after each view's network
+/// run: the pages then do not stay resident beside the memory that writing the outputs and
+/// reading the next view take, and faulting them in once per view is cheap beside the reuse
+/// within the view (seven source views at the Tanks and Temples setting).
 pub fn release_kept() {
     with_pool(Pool::release_kept);
 }
@@ -433,6 +447,7 @@ mod tests {
 
     /// Two kept blocks too small on their own make one larger block: their pages move into a
     /// new range (the data comes along, so nothing was zeroed), and only the shortfall is new.
+    #[cfg(target_os = "linux")] // pages move with mremap
     #[test]
     fn kept_blocks_move_into_a_larger_request_and_only_the_shortfall_is_new() {
         let mut pool = Pool::new(Counted::default());
@@ -469,6 +484,7 @@ mod tests {
     }
 
     /// In use plus kept never exceeds the peak in use, whatever the order of requests.
+    #[cfg(target_os = "linux")] // pages move with mremap
     #[test]
     fn resident_bytes_stay_within_the_live_peak() {
         let mut pool = Pool::new(Counted::default());
@@ -500,6 +516,7 @@ mod tests {
     }
 
     /// A repeated pattern of requests gets its pages once, then only reuses them.
+    #[cfg(target_os = "linux")] // pages move with mremap
     #[test]
     fn a_repeated_pattern_faults_its_pages_in_once() {
         let mut pool = Pool::new(Counted::default());
