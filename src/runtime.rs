@@ -9,8 +9,8 @@
 //! binaries: the same speed with less peak memory. Other binaries (fusion) keep jemalloc's decay,
 //! which returns idle pages after about 10 s. vismvs-infer and the model benchmark also take
 //! libtorch's blocks of 64 MiB and more (the cost volumes of large images) from a pool of
-//! resident pages ([`large_blocks`]): no page of them faults in twice, and their memory stays
-//! within their live peak. The measurements are in docs/performance.md.
+//! resident pages ([`large_blocks`]): within one view no page of them faults in twice, and their
+//! memory stays within their live peak. The measurements are in docs/performance.md.
 
 pub mod large_blocks;
 

@@ -15,8 +15,8 @@ struct Args {
     #[command(flatten)]
     infer: InferArgs,
     /// CPU tensors of at least this many MiB (the cost volumes of large images) come from a pool
-    /// of resident pages: none faults in twice, and the pool holds no more than their live peak
-    /// (docs/performance.md). 0 = libtorch's allocator.
+    /// of resident pages: within a view none faults in twice, and the pool holds no more than
+    /// their live peak (docs/performance.md). 0 = libtorch's allocator.
     #[arg(long, default_value_t = vismvsnet::runtime::DEFAULT_BLOCK_POOL_MIB)]
     block_pool_mib: f64,
 }
