@@ -214,6 +214,20 @@ impl DeviceKind {
     }
 }
 
+#[cfg(test)]
+mod pool_tests {
+    /// Sizes that are not a number or negative are refused; 0 installs nothing.
+    #[test]
+    fn use_block_pool_checks_its_size() {
+        for bad in [f64::NAN, -1.0, f64::INFINITY] {
+            let e = super::use_block_pool(bad).unwrap_err();
+            assert!(e.contains("block pool size"), "{e}");
+        }
+        assert!(super::use_block_pool(0.0).is_ok());
+        assert!(super::block_pool_report().is_none(), "0 leaves libtorch's allocator");
+    }
+}
+
 #[cfg(all(test, feature = "jemalloc"))]
 mod tests {
     use tikv_jemalloc_ctl::raw;
