@@ -224,7 +224,10 @@ mod pool_tests {
             assert!(e.contains("block pool size"), "{e}");
         }
         assert!(super::use_block_pool(0.0).is_ok());
-        assert!(super::block_pool_report().is_none(), "0 leaves libtorch's allocator");
+        assert!(
+            super::block_pool_report().is_none(),
+            "0 leaves libtorch's allocator"
+        );
     }
 }
 
