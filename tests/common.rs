@@ -1,6 +1,7 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 /// The project root (where Cargo.toml is).
 pub fn root() -> PathBuf {
@@ -15,4 +16,24 @@ pub fn python() -> PathBuf {
 /// A fresh temporary directory, removed when dropped.
 pub fn tmpdir() -> tempfile::TempDir {
     tempfile::tempdir().expect("create a temporary directory")
+}
+
+/// Every file under `root` (recursively), by its path relative to `root`, with its bytes.
+pub fn files_under(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                );
+            }
+        }
+    }
+    out
 }

@@ -18,7 +18,7 @@ use vismvsnet::synth::{render_scene, SceneConfig};
 mod infer_args;
 use infer_args::InferArgs;
 
-use crate::common::tmpdir;
+use crate::common::{files_under, tmpdir};
 
 const W: usize = 64;
 const H: usize = 48;
@@ -614,23 +614,22 @@ fn the_block_pool_changes_no_output_byte() {
         .unwrap_or_else(|| panic!("{line}"));
     assert!(reused > 100, "{line}");
     assert!(!infer("0", &without).contains("block pool"));
-    let mut compared = 0;
-    let mut stack = vec![with.clone()];
-    while let Some(dir) = stack.pop() {
-        for e in std::fs::read_dir(&dir).unwrap() {
-            let path = e.unwrap().path();
-            if path.is_dir() {
-                stack.push(path);
-            } else if path.extension().is_some_and(|x| x != "json" && x != "yaml") {
-                let twin = without.join(path.strip_prefix(&with).unwrap());
-                let (a, b) = (std::fs::read(&path).unwrap(), std::fs::read(&twin).unwrap());
-                assert!(a == b, "{} differs with the pool", twin.display());
-                compared += 1;
-            }
-        }
-    }
     // The run records (summary.json, infer.yaml) name their own folder and timings.
-    assert!(compared >= 4 * VIEWS, "only {compared} files");
+    let outputs = |dir: &Path| {
+        let mut files = files_under(dir);
+        files.retain(|p, _| p.extension().is_some_and(|x| x != "json" && x != "yaml"));
+        files
+    };
+    let (a, b) = (outputs(&with), outputs(&without));
+    assert!(a.len() >= 4 * VIEWS, "only {} files", a.len());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (path, bytes) in &a {
+        assert!(
+            *bytes == b[path],
+            "{} differs with the pool",
+            path.display()
+        );
+    }
     let bad = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
         .args(["--block-pool-mib=-1", "--data", "x"])
         .output()

@@ -1,7 +1,6 @@
 //! The scene generator: geometric consistency of the written files, occlusion masks against the
 //! depth maps, view selection, determinism, and the dataset layout.
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use vismvsnet::io::cam::read_cam;
 use vismvsnet::io::pair::read_pair;
@@ -12,7 +11,7 @@ use vismvsnet::linalg::angle_deg;
 use vismvsnet::synth::{render_dataset, render_scene, CameraLayout, ImageFormat, SceneConfig};
 use vismvsnet::{Camera, DepthRange};
 
-use crate::common::tmpdir;
+use crate::common::{files_under, tmpdir};
 
 fn tiny(views: usize, layout: CameraLayout) -> SceneConfig {
     SceneConfig {
@@ -279,25 +278,6 @@ fn pair_ranks_near_above_far() {
             );
         }
     }
-}
-
-fn files_under(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.insert(
-                    p.strip_prefix(root).unwrap().to_path_buf(),
-                    std::fs::read(&p).unwrap(),
-                );
-            }
-        }
-    }
-    out
 }
 
 /// Two runs with the same seed write byte-identical files; another seed changes the images.

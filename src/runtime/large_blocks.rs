@@ -75,29 +75,25 @@ impl Range {
         self.segs.iter().sum()
     }
 
-    /// Keeps `..at` and returns `at..` (`at` inside the range, a multiple of [`BLOCK_ALIGN`]).
+    /// Keeps `..at` and returns `at..` (`at` strictly inside the range, a multiple of
+    /// [`BLOCK_ALIGN`]); the segment that `at` falls in is cut in two.
     fn split_off(&mut self, at: usize) -> Range {
-        let mut start = 0;
-        for i in 0..self.segs.len() {
-            let end = start + self.segs[i];
-            if end > at {
-                let mut rest = vec![end - at];
-                rest.extend_from_slice(&self.segs[i + 1..]);
-                self.segs.truncate(i + 1);
-                self.segs[i] = at - start;
-                if at == start {
-                    self.segs.pop();
-                }
-                return Range {
-                    addr: self.addr + at,
-                    segs: rest,
-                };
-            }
-            start = end;
+        let mut end = 0;
+        let i = (self.segs.iter())
+            .position(|&s| {
+                end += s;
+                end > at
+            })
+            .expect("split point inside the range");
+        let mut rest = self.segs.split_off(i + 1);
+        rest.insert(0, end - at);
+        self.segs[i] -= end - at;
+        if self.segs[i] == 0 {
+            self.segs.pop();
         }
         Range {
             addr: self.addr + at,
-            segs: Vec::new(),
+            segs: rest,
         }
     }
 }
@@ -210,7 +206,7 @@ impl<P: Pages> Pool<P> {
     /// Returns every kept page to the system (the blocks in use stay).
     pub fn release_kept(&mut self) {
         for r in self.kept.drain(..) {
-            self.pages.unmap(r.addr as *mut u8, r.segs.iter().sum());
+            self.pages.unmap(r.addr as *mut u8, r.len());
         }
         self.stats.kept_bytes = 0;
     }
