@@ -231,10 +231,80 @@ impl Conv {
             cast_b = bias.map(|b| b.to_kind(kind));
             (&cast_w, cast_b.as_ref())
         };
+        if self.runs_as_depth_taps(x) {
+            return self.forward_depth_taps(x, weight, bias);
+        }
         if self.should_split(x) {
             return self.forward_split(x, weight, bias);
         }
         self.convolve(x, weight, bias, &self.padding)
+    }
+
+    /// Whether `x` goes through [`Conv::forward_depth_taps`]: a 3x3x3 stride-1 pad-1
+    /// convolution to one channel (the score heads) of a float32 channels-last volume on the
+    /// CPU. oneDNN vectorises such a convolution over its output channels, so with one channel it
+    /// uses one lane in eight and costs as much as an 8-channel one (docs/performance.md).
+    fn runs_as_depth_taps(&self, x: &Tensor) -> bool {
+        let w = self.weight.size();
+        !self.transposed
+            && self.groups == 1
+            && w.len() == 5
+            && w[0] == 1
+            && w[2..] == [3, 3, 3]
+            && self.stride == [1, 1, 1]
+            && self.padding == [1, 1, 1]
+            && x.device() == Device::Cpu
+            && x.kind() == Kind::Float
+            && x.size()[0] == 1
+            && is_channels_last(x)
+    }
+
+    /// The one-channel 3x3x3 convolution of `x` `[1, C, D, H, W]` (channels-last) as a 2D
+    /// convolution of its D slices to three channels, one per depth tap, whose outputs are added
+    /// to the neighbouring output slices: slice `s` gives `out[s + 1]` its tap 0, `out[s]` its
+    /// tap 1 and `out[s - 1]` its tap 2. The slices of a channels-last volume are already a
+    /// channels-last 2D batch `[D, C, H, W]` (a view), and three output channels fill three
+    /// lanes in eight: 1.6-2x faster at the network's sizes. The slices go in chunks of at most
+    /// [`DEPTH_TAP_CHUNK_BYTES`] of taps, so the only memory beyond the output is one small
+    /// chunk. The same products, summed in another order (float32 rounding apart). Autograd
+    /// follows it, but training's NCDHW volumes never take it. Returns `[1, 1, D, H, W]`,
+    /// contiguous.
+    fn forward_depth_taps(&self, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
+        let s = x.size();
+        let (c, d, h, w) = (s[1], s[2], s[3], s[4]);
+        let slices = x.permute([0, 2, 1, 3, 4]).reshape([d, c, h, w]);
+        // [1, C, kd, kh, kw] -> [kd, C, kh, kw].
+        let taps = weight.select(0, 0).permute([1, 0, 2, 3]).contiguous();
+        let per_slice = 3 * h * w * 4;
+        let chunk = (DEPTH_TAP_CHUNK_BYTES / per_slice.max(1)).clamp(1, d.max(1));
+        let mut out = Tensor::zeros([d, h, w], (x.kind(), x.device()));
+        for first in (0..d).step_by(chunk as usize) {
+            let k = chunk.min(d - first);
+            let y =
+                slices
+                    .narrow(0, first, k)
+                    .conv2d(&taps, None::<Tensor>, [1, 1], [1, 1], [1, 1], 1); // [k, 3, H, W]
+            let _ = out.narrow(0, first, k).g_add_(&y.select(1, 1));
+            // Tap 0 of slices first.. goes to first + 1.., except past the last slice.
+            let n = k.min(d - 1 - first);
+            if n > 0 {
+                let _ = out
+                    .narrow(0, first + 1, n)
+                    .g_add_(&y.select(1, 0).narrow(0, 0, n));
+            }
+            // Tap 2 of slices max(first, 1).. goes to one slice earlier.
+            let from = first.max(1);
+            let n = first + k - from;
+            if n > 0 {
+                let _ =
+                    out.narrow(0, from - 1, n)
+                        .g_add_(&y.select(1, 2).narrow(0, from - first, n));
+            }
+        }
+        if let Some(bias) = bias {
+            let _ = out.g_add_(bias);
+        }
+        out.view([1, 1, d, h, w])
     }
 
     fn convolve(
@@ -311,6 +381,9 @@ impl Conv {
         }
     }
 }
+
+/// The most bytes of depth taps [`Conv::forward_depth_taps`] computes at once.
+const DEPTH_TAP_CHUNK_BYTES: i64 = 16 << 20;
 
 /// PyTorch's BatchNorm ε.
 const BN_EPS: f64 = 1e-5;
@@ -748,6 +821,53 @@ mod tests {
             let d = f64::try_from((folded - plain).abs().max()).unwrap();
             assert!(d < 1e-5, "case {i}: {d}");
         }
+    }
+
+    /// The score heads' one-channel convolution as depth taps gives the 3D convolution, with and
+    /// without a bias, for one and several depths, and only channels-last float32 volumes on
+    /// the CPU take that path.
+    #[test]
+    fn depth_taps_equal_the_one_channel_convolution() {
+        tch::manual_seed(11);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let conv = Conv::new(&vs.root(), Dim::Three, 8, 1, ConvSpec::new(3, 1, 1));
+        for (i, shape) in [
+            [1, 8, 1, 6, 7],
+            [1, 8, 2, 5, 9],
+            [1, 8, 16, 12, 20],
+            // 1.5 MiB of taps per slice: chunks of 10 slices, the last one of 3.
+            [1, 8, 23, 512, 256],
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let x = channels_last(&Tensor::randn(shape, (Kind::Float, Device::Cpu)));
+            let bias = Tensor::randn([1], (Kind::Float, Device::Cpu));
+            assert!(conv.runs_as_depth_taps(&x), "case {i}");
+            assert!(!conv.runs_as_depth_taps(&x.contiguous()), "case {i}");
+            assert!(
+                !conv.runs_as_depth_taps(&x.to_kind(Kind::Double)),
+                "case {i}"
+            );
+            for b in [None, Some(&bias)] {
+                let taps = conv.forward_depth_taps(&x, &conv.weight, b);
+                let plain = conv.convolve(&x, &conv.weight, b, &conv.padding);
+                assert_eq!(taps.size(), plain.size(), "case {i}");
+                assert!(taps.is_contiguous(), "case {i}");
+                let scale = f64::try_from(plain.abs().max()).unwrap();
+                let d = f64::try_from((&taps - &plain).abs().max()).unwrap();
+                assert!(d < 1e-6 * scale.max(1.0), "case {i}: {d}");
+            }
+        }
+        let wide = Conv::new(
+            &(vs.root() / "wide"),
+            Dim::Three,
+            8,
+            8,
+            ConvSpec::new(3, 1, 1),
+        );
+        let x = channels_last(&Tensor::randn([1, 8, 4, 6, 6], (Kind::Float, Device::Cpu)));
+        assert!(!wide.runs_as_depth_taps(&x));
     }
 
     /// The H-split of small batch-1 3D convolutions gives the unsplit result.
