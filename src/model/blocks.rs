@@ -99,11 +99,17 @@ pub(super) fn add(a: Tensor, b: &Tensor) -> Tensor {
 }
 
 /// `relu(a + b)`, in place in `a` in one pass when autograd needs neither (eval mode, no
-/// gradient): libtorch's `_add_relu_` computes the same float32 sum and clamp (15 % less time
+/// gradient) on float32 CPU tensors (libtorch's kernel has no bfloat16 variant):
+/// libtorch's `_add_relu_` computes the same float32 sum and clamp (15 % less time
 /// than the add and the ReLU as two passes over an 8-channel volume at 1/2 of 1920x1056). It
 /// differs only on values that are not finite: it clamps +inf to the largest float.
 pub(super) fn add_relu(a: Tensor, b: &Tensor) -> Tensor {
-    if a.requires_grad() || b.requires_grad() || a.size() != b.size() {
+    let one_pass = a.kind() == Kind::Float
+        && b.kind() == Kind::Float
+        && a.device() == Device::Cpu
+        && a.size() == b.size()
+        && !(a.requires_grad() || b.requires_grad());
+    if !one_pass {
         relu(add(a, b))
     } else {
         let mut a = a;
