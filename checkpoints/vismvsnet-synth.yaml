@@ -53,8 +53,8 @@ val:
   allow_fewer: false
   skip_invalid: true
 train:
-  run_dir: runs/synth_finetune
-  steps: 1500
+  run_dir: runs/synth_leg3
+  steps: 3000
   batch_size: 1
   learning_rate: 0.00025
   lr_milestones:
@@ -70,7 +70,7 @@ train:
   - 0.5
   - 1.0
   - 2.0
-  seed: 8
+  seed: 9
   threads: 2
   device: cpu
   workers: 1

@@ -5,10 +5,10 @@
 # data order (seed 8 draws a new order, so the first leg's first samples are not replayed) and
 # takes its rate from where the first leg was when its run stopped (2.5e-4, after the halving at
 # 2250), halved at 40 % and 70 % of 1500 steps (600, 1050).
-# train.init held the first leg's step-2000 weights when this leg started; the file now holds this
-# leg's last step, 1500 (the shipped checkpoint, 3500 steps in all; configs/train/synth_leg3.yaml
-# goes on from it). To redo this leg exactly, start it from the first leg's step-2000 weights
-# (vismvs-train --init runs/synth_from_average/step_00002000.safetensors).
+# train.init held the first leg's step-2000 weights when this leg started; the file later held this
+# leg's last step, 1500 (3500 steps in all; configs/train/synth_leg3.yaml goes on from it), and now
+# holds the third leg's step 2000. To redo this leg exactly, start it from the first leg's step-2000
+# weights (vismvs-train --init runs/synth_from_average/step_00002000.safetensors).
 #   TRAIN_CONFIG=configs/train/synth_finetune.yaml bash scripts/train_synth.sh
 # Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
 model:

@@ -1,0 +1,54 @@
+# The fourth leg of the long synthetic run, for a machine without runs/synth_leg3: from the shipped
+# checkpoint (the third leg's step 2000, 5500 in all), at the rate the third leg had reached there
+# (1.25e-4), halved at 40 % and 70 % of 1500 steps (600, 1050), fresh Adam moments and a new data
+# order (seed 10). Where runs/synth_leg3 survives, resume the third leg instead (its schedule
+# halves at its step 2100 and ends at 3000).
+#   TRAIN_CONFIG=configs/train/synth_leg4.yaml bash scripts/train_synth.sh
+# Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
+model:
+  stages:
+    - {feature_scale: 8, depth_num: 32, interval_scale: 4}
+    - {feature_scale: 4, depth_num: 16, interval_scale: 2}
+    - {feature_scale: 2, depth_num: 8, interval_scale: 1}
+  fusion: visibility
+data:
+  layout: blended
+  root: data/synth_train
+  scene_list: training_list.txt
+  mode: train
+  num_src: 5
+  num_src_min: 1
+  random_sources: true
+  random_sources_from: 5
+  max_d: 128
+  resize: {kind: keep}
+  crop: null
+  augment: true
+val:
+  layout: blended
+  root: data/synth_train
+  scene_list: validation_list.txt
+  mode: val
+  num_src: 3
+  max_d: 128
+  resize: {kind: keep}
+  crop: null
+  augment: false
+train:
+  run_dir: runs/synth_leg4
+  init: checkpoints/vismvsnet-synth.safetensors
+  steps: 1500
+  batch_size: 1
+  learning_rate: 1.25e-4
+  lr_milestones: [0.4, 0.7]
+  lr_factor: 0.5
+  stage_weights: [0.5, 1.0, 2.0]
+  seed: 10
+  threads: 2
+  device: cpu
+  workers: 1
+  checkpoint_every: 50
+  keep_last: 2
+  validate_every: 250
+  val_samples: 40
+  log_every: 10
