@@ -137,13 +137,14 @@ pub(super) fn resume(
 }
 
 /// Writes checkpoint `state.step` into `dir` (weights, their config, optimiser state, then the
-/// JSON) and deletes all but the last `keep_last`. Returns the weights' path.
+/// JSON) and prunes the older ones ([`prune_checkpoints`]). Returns the weights' path.
 pub(super) fn write_checkpoint(
     dir: &Path,
     cfg: &TrainConfig,
     trainer: &Trainer,
     state: &RunState,
     keep_last: usize,
+    validated: impl Fn(usize) -> bool,
 ) -> Result<PathBuf> {
     let (w, st, js) = checkpoint_paths(dir, state.step);
     crate::checkpoint::save_weights(&trainer.vs, &w)?;
@@ -152,15 +153,33 @@ pub(super) fn write_checkpoint(
     let text = serde_json::to_string_pretty(state)
         .map_err(|e| Error::Msg(format!("{}: {e}", js.display())))?;
     crate::io::atomic_write(&js, |f| f.write_all(text.as_bytes()))?;
+    prune_checkpoints(dir, keep_last, validated)?;
+    Ok(w)
+}
+
+/// Deletes all checkpoints of `dir` but the last `keep_last`. Of an older one whose step was
+/// `validated`, the weights and their config stay (`step_N.safetensors`, `step_N.yaml`): no
+/// longer a checkpoint to resume from (the JSON and the optimiser state go), but the weights
+/// its validation row describes, to be scored further or shipped.
+pub(super) fn prune_checkpoints(
+    dir: &Path,
+    keep_last: usize,
+    validated: impl Fn(usize) -> bool,
+) -> Result<()> {
     let steps = checkpoint_steps(dir)?;
     for &old in steps.iter().rev().skip(keep_last) {
         let (a, b, c) = checkpoint_paths(dir, old);
         // The JSON goes first: without it the others are not a checkpoint.
-        for p in [c, config_beside(&a), a, b] {
+        let doomed = if validated(old) {
+            vec![c, b]
+        } else {
+            vec![c, config_beside(&a), a, b]
+        };
+        for p in doomed {
             let _ = std::fs::remove_file(p);
         }
     }
-    Ok(w)
+    Ok(())
 }
 
 /// Writes `best.safetensors` and `best.yaml` into `dir`.
@@ -239,6 +258,29 @@ fn load_tensors(path: &Path) -> Result<BTreeMap<String, Tensor>> {
 mod tests {
     use super::*;
     use rand::RngCore;
+
+    /// Pruning keeps the last checkpoints whole and, of the older ones, only the validated
+    /// steps' weights and config.
+    #[test]
+    fn pruning_keeps_the_validated_weights() {
+        let dir = tempfile::tempdir().unwrap();
+        let files = |step: usize| {
+            let (w, st, js) = checkpoint_paths(dir.path(), step);
+            [js, config_beside(&w), w, st]
+        };
+        for step in [2, 4, 6, 8] {
+            for p in files(step) {
+                std::fs::write(p, b"x").unwrap();
+            }
+        }
+        prune_checkpoints(dir.path(), 2, |s| s % 4 == 0).unwrap();
+        assert_eq!(checkpoint_steps(dir.path()).unwrap(), vec![6, 8]);
+        let exists = |step: usize| files(step).map(|p| p.exists());
+        assert_eq!(exists(2), [false; 4]);
+        assert_eq!(exists(4), [false, true, true, false]);
+        assert_eq!(exists(6), [true; 4]);
+        assert_eq!(exists(8), [true; 4]);
+    }
 
     #[test]
     fn rng_words_round_trip() {

@@ -248,8 +248,22 @@ impl<'a> Session<'a> {
         self.state.elapsed_s = self.elapsed_s();
         let cfg = self.cfg;
         let t = &cfg.train;
-        let w =
-            run_dir::write_checkpoint(&t.run_dir, cfg, &self.trainer, &self.state, t.keep_last)?;
+        // The steps validate() scored (when there is a validation set; the last step is
+        // always among the kept ones).
+        let every = if self.val_set.is_some() {
+            t.validate_every
+        } else {
+            0
+        };
+        let validated = |step: usize| every > 0 && step % every == 0;
+        let w = run_dir::write_checkpoint(
+            &t.run_dir,
+            cfg,
+            &self.trainer,
+            &self.state,
+            t.keep_last,
+            validated,
+        )?;
         progress(Event::CheckpointWritten {
             step: self.state.step,
             weights: &w,
