@@ -109,12 +109,12 @@ pub(super) fn add_relu(a: Tensor, b: &Tensor) -> Tensor {
         && a.device() == Device::Cpu
         && a.size() == b.size()
         && !(a.requires_grad() || b.requires_grad());
-    if !one_pass {
-        relu(add(a, b))
-    } else {
+    if one_pass {
         let mut a = a;
         let _ = a.internal_add_relu_(b);
         a
+    } else {
+        relu(add(a, b))
     }
 }
 
@@ -295,7 +295,7 @@ impl Conv {
         let slices = x.permute([0, 2, 1, 3, 4]).reshape([d, c, h, w]);
         // [1, C, kd, kh, kw] -> [kd, C, kh, kw].
         let taps = weight.select(0, 0).permute([1, 0, 2, 3]).contiguous();
-        let per_slice = 3 * h * w * 4;
+        let per_slice = 3 * h * w * x.kind().elt_size_in_bytes() as i64;
         let chunk = (DEPTH_TAP_CHUNK_BYTES / per_slice.max(1)).clamp(1, d.max(1));
         let mut out = Tensor::zeros([d, h, w], (x.kind(), x.device()));
         for first in (0..d).step_by(chunk as usize) {

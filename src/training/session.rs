@@ -190,9 +190,14 @@ impl<'a> Session<'a> {
     /// Whether this step is validated: every `validate_every` steps and at the last one, when
     /// there is a validation set.
     pub fn validation_due(&self) -> bool {
-        let t = &self.cfg.train;
-        self.val_set.is_some()
-            && ((t.validate_every > 0 && self.state.step % t.validate_every == 0) || self.is_last())
+        self.validated_every(self.state.step) || (self.val_set.is_some() && self.is_last())
+    }
+
+    /// Whether `step` is one of the regular validation steps (every `validate_every`, with a
+    /// validation set).
+    fn validated_every(&self, step: usize) -> bool {
+        let every = self.cfg.train.validate_every;
+        self.val_set.is_some() && every > 0 && step % every == 0
     }
 
     /// Validates, logs the result, keeps the best weights and redraws the curves.
@@ -248,21 +253,14 @@ impl<'a> Session<'a> {
         self.state.elapsed_s = self.elapsed_s();
         let cfg = self.cfg;
         let t = &cfg.train;
-        // The steps validate() scored (when there is a validation set; the last step is
-        // always among the kept ones).
-        let every = if self.val_set.is_some() {
-            t.validate_every
-        } else {
-            0
-        };
-        let validated = |step: usize| every > 0 && step % every == 0;
+        // The last step, validated too, is always among the kept checkpoints.
         let w = run_dir::write_checkpoint(
             &t.run_dir,
             cfg,
             &self.trainer,
             &self.state,
             t.keep_last,
-            validated,
+            |step| self.validated_every(step),
         )?;
         progress(Event::CheckpointWritten {
             step: self.state.step,
