@@ -9,6 +9,9 @@ use std::path::PathBuf;
 
 const EXPECTED: &str = "2.13.0";
 
+/// The binaries that run the network (on a GPU where there is one).
+const NETWORK_BINS: [&str; 3] = ["vismvs-train", "vismvs-infer", "vismvs-export"];
+
 fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-changed=build.rs");
@@ -55,9 +58,22 @@ fn main() {
     println!("cargo:rustc-link-lib=dylib=c10");
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
     if lib.join("libtorch_cuda.so").exists() {
-        println!("cargo:rustc-link-arg=-Wl,--no-as-needed");
-        println!("cargo:rustc-link-arg=-L{}", lib.display());
-        println!("cargo:rustc-link-arg=-ltorch_cuda");
-        println!("cargo:rustc-link-arg=-Wl,--as-needed");
+        // Only where a network may run: loading libtorch_cuda and the CUDA libraries it pulls in
+        // costs 0.4 s of start-up even without a GPU, and the point-cloud, COLMAP, evaluation
+        // and synthesis tools never run one.
+        let cuda = [
+            "-Wl,--no-as-needed".to_string(),
+            format!("-L{}", lib.display()),
+            "-ltorch_cuda".to_string(),
+            "-Wl,--as-needed".to_string(),
+        ];
+        for arg in &cuda {
+            for bin in NETWORK_BINS {
+                println!("cargo:rustc-link-arg-bin={bin}={arg}");
+            }
+            for kind in ["tests", "examples"] {
+                println!("cargo:rustc-link-arg-{kind}={arg}");
+            }
+        }
     }
 }

@@ -232,32 +232,45 @@ pub fn fuse_to_ply(
     let mut summary = f.summary.clone();
     // Enough views in flight to keep every worker busy, few enough to bound the memory.
     let batch = 2 * rayon::current_num_threads().max(1);
+    let encode = |first: usize| -> Vec<Result<(Vec<u8>, Vec<String>)>> {
+        (first..(first + batch).min(f.views.len()))
+            .into_par_iter()
+            .map(|k| {
+                let (c, warnings) = view_cloud(&f, k)?;
+                Ok((crate::io::ply::ply_records(&c), warnings))
+            })
+            .collect()
+    };
     let mut failed: Option<crate::Error> = None;
     crate::io::atomic_write(out, |w| {
         use std::io::Write;
         w.write_all(crate::io::ply::ply_header(total, true, true).as_bytes())?;
-        for first in (0..f.views.len()).step_by(batch) {
-            let last = (first + batch).min(f.views.len());
-            let encoded: Vec<Result<(Vec<u8>, Vec<String>)>> = (first..last)
-                .into_par_iter()
-                .map(|k| {
-                    let (c, warnings) = view_cloud(&f, k)?;
-                    Ok((crate::io::ply::ply_records(&c), warnings))
-                })
-                .collect();
-            for (k, r) in (first..last).zip(encoded) {
-                match r {
-                    Ok((bytes, warnings)) => {
-                        w.write_all(&bytes)?;
-                        summary.warnings.extend(warnings);
-                        summary.views.push(f.view_summary(k));
+        let firsts: Vec<usize> = (0..f.views.len()).step_by(batch).collect();
+        let mut encoded = firsts.first().map(|&first| encode(first));
+        for (i, &first) in firsts.iter().enumerate() {
+            let batch_views = encoded.take().expect("encoded before its turn");
+            // A batch is written while the workers encode the next one.
+            let (written, next) = rayon::join(
+                || -> std::io::Result<()> {
+                    for (k, r) in (first..).zip(batch_views) {
+                        match r {
+                            Ok((bytes, warnings)) => {
+                                w.write_all(&bytes)?;
+                                summary.warnings.extend(warnings);
+                                summary.views.push(f.view_summary(k));
+                            }
+                            Err(e) => {
+                                failed = Some(e);
+                                return Err(std::io::Error::other("a view failed"));
+                            }
+                        }
                     }
-                    Err(e) => {
-                        failed = Some(e);
-                        return Err(std::io::Error::other("a view failed"));
-                    }
-                }
-            }
+                    Ok(())
+                },
+                || firsts.get(i + 1).map(|&next| encode(next)),
+            );
+            written?;
+            encoded = next;
         }
         Ok(())
     })

@@ -62,35 +62,44 @@ pub fn ply_header(n: usize, normals: bool, colors: bool) -> String {
 pub fn ply_records(cloud: &PointCloud) -> Vec<u8> {
     let size =
         12 + cloud.normals.as_ref().map_or(0, |_| 12) + cloud.colors.as_ref().map_or(0, |_| 3);
-    let mut out = Vec::with_capacity(cloud.points.len() * size);
-    write_ply_records(&mut out, cloud).expect("writing to a Vec cannot fail");
+    // Filled record by record at constant offsets: a fused cloud has tens of millions of points,
+    // and a `write_all` per record is a `memcpy` call per record.
+    let mut out = vec![0u8; cloud.points.len() * size];
+    for (i, rec) in out.chunks_exact_mut(size).enumerate() {
+        encode_record(rec, cloud, i);
+    }
     out
 }
 
 /// Writes the records of [`ply_records`] to `w`, one point at a time (no copy of the cloud).
 pub fn write_ply_records(w: &mut impl Write, cloud: &PointCloud) -> std::io::Result<()> {
-    // One fixed-size record on the stack, filled at constant offsets (a cloud has tens of
-    // millions of points).
+    let mut rec = [0u8; 27];
+    let size =
+        12 + cloud.normals.as_ref().map_or(0, |_| 12) + cloud.colors.as_ref().map_or(0, |_| 3);
+    for i in 0..cloud.points.len() {
+        encode_record(&mut rec[..size], cloud, i);
+        w.write_all(&rec[..size])?;
+    }
+    Ok(())
+}
+
+/// Point `i` of `cloud` as one record (`rec` is 12, 24 or 27 bytes, as the cloud's arrays ask).
+#[inline(always)]
+fn encode_record(rec: &mut [u8], cloud: &PointCloud, i: usize) {
     fn put(rec: &mut [u8], v: &[f32; 3]) {
         for (k, x) in v.iter().enumerate() {
             rec[4 * k..4 * k + 4].copy_from_slice(&x.to_le_bytes());
         }
     }
-    let mut rec = [0u8; 27];
-    for (i, p) in cloud.points.iter().enumerate() {
-        put(&mut rec[..12], p);
-        let mut len = 12;
-        if let Some(normals) = &cloud.normals {
-            put(&mut rec[12..24], &normals[i]);
-            len = 24;
-        }
-        if let Some(colors) = &cloud.colors {
-            rec[len..len + 3].copy_from_slice(&colors[i]);
-            len += 3;
-        }
-        w.write_all(&rec[..len])?;
+    put(&mut rec[..12], &cloud.points[i]);
+    let mut len = 12;
+    if let Some(normals) = &cloud.normals {
+        put(&mut rec[12..24], &normals[i]);
+        len = 24;
     }
-    Ok(())
+    if let Some(colors) = &cloud.colors {
+        rec[len..len + 3].copy_from_slice(&colors[i]);
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
