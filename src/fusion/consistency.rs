@@ -463,17 +463,24 @@ impl RowTest {
             }
             #[cfg(not(target_arch = "x86_64"))]
             self.test_source_portable(setup, s, y);
+            // Local slices and count: through `self`, every store reloaded the vectors'
+            // pointers and lengths, and each count went through memory twice.
+            let (batch, x, d) = (&mut self.batch[..], &mut self.x[..], &mut self.d[..]);
+            let (counts, values, stride) =
+                (&mut self.counts[..], &mut self.values[..], self.stride);
             let mut kept = 0;
-            for j in 0..n {
-                let k = self.batch[j] as usize;
-                if self.agree[j] {
-                    self.values[k * self.stride + self.counts[k] as usize] = self.z[j];
-                    self.counts[k] += 1;
+            for (j, (&z, &agree)) in self.z[..n].iter().zip(&self.agree[..n]).enumerate() {
+                let k = batch[j] as usize;
+                let mut count = counts[k] as usize;
+                if agree {
+                    values[k * stride + count] = z;
+                    count += 1;
+                    counts[k] = count as u32;
                 }
-                if setup.undecided(self.counts[k] as usize, s + 1) {
-                    self.batch[kept] = k as u32;
-                    self.x[kept] = self.x[j];
-                    self.d[kept] = self.d[j];
+                if setup.undecided(count, s + 1) {
+                    batch[kept] = k as u32;
+                    x[kept] = x[j];
+                    d[kept] = d[j];
                     kept += 1;
                 }
             }
