@@ -21,6 +21,16 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
     let mut colors = Vec::with_capacity(n_points);
     let rotation = camera.rotation();
     let normals_cam = crate::camera::surface_normals(camera, depth);
+    // The image column of each depth-map column and the row of each row: two integer
+    // divisions per point otherwise.
+    let lookup = image.map(|img| {
+        let scale = |n: usize, size: u32| -> Vec<u32> {
+            (0..n)
+                .map(|i| (((i as u64 * size as u64) / n as u64) as u32).min(size - 1))
+                .collect()
+        };
+        (scale(w, img.width()), scale(h, img.height()))
+    });
     Zip::indexed(&normals_cam)
         .and(depth.view())
         .for_each(|(y, x), &normal, &d| {
@@ -32,14 +42,9 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
             let n = mat_t_vec(&rotation, n); // camera to world: a direction turns with Rᵀ
             points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
             normals.push([n[0] as f32, n[1] as f32, n[2] as f32]);
-            colors.push(match image {
-                Some(img) => {
-                    let ix = ((x as u64 * img.width() as u64) / w as u64) as u32;
-                    let iy = ((y as u64 * img.height() as u64) / h as u64) as u32;
-                    img.get_pixel(ix.min(img.width() - 1), iy.min(img.height() - 1))
-                        .0
-                }
-                None => [128, 128, 128],
+            colors.push(match (image, &lookup) {
+                (Some(img), Some((ix, iy))) => img.get_pixel(ix[x], iy[y]).0,
+                _ => [128, 128, 128],
             });
         });
     PointCloud {
