@@ -59,8 +59,8 @@ fn main() {
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
     if lib.join("libtorch_cuda.so").exists() {
         // Only where a network may run: loading libtorch_cuda and the CUDA libraries it pulls in
-        // costs 0.4 s of start-up even without a GPU, and the point-cloud, COLMAP, evaluation
-        // and synthesis tools never run one.
+        // costs 0.14 s of every start and 0.35 GiB of memory even without a GPU, and the
+        // point-cloud, COLMAP, evaluation and synthesis tools never run a network.
         let cuda = [
             "-Wl,--no-as-needed".to_string(),
             format!("-L{}", lib.display()),

@@ -604,11 +604,11 @@ mod avx2 {
             _mm256_cvtps_pd(_mm_i32gather_ps::<4>(self.data.as_ptr(), idx))
         }
 
-        /// The depths at flat indices `idx` and `idx + 1` (all inside the grid), as f64: one
-        /// gather of four 8-byte pairs instead of two of four values.
+        /// The depths at flat indices `idx` and `idx + 1` (all inside the grid), as f64: four
+        /// scalar 8-byte loads, which were faster here than four-lane gathers of pairs or values.
         #[inline]
         #[target_feature(enable = "avx2")]
-        unsafe fn gather_pairs(&self, idx: __m128i) -> (__m256d, __m256d) {
+        unsafe fn load_pairs(&self, idx: __m128i) -> (__m256d, __m256d) {
             let mut at = [0i32; 4];
             _mm_storeu_si128(at.as_mut_ptr().cast(), idx);
             let p = self.data.as_ptr();
@@ -678,8 +678,8 @@ mod avx2 {
                 Self::clamp(_mm_add_epi32(y0, one_i), self.last_y),
                 self.cols,
             );
-            let (a0, a1) = self.gather_pairs(_mm_add_epi32(ya, pair_x));
-            let (b0, b1) = self.gather_pairs(_mm_add_epi32(yb, pair_x));
+            let (a0, a1) = self.load_pairs(_mm_add_epi32(ya, pair_x));
+            let (b0, b1) = self.load_pairs(_mm_add_epi32(yb, pair_x));
             let d00 = _mm256_blendv_pd(a0, a1, right_out);
             let d01 = _mm256_blendv_pd(a1, a0, left_out);
             let d10 = _mm256_blendv_pd(b0, b1, right_out);

@@ -60,8 +60,7 @@ pub fn ply_header(n: usize, normals: bool, colors: bool) -> String {
 /// The vertex records of `cloud` for the body of a PLY with [`ply_header`]`(n, normals present,
 /// colours present)`: 12, 24 or 27 bytes per point.
 pub fn ply_records(cloud: &PointCloud) -> Vec<u8> {
-    let size =
-        12 + cloud.normals.as_ref().map_or(0, |_| 12) + cloud.colors.as_ref().map_or(0, |_| 3);
+    let size = record_size(cloud);
     // Filled record by record at constant offsets: a fused cloud has tens of millions of points,
     // and a `write_all` per record is a `memcpy` call per record.
     let mut out = vec![0u8; cloud.points.len() * size];
@@ -74,13 +73,17 @@ pub fn ply_records(cloud: &PointCloud) -> Vec<u8> {
 /// Writes the records of [`ply_records`] to `w`, one point at a time (no copy of the cloud).
 pub fn write_ply_records(w: &mut impl Write, cloud: &PointCloud) -> std::io::Result<()> {
     let mut rec = [0u8; 27];
-    let size =
-        12 + cloud.normals.as_ref().map_or(0, |_| 12) + cloud.colors.as_ref().map_or(0, |_| 3);
+    let size = record_size(cloud);
     for i in 0..cloud.points.len() {
         encode_record(&mut rec[..size], cloud, i);
         w.write_all(&rec[..size])?;
     }
     Ok(())
+}
+
+/// The bytes of one record of `cloud`: 12, 24 or 27.
+fn record_size(cloud: &PointCloud) -> usize {
+    12 + cloud.normals.as_ref().map_or(0, |_| 12) + cloud.colors.as_ref().map_or(0, |_| 3)
 }
 
 /// Point `i` of `cloud` as one record (`rec` is 12, 24 or 27 bytes, as the cloud's arrays ask).
