@@ -213,12 +213,9 @@ fn geometric_pass_with(
     avx2: bool,
 ) -> PassOutput {
     let test = PassSetup {
-        // The AVX2 sampler indexes with i32 lanes and loads neighbours in pairs.
         avx2: avx2
             && crate::runtime::cpu_has_avx2_fma()
-            && sources
-                .iter()
-                .all(|s| s.depth.len() <= i32::MAX as usize && s.depth.ncols() >= 2),
+            && sources.iter().all(|s| avx2_sampler_fits(&s.depth)),
         forward: sources
             .iter()
             .map(|s| Transfer::new(camera, s.camera))
@@ -250,6 +247,12 @@ fn geometric_pass_with(
         depth: out_depth,
         consistent,
     }
+}
+
+/// Whether the AVX2 sampler can sample `depth`: it indexes with i32 lanes and loads the left and
+/// right neighbours as one pair.
+fn avx2_sampler_fits(depth: &ArrayView2<f32>) -> bool {
+    depth.len() <= i32::MAX as usize && depth.ncols() >= 2
 }
 
 /// The transfers and thresholds of one pass.
@@ -970,6 +973,19 @@ mod tests {
                 .all(|(a, b)| a.to_bits() == b.to_bits());
             assert!(same, "{kind:?}, avx2 {avx2}");
         }
+    }
+
+    /// The AVX2 sampler's limits: neighbours loaded in pairs need two columns, i32 lanes index
+    /// fewer than 2^31 pixels.
+    #[test]
+    fn avx2_sampler_limits() {
+        assert!(avx2_sampler_fits(&Map::filled(2, 3, 1.0).view()));
+        assert!(!avx2_sampler_fits(&Map::filled(1, 3, 1.0).view()));
+        let one = ndarray::arr0(1.0f32);
+        let huge = one.broadcast((1 << 15, 1 << 16)).unwrap();
+        assert!(!avx2_sampler_fits(&huge.into_dimensionality().unwrap()));
+        let large = one.broadcast(((1 << 15) - 1, 1 << 16)).unwrap();
+        assert!(avx2_sampler_fits(&large.into_dimensionality().unwrap()));
     }
 
     /// Fronto-parallel plane seen by three translated cameras: every pixel whose projection stays
