@@ -1,16 +1,14 @@
 //! Links the project's libtorch so binaries and tests run with nothing exported.
 //!
-//! torch-sys emits no rpath and rustc links with `--as-needed`, which would drop libtorch_cuda
-//! (and with it CUDA support) from every binary: so this emits the rpath of `$LIBTORCH/lib` and
-//! links libtorch_cuda with `--no-as-needed` when it exists. It also compiles the C++ shim that
-//! makes the crate's large-block pool libtorch's CPU allocator (`csrc/cpu_allocator.cpp`,
+//! torch-sys emits no rpath, so this emits the rpath of `$LIBTORCH/lib`. rustc links with
+//! `--as-needed`, which drops libtorch_cuda (and with it CUDA support) from every binary; that is
+//! kept on purpose: `runtime::load_cuda` opens libtorch_cuda at run time from the folder this
+//! passes in `VISMVS_LIBTORCH_LIB`, only when a network is to run on CUDA. It also compiles the
+//! C++ shim that makes the crate's large-block pool libtorch's CPU allocator (`csrc/cpu_allocator.cpp`,
 //! src/runtime/large_blocks.rs) against the same libtorch's headers.
 use std::path::PathBuf;
 
 const EXPECTED: &str = "2.13.0";
-
-/// The binaries that run the network (on a GPU where there is one).
-const NETWORK_BINS: [&str; 3] = ["vismvs-train", "vismvs-infer", "vismvs-export"];
 
 fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
@@ -57,23 +55,8 @@ fn main() {
     println!("cargo:rustc-link-search=native={}", lib.display());
     println!("cargo:rustc-link-lib=dylib=c10");
     println!("cargo:rustc-link-arg=-Wl,-rpath,{}", lib.display());
-    if lib.join("libtorch_cuda.so").exists() {
-        // Only where a network may run: loading libtorch_cuda and the CUDA libraries it pulls in
-        // costs 0.14 s of every start and 0.35 GiB of memory even without a GPU, and the
-        // point-cloud, COLMAP, evaluation and synthesis tools never run a network.
-        let cuda = [
-            "-Wl,--no-as-needed".to_string(),
-            format!("-L{}", lib.display()),
-            "-ltorch_cuda".to_string(),
-            "-Wl,--as-needed".to_string(),
-        ];
-        for arg in &cuda {
-            for bin in NETWORK_BINS {
-                println!("cargo:rustc-link-arg-bin={bin}={arg}");
-            }
-            for kind in ["tests", "examples"] {
-                println!("cargo:rustc-link-arg-{kind}={arg}");
-            }
-        }
-    }
+    // No binary links libtorch_cuda: loading it and the CUDA libraries it pulls in costs 0.14 s
+    // of every start and 0.35 GiB of memory even without a GPU. `runtime::load_cuda` opens it
+    // from here when a network is asked to run on CUDA (`device: cuda` or `auto`).
+    println!("cargo:rustc-env=VISMVS_LIBTORCH_LIB={}", lib.display());
 }

@@ -178,6 +178,27 @@ pub fn cpu_has_native_bf16() -> bool {
     }
 }
 
+/// Loads libtorch's CUDA half, `libtorch_cuda.so`, once; returns whether it is loaded.
+///
+/// No binary links it (build.rs): it and the CUDA libraries it pulls in cost 0.14 s of every
+/// start and 0.35 GiB of memory, GPU or not. Its static initialisers register libtorch's CUDA
+/// backend when it is opened, at start-up or later (as PyTorch's own extension libraries do), so
+/// CUDA works once this has run. It is opened from the libtorch the crate was built against,
+/// else by name (the library search path); a CPU-only libtorch has none, and CUDA then stays
+/// unavailable.
+pub fn load_cuda() -> bool {
+    static LOADED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *LOADED.get_or_init(|| {
+        let built = concat!(env!("VISMVS_LIBTORCH_LIB"), "/libtorch_cuda.so");
+        [built, "libtorch_cuda.so"].into_iter().any(|path| {
+            let path = std::ffi::CString::new(path).expect("no NUL in the path");
+            // SAFETY: a NUL-terminated path; the handle is kept open for the process's life.
+            let handle = unsafe { libc::dlopen(path.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
+            !handle.is_null()
+        })
+    })
+}
+
 /// Where the network runs (`device:` in the inference and training configs, `--device`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -201,8 +222,12 @@ impl std::str::FromStr for DeviceKind {
 }
 
 impl DeviceKind {
-    /// The libtorch device, or an error when CUDA was asked for and is not available.
+    /// The libtorch device, or an error when CUDA was asked for and is not available. `Cuda` and
+    /// `Auto` first load libtorch's CUDA half ([`load_cuda`]).
     pub fn device(self) -> crate::Result<tch::Device> {
+        if self != DeviceKind::Cpu {
+            load_cuda();
+        }
         match self {
             DeviceKind::Cpu => Ok(tch::Device::Cpu),
             DeviceKind::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
@@ -261,5 +286,57 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+}
+
+#[cfg(test)]
+mod cuda_tests {
+    use super::DeviceKind;
+    use tch::{Device, Kind, Tensor};
+
+    fn cuda_is_mapped() -> bool {
+        std::fs::read_to_string("/proc/self/maps").is_ok_and(|m| m.contains("libtorch_cuda"))
+    }
+
+    /// The error of moving a tensor to the GPU: until [`super::load_cuda`] has opened libtorch's
+    /// CUDA half, no operator has a kernel for the CUDA backend.
+    fn cuda_error() -> Option<String> {
+        let t = Tensor::zeros([2], (Kind::Float, Device::Cpu));
+        t.f_to_device(Device::Cuda(0)).err().map(|e| e.to_string())
+    }
+
+    /// The CPU device loads nothing; `auto` opens libtorch_cuda (when the libtorch has one), after
+    /// which libtorch's CUDA backend is registered (moving a tensor to the GPU fails, without a
+    /// GPU, for want of a device, not of the library), and CPU work goes on as before.
+    #[test]
+    fn cuda_is_loaded_when_asked_for() {
+        assert_eq!(DeviceKind::Cpu.device().unwrap(), Device::Cpu);
+        let has_cuda_half =
+            std::path::Path::new(concat!(env!("VISMVS_LIBTORCH_LIB"), "/libtorch_cuda.so"))
+                .exists();
+        if !cuda_is_mapped() {
+            let e = cuda_error().expect("no CUDA half, so no CUDA tensor");
+            assert!(e.contains("from the 'CUDA' backend"), "{e}");
+        }
+        let auto = DeviceKind::Auto.device().unwrap();
+        assert_eq!(super::load_cuda(), has_cuda_half);
+        if !has_cuda_half {
+            return;
+        }
+        assert!(cuda_is_mapped());
+        if tch::Cuda::is_available() {
+            assert_eq!(auto, Device::Cuda(0));
+            assert!(cuda_error().is_none());
+        } else {
+            assert_eq!(auto, Device::Cpu);
+            let e = cuda_error().expect("no GPU here");
+            assert!(!e.contains("from the 'CUDA' backend"), "{e}");
+            let e = DeviceKind::Cuda.device().unwrap_err().to_string();
+            assert!(e.contains("no CUDA device"), "{e}");
+        }
+        let x = Tensor::ones([1, 1, 4, 4], (Kind::Float, Device::Cpu));
+        let w = Tensor::ones([1, 1, 3, 3], (Kind::Float, Device::Cpu));
+        let y = x.conv2d(&w, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1);
+        assert_eq!(y.sum(Kind::Float).double_value(&[]), 36.0);
     }
 }
