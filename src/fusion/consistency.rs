@@ -541,7 +541,7 @@ mod avx2 {
 
     use super::{DepthGrid, PassSetup, Transfer};
 
-    /// A [`Transfer`] broadcast to four lanes, with `a[.][1] * y` for the forward map's row.
+    /// A [`Transfer`] broadcast to four lanes.
     struct Lanes {
         a: [[__m256d; 3]; 3],
         b: [__m256d; 3],
