@@ -4,11 +4,11 @@
 # 2.5e-4, with fresh Adam moments and a new data order (seed 9), for twice the steps (3000, halved
 # at 40 % and 70 %: 1200, 2100). The second leg's restart at the same rate lost a little for 250
 # steps and gained from 500 on.
-# train.init held step 3500 when this leg started; the file now holds this leg's step 2000 (5500 in
-# all). The command below resumes the leg from runs/synth_leg3 where that folder survives; to redo
-# the leg exactly, start it from the second leg's end (vismvs-train --init
-# runs/synth_finetune/step_00001500.safetensors). On a fresh machine without runs/synth_leg3, go on
-# with configs/train/synth_leg4.yaml instead.
+# train.init held step 3500 when this leg started; the file later held this leg's step 2000 (5500
+# in all) and now holds the mean of its steps 2500, 2750 and 3000 (checkpoints/README.md). The leg
+# has ended (step 3000); to redo it exactly, start it from the second leg's end (vismvs-train
+# --init runs/synth_finetune/step_00001500.safetensors). The run goes on with
+# configs/train/synth_leg4.yaml.
 #   TRAIN_CONFIG=configs/train/synth_leg3.yaml bash scripts/train_synth.sh
 # Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
 model:

@@ -1,8 +1,8 @@
-# The fourth leg of the long synthetic run, for a machine without runs/synth_leg3: from the shipped
-# checkpoint (the third leg's step 2000, 5500 in all), at the rate the third leg had reached there
-# (1.25e-4), halved at 40 % and 70 % of 1500 steps (600, 1050), fresh Adam moments and a new data
-# order (seed 10). Where runs/synth_leg3 survives, resume the third leg instead (its schedule
-# halves at its step 2100 and ends at 3000).
+# The fourth leg of the long synthetic run: from the shipped checkpoint (the mean of the third
+# leg's last three checkpoints, steps 6000-6500 in all; checkpoints/README.md), a warm restart at
+# 1.25e-4, halved at 40 % and 70 % of 1500 steps (600, 1050), fresh Adam moments and a new data
+# order (seed 10). The third leg (configs/train/synth_leg3.yaml) has ended. To resume this leg
+# where runs/synth_leg4 survives, or start it, run:
 #   TRAIN_CONFIG=configs/train/synth_leg4.yaml bash scripts/train_synth.sh
 # Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
 model:
