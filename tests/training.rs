@@ -510,3 +510,66 @@ fn evaluate_uses_the_checkpoint_network_and_writes_json() {
     let w9 = vismvsnet::training::checkpoint_paths(&other, 2).0;
     assert!(std::fs::read(&w9).unwrap() != std::fs::read(&weights).unwrap());
 }
+
+/// `scripts/average_weights.py` writes the element-wise mean of its checkpoints (float tensors;
+/// other tensors from the last), and refuses checkpoints whose names or shapes differ, naming
+/// the file, with a non-zero exit and no output written.
+#[test]
+fn average_weights_is_the_mean_of_the_checkpoints() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = |name: &str| tmp.path().join(name);
+    let a = Tensor::from_slice(&[1f32, 2., 3., 4.]).view([2, 2]);
+    let b = Tensor::from_slice(&[3f32, 6., -3., 0.5]).view([2, 2]);
+    let c = Tensor::from_slice(&[2f32, 1., 0., 1.5]).view([2, 2]);
+    let count = |n: i64| Tensor::from_slice(&[n]);
+    for (name, t, n) in [("a", &a, 1), ("b", &b, 2), ("c", &c, 3)] {
+        let file = path(&format!("{name}.safetensors"));
+        Tensor::write_safetensors(&[("w", t), ("count", &count(n))], &file).unwrap();
+    }
+    let script = common::root().join("scripts/average_weights.py");
+    let run = |inputs: &[&str], out: &std::path::Path| {
+        let mut cmd = Command::new(common::python());
+        cmd.arg(&script);
+        cmd.args(inputs.iter().map(|n| path(&format!("{n}.safetensors"))));
+        cmd.arg("--out").arg(out);
+        cmd.output().unwrap()
+    };
+    let out = path("mean.safetensors");
+    let done = run(&["a", "b", "c"], &out);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let mean: BTreeMap<String, Tensor> = Tensor::read_safetensors(&out)
+        .unwrap()
+        .into_iter()
+        .collect();
+    let expected = Tensor::from_slice(&[2f32, 3., 0., 2.]).view([2, 2]);
+    assert_eq!(mean["w"].kind(), Kind::Float);
+    assert!(
+        mean["w"].allclose(&expected, 1e-7, 1e-7, false),
+        "{}",
+        mean["w"]
+    );
+    assert_eq!(
+        mean["count"].int64_value(&[0]),
+        3,
+        "integers come from the last input"
+    );
+
+    let other = Tensor::from_slice(&[1f32, 2.]);
+    Tensor::write_safetensors(
+        &[("w", &other), ("count", &count(4))],
+        &path("d.safetensors"),
+    )
+    .unwrap();
+    let refused = path("refused.safetensors");
+    let failed = run(&["a", "d"], &refused);
+    let message = String::from_utf8_lossy(&failed.stderr);
+    assert!(
+        !failed.status.success() && message.contains("d.safetensors"),
+        "{message}"
+    );
+    assert!(!refused.exists());
+}
