@@ -561,7 +561,7 @@ fn average_weights_is_the_mean_of_the_checkpoints() {
     let other = Tensor::from_slice(&[1f32, 2.]);
     Tensor::write_safetensors(
         &[("w", &other), ("count", &count(4))],
-        &path("d.safetensors"),
+        path("d.safetensors"),
     )
     .unwrap();
     let refused = path("refused.safetensors");
