@@ -29,7 +29,7 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
                 .map(|i| (((i as u64 * size as u64) / n as u64) as u32).min(size - 1))
                 .collect()
         };
-        (scale(w, img.width()), scale(h, img.height()))
+        (img, scale(w, img.width()), scale(h, img.height()))
     });
     Zip::indexed(&normals_cam)
         .and(depth.view())
@@ -42,9 +42,9 @@ pub fn back_project(camera: &Camera, depth: &Map, image: Option<&RgbImage>) -> P
             let n = mat_t_vec(&rotation, n); // camera to world: a direction turns with Rᵀ
             points.push([p[0] as f32, p[1] as f32, p[2] as f32]);
             normals.push([n[0] as f32, n[1] as f32, n[2] as f32]);
-            colors.push(match (image, &lookup) {
-                (Some(img), Some((ix, iy))) => img.get_pixel(ix[x], iy[y]).0,
-                _ => [128, 128, 128],
+            colors.push(match &lookup {
+                Some((img, ix, iy)) => img.get_pixel(ix[x], iy[y]).0,
+                None => [128, 128, 128],
             });
         });
     PointCloud {
