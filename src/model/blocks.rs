@@ -14,6 +14,8 @@
 use tch::nn::{self, Init};
 use tch::{Device, Kind, Tensor};
 
+use super::winograd::{self, Epilogue};
+
 /// The memory layout of the activations in eval mode (training is always contiguous).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum EvalLayout {
@@ -118,6 +120,15 @@ pub(super) fn add_relu(a: Tensor, b: &Tensor) -> Tensor {
     }
 }
 
+/// `out` followed by `then` as libtorch operations ([`relu`], [`add_relu`]).
+fn finish(out: Tensor, then: Epilogue) -> Tensor {
+    match then {
+        Epilogue::Nothing => out,
+        Epilogue::Relu => relu(out),
+        Epilogue::AddRelu(residual) => add_relu(out, residual),
+    }
+}
+
 /// Spatial rank of a block: 2 (images) or 3 (cost volumes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Dim {
@@ -219,15 +230,28 @@ impl Conv {
 
     /// Applies the convolution to `[N, C, (D,) H, W]`.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        self.apply(x, &self.weight, None)
+        self.apply(x, &self.weight, None, Epilogue::Nothing)
     }
 
     /// The convolution followed by `bn`: with batch statistics when `train`; in eval mode BN is
     /// an affine map per output channel, folded into the weights and a bias (one pass over the
     /// output instead of two).
     pub fn forward_bn(&self, x: &Tensor, bn: &BatchNorm, train: bool) -> Tensor {
+        self.forward_bn_then(x, bn, Epilogue::Nothing, train)
+    }
+
+    /// [`Conv::forward_bn`] then `then` (a ReLU, or the residual's add and a ReLU): in the
+    /// convolution's own pass where [`winograd::conv3d`] runs it, as libtorch operations after
+    /// it otherwise.
+    pub fn forward_bn_then(
+        &self,
+        x: &Tensor,
+        bn: &BatchNorm,
+        then: Epilogue,
+        train: bool,
+    ) -> Tensor {
         if train || self.transposed {
-            return bn.forward_t(&self.forward(x), train);
+            return finish(bn.forward_t(&self.forward(x), train), then);
         }
         let (scale, shift) = bn.eval_affine();
         let mut shape = vec![1i64; self.weight.dim()];
@@ -236,12 +260,13 @@ impl Conv {
             x,
             &(&self.weight * scale.view(shape.as_slice())),
             Some(&shift),
+            then,
         )
     }
 
     /// The weight and bias are cast to the kind of `x` (bfloat16 inference: the variables stay
     /// float32, the small cast per call is cheaper than keeping a second copy).
-    fn apply(&self, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>) -> Tensor {
+    fn apply(&self, x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, then: Epilogue) -> Tensor {
         let kind = x.kind();
         let (cast_w, cast_b);
         let (weight, bias) = if weight.kind() == kind {
@@ -251,13 +276,18 @@ impl Conv {
             cast_b = bias.map(|b| b.to_kind(kind));
             (&cast_w, cast_b.as_ref())
         };
-        if self.runs_as_depth_taps(x) {
-            return self.forward_depth_taps(x, weight, bias);
+        if self.runs_as_winograd(x, weight, bias, then) {
+            let threads = tch::get_num_threads().max(1) as usize;
+            return winograd::conv3d(x, weight, bias, then, threads);
         }
-        if self.should_split(x) {
-            return self.forward_split(x, weight, bias);
-        }
-        self.convolve(x, weight, bias, &self.padding)
+        let out = if self.runs_as_depth_taps(x) {
+            self.forward_depth_taps(x, weight, bias)
+        } else if self.should_split(x) {
+            self.forward_split(x, weight, bias)
+        } else {
+            self.convolve(x, weight, bias, &self.padding)
+        };
+        finish(out, then)
     }
 
     /// Whether `x` goes through [`Conv::forward_depth_taps`]: a 3x3x3 stride-1 pad-1
@@ -277,6 +307,23 @@ impl Conv {
             && x.kind() == Kind::Float
             && x.size()[0] == 1
             && is_channels_last(x)
+    }
+
+    /// Whether `x` goes through [`winograd::conv3d`]: a 3x3x3 stride-1 pad-1 convolution of the
+    /// regularisers' 8- and 16-channel layers on a float32 channels-last volume on an AVX2 CPU,
+    /// in eval without gradient (`winograd::applies`): 0.5-0.8x of oneDNN's time there.
+    fn runs_as_winograd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        then: Epilogue,
+    ) -> bool {
+        !self.transposed
+            && self.groups == 1
+            && self.stride.iter().all(|&s| s == 1)
+            && self.padding.iter().all(|&p| p == 1)
+            && winograd::applies(x, weight, bias, then)
     }
 
     /// The one-channel 3x3x3 convolution of `x` `[1, C, D, H, W]` (channels-last) as a 2D
@@ -488,16 +535,18 @@ impl BasicBlock {
 
     /// `[N, cin, ...] -> [N, cout, .../stride]`.
     pub fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let mid = relu(self.conv1.forward_bn(x, &self.bn1, train));
-        let out = self.conv2.forward_bn(&mid, &self.bn2, train);
-        // Freed before the residual (in eval; autograd keeps what it needs): at 1/2 of
-        // 1920x1056 with 16 hypotheses each 8-channel volume is 260 MB.
-        drop(mid);
+        let mid = self
+            .conv1
+            .forward_bn_then(x, &self.bn1, Epilogue::Relu, train);
+        // The residual is ready before the second convolution, whose pass adds it (a
+        // projection's residual is at the block's output resolution: 1/8 of the input volume
+        // for the strided block).
         let residual = match &self.downsample {
             Some((conv, bn)) => conv.forward_bn(x, bn, train),
             None => x.shallow_clone(),
         };
-        add_relu(out, &residual)
+        self.conv2
+            .forward_bn_then(&mid, &self.bn2, Epilogue::AddRelu(&residual), train)
     }
 }
 

@@ -13,6 +13,7 @@ pub mod refine;
 pub mod regularizer;
 pub mod stage;
 pub mod uncertainty;
+pub mod winograd;
 
 use serde::{Deserialize, Serialize};
 use tch::nn;
@@ -282,7 +283,8 @@ impl VisMvsNet {
     }
 
     /// Whether eval on the CPU may use the crate's own fused kernels (default true: the pair cost
-    /// volume in one pass, [`correlate`], the same values as libtorch's kernels). A TorchScript
+    /// volume in one pass, [`correlate`], the same values as libtorch's kernels; the regularisers'
+    /// 3D convolutions by [`winograd`], equal to float32 rounding). A TorchScript
     /// trace records libtorch operations only, so [`crate::export`] turns them off while tracing.
     pub fn set_fused_kernels(&mut self, on: bool) {
         self.fused_kernels = on;
@@ -403,6 +405,20 @@ impl VisMvsNet {
     }
 
     fn run(
+        &self,
+        images: Tensor,
+        cams: &Tensor,
+        stages: &[StageSpec],
+        train: bool,
+        keep_features: bool,
+    ) -> ModelOutput {
+        winograd::with_enabled(self.fused_kernels, || {
+            self.run_stages(images, cams, stages, train, keep_features)
+        })
+    }
+
+    /// [`VisMvsNet::run`] with the crate's convolution kernels allowed or not already set.
+    fn run_stages(
         &self,
         images: Tensor,
         cams: &Tensor,
