@@ -10,7 +10,7 @@
 //! input patch (`Bᵀ d B`, sums and differences only) and of the 3x3 kernel (`G g Gᵀ`, computed
 //! once per call in float64), and a change back (`Aᵀ m A`, sums and differences). The products
 //! are 16 matrix products `[tiles, C_in] x [C_in, C_out]`, one per tile point, here as AVX2 fused
-//! multiply-adds with 8 output channels per register and [`GROUP`] tiles in flight. The result
+//! multiply-adds with 8 output channels per register and 12 tiles in flight. The result
 //! equals the direct convolution up to float32 rounding (the transforms add a few roundings; the
 //! test bounds the difference).
 //!
@@ -96,9 +96,9 @@ fn grad_mode() -> bool {
 
 /// Whether [`conv3d`] takes these operands: allowed on this thread ([`with_enabled`]), a CPU
 /// with AVX2 and FMA, float32 CPU tensors, `x` a dense channels-last `[N, C_in, D, H, W]`,
-/// `weight` `[C_out, C_in, 3, 3, 3]` with a channel pair of [`CHANNELS`], `bias` `[C_out]`, and
-/// no gradient to record; an [`Epilogue::AddRelu`] residual a dense channels-last float32
-/// CPU tensor of the output's shape.
+/// `weight` `[C_out, C_in, 3, 3, 3]` with (C_in, C_out) 8 -> 8, 16 -> 8 or 16 -> 16, `bias`
+/// `[C_out]`, and no gradient to record; an [`Epilogue::AddRelu`] residual a dense
+/// channels-last float32 CPU tensor of the output's shape.
 pub fn applies(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, then: Epilogue) -> bool {
     if !ENABLED.with(|e| e.get()) || !crate::runtime::cpu_has_avx2_fma() {
         return false;
