@@ -737,84 +737,36 @@ mod tests {
             return;
         }
         let _guard = tch::no_grad_guard();
-        assert!(applies(&x, &w, None, Epilogue::Nothing));
-        assert!(!applies(&x.contiguous(), &w, None, Epilogue::Nothing));
-        assert!(!applies(
-            &channels_last(&Tensor::randn([1, 4, 4, 6, 6], opts)),
-            &Tensor::randn([8, 4, 3, 3, 3], opts),
-            None,
-            Epilogue::Nothing
+        let takes = |x: &Tensor, w: &Tensor| applies(x, w, None, Epilogue::Nothing);
+        let randn = |shape: &[i64]| Tensor::randn(shape, opts);
+        let map = channels_last(&randn(&[1, 8, 6, 6]));
+        assert!(takes(&x, &w));
+        assert!(!takes(&x.contiguous(), &w));
+        assert!(!takes(
+            &channels_last(&randn(&[1, 4, 4, 6, 6])),
+            &randn(&[8, 4, 3, 3, 3])
         ));
-        assert!(!applies(
-            &x,
-            &Tensor::randn([4, 8, 3, 3, 3], opts),
-            None,
-            Epilogue::Nothing
-        ));
-        assert!(!applies(
-            &x,
-            &Tensor::randn([8, 8, 1, 3, 3], opts),
-            None,
-            Epilogue::Nothing
-        ));
-        assert!(!applies(
-            &x,
-            &Tensor::randn([8, 8, 3, 3], opts),
-            None,
-            Epilogue::Nothing
-        ));
-        let map = channels_last(&Tensor::randn([1, 8, 6, 6], opts));
-        assert!(!applies(
-            &map,
-            &Tensor::randn([8, 8, 3, 3], opts),
-            None,
-            Epilogue::Nothing
-        ));
-        assert!(!applies(
-            &x,
-            &Tensor::randn([16, 8, 3, 3, 3], opts),
-            None,
-            Epilogue::Nothing
-        ));
-        assert!(!applies(
-            &x.to_kind(Kind::Double),
-            &w.to_kind(Kind::Double),
-            None,
-            Epilogue::Nothing
-        ));
-        assert!(!applies(
-            &x,
-            &w,
-            Some(&Tensor::zeros([4], opts)),
-            Epilogue::Nothing
-        ));
+        assert!(!takes(&x, &randn(&[4, 8, 3, 3, 3])));
+        assert!(!takes(&x, &randn(&[8, 8, 1, 3, 3])));
+        assert!(!takes(&x, &randn(&[8, 8, 3, 3])));
+        assert!(!takes(&map, &randn(&[8, 8, 3, 3])));
+        assert!(!takes(&x, &randn(&[16, 8, 3, 3, 3])));
+        assert!(!takes(&x.to_kind(Kind::Double), &w.to_kind(Kind::Double)));
+        let short_bias = Tensor::zeros([4], opts);
+        assert!(!applies(&x, &w, Some(&short_bias), Epilogue::Nothing));
         // A residual of another shape or layout.
-        let wrong = channels_last(&Tensor::randn([1, 8, 4, 6, 5], opts));
+        let wrong = channels_last(&randn(&[1, 8, 4, 6, 5]));
         assert!(!applies(&x, &w, None, Epilogue::AddRelu(&wrong)));
         assert!(!applies(&x, &w, None, Epilogue::AddRelu(&x.contiguous())));
         assert!(applies(&x, &w, None, Epilogue::AddRelu(&x)));
         // A 2D block's operands with its residual (the residual's shape is read only for 5D).
-        assert!(!applies(
-            &map,
-            &Tensor::randn([8, 8, 3, 3], opts),
-            None,
-            Epilogue::AddRelu(&map)
-        ));
-        assert!(!with_enabled(false, || applies(
-            &x,
-            &w,
-            None,
-            Epilogue::Nothing
-        )));
-        assert!(applies(&x, &w, None, Epilogue::Nothing));
+        let w2 = randn(&[8, 8, 3, 3]);
+        assert!(!applies(&map, &w2, None, Epilogue::AddRelu(&map)));
+        assert!(!with_enabled(false, || takes(&x, &w)));
+        assert!(takes(&x, &w));
         drop(_guard);
         let trained = w.set_requires_grad(true);
-        assert!(!applies(&x, &trained, None, Epilogue::Nothing));
-        assert!(tch::no_grad(|| applies(
-            &x,
-            &trained,
-            None,
-            Epilogue::Nothing
-        )));
+        assert!(!takes(&x, &trained));
+        assert!(tch::no_grad(|| takes(&x, &trained)));
     }
 }
