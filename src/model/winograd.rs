@@ -475,6 +475,25 @@ unsafe fn transform_strip<const CIN: usize>(
     }
 }
 
+/// The bounds every read and write of [`multiply_block`] stays inside (`kernel_len` = C_in x
+/// C_out floats per depth tap and point).
+#[allow(clippy::too_many_arguments)]
+fn check_operands(
+    ring: &[f32],
+    shape: &Shape,
+    taps: &[(usize, usize)],
+    u: &[f32],
+    groups: usize,
+    products: &[f32],
+    kernel_len: usize,
+    cout: usize,
+) {
+    assert!(groups * GROUP <= shape.block && ring.len() >= TAPS * shape.slice_len());
+    assert!(u.len() >= TAPS * POINTS * kernel_len);
+    assert!(products.len() >= shape.block * POINTS * cout);
+    assert!(taps.iter().all(|&(kd, slot)| kd < TAPS && slot < TAPS));
+}
+
 /// The products of the first `groups` groups of tiles of the ring with the transformed kernel,
 /// summed over the input channels and the depth `taps`: `products` `[block, 16, C_out]`. Point by
 /// point, so that a point's kernel slice (`C_in` x 8 floats per output block) stays in the L1
@@ -492,11 +511,7 @@ unsafe fn multiply_block<const CIN: usize, const COUT: usize>(
 ) {
     use std::arch::x86_64::*;
     let slice_len = shape.slice_len();
-    // Every read below stays inside these bounds.
-    assert!(groups * GROUP <= shape.block && ring.len() >= TAPS * slice_len);
-    assert!(u.len() >= TAPS * POINTS * CIN * COUT);
-    assert!(products.len() >= shape.block * POINTS * COUT);
-    assert!(taps.iter().all(|&(kd, slot)| kd < TAPS && slot < TAPS));
+    check_operands(ring, shape, taps, u, groups, products, CIN * COUT, COUT);
     if COUT % (2 * LANES) == 0 {
         return multiply_block_wide::<CIN, COUT>(ring, shape, taps, u, groups, products);
     }
@@ -548,10 +563,7 @@ unsafe fn multiply_block_wide<const CIN: usize, const COUT: usize>(
     const HALF: usize = GROUP / 2;
     let slice_len = shape.slice_len();
     assert!(COUT % (2 * LANES) == 0);
-    assert!(groups * GROUP <= shape.block && ring.len() >= TAPS * slice_len);
-    assert!(u.len() >= TAPS * POINTS * CIN * COUT);
-    assert!(products.len() >= shape.block * POINTS * COUT);
-    assert!(taps.iter().all(|&(kd, slot)| kd < TAPS && slot < TAPS));
+    check_operands(ring, shape, taps, u, groups, products, CIN * COUT, COUT);
     for point in 0..POINTS {
         for cb in (0..COUT).step_by(2 * LANES) {
             for half in 0..2 * groups {
