@@ -10,6 +10,7 @@ bash scripts/setup.sh
 bash scripts/install_colmap.sh
 echo "== python reference self-test" >&2
 .venv/bin/python tests/parity/test_reference.py
+.venv/bin/python tests/scripts/test_fit_curve.py
 echo "== format and lints" >&2
 cargo fmt --check
 cargo clippy --all-targets -- -D warnings
