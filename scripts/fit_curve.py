@@ -40,6 +40,10 @@ def read_rows(path):
             sys.exit(f"error: {path}, line {line}: bad or missing field ({e})")
         if out[-1]["step"] <= 0:
             sys.exit(f"error: {path}, line {line}: step must be positive")
+        # Fractions below 1: the power law takes log(1 - m), and percent would fit silently wrong.
+        for k, _, _ in METRICS:
+            if not 0.0 <= out[-1][k] < 1.0:
+                sys.exit(f"error: {path}, line {line}: {k} = {out[-1][k]:g} is not a fraction in [0, 1)")
     return out
 
 
@@ -75,6 +79,10 @@ def predict(model, params, t):
 FITS = {"loglinear": fit_loglinear, "power": fit_power}
 
 
+def steps_text(n):
+    return "never" if math.isinf(n) else f"{n:,.0f}"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--csv", default="docs/heldout_by_step.csv")
@@ -104,9 +112,8 @@ def main():
                 keep = np.arange(len(t)) != i
                 loo.append(steps_to(model, fit(t[keep], m[keep]), target) / last)
             lo, hi = min(loo), max(loo)
-            fmt = lambda x: "never" if math.isinf(x) else f"{x:,.0f}"
             spread = "never" if math.isinf(hi) and math.isinf(lo) else f"{lo:.1f}-{hi:.1f}"
-            print(f"{name:<17}{model:<11}{now:>7.3f}{gain:>+14.3f}{target:>8.2f}{fmt(n):>17}"
+            print(f"{name:<17}{model:<11}{now:>7.3f}{gain:>+14.3f}{target:>8.2f}{steps_text(n):>17}"
                   f"{'' if math.isinf(n) else f'{n / last:.1f}':>8}{spread:>18}")
     if a.plot:
         plot(a.plot, rows, fitted, a.from_step, last)

@@ -49,4 +49,11 @@ with tempfile.TemporaryDirectory() as d:
     r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts/fit_curve.py"), "--csv", bad],
                        capture_output=True, text=True)
     assert r.returncode != 0 and "bad.csv, line 3" in r.stderr, (r.returncode, r.stderr)
+    # Percent instead of fractions is refused, not fitted (log(1 - m) of a negative number).
+    pct = os.path.join(d, "pct.csv")
+    with open(pct, "w") as f:
+        f.write("step,weights,l1,less1,less3,auroc\n2000,w,1.0,52.2,66.6,0.81\n")
+    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts/fit_curve.py"), "--csv", pct],
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and "pct.csv, line 2: less1 = 52.2" in r.stderr, (r.returncode, r.stderr)
 print("fit_curve: ok")
