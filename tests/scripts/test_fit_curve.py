@@ -31,29 +31,27 @@ assert np.allclose(fit_curve.predict("power", (c, k), t), 1.0 - 0.5 * t ** -0.2)
 # A curve that does not rise never reaches its target.
 assert math.isinf(fit_curve.steps_to("loglinear", (0.5, -0.01), 0.9))
 
+HEADER = "step,weights,l1,less1,less3,auroc\n"
+
+
+def run_cli(folder, name, body, *args):
+    """Writes HEADER + body to folder/name and runs the script on it."""
+    path = os.path.join(folder, name)
+    with open(path, "w") as f:
+        f.write(HEADER + body)
+    return subprocess.run([sys.executable, os.path.join(ROOT, "scripts/fit_curve.py"), "--csv", path, *args],
+                          capture_output=True, text=True)
+
+
 with tempfile.TemporaryDirectory() as d:
-    good = os.path.join(d, "good.csv")
-    with open(good, "w") as f:
-        f.write("step,weights,l1,less1,less3,auroc\n")
-        for s in t:
-            m = 0.3 + 0.05 * math.log2(s)
-            f.write(f"{s:g},w,1.0,{m},{m},{m}\n")
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts/fit_curve.py"), "--csv", good,
-                        "--from-step", "1000"], capture_output=True, text=True)
+    curve = "".join(f"{s:g},w,1.0,{m},{m},{m}\n" for s in t for m in [0.3 + 0.05 * math.log2(s)])
+    r = run_cli(d, "good.csv", curve, "--from-step", "1000")
     assert r.returncode == 0, r.stderr
     # The targets 0.85 and 0.90 on m = 0.3 + 0.05 log2 t: t = 2^11 and 2^12.
     assert "2,048" in r.stdout and "4,096" in r.stdout, r.stdout
-    bad = os.path.join(d, "bad.csv")
-    with open(bad, "w") as f:
-        f.write("step,weights,l1,less1,less3,auroc\n2000,w,1.0,0.5,0.6,0.8\n3000,w,1.0,oops,0.6,0.8\n")
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts/fit_curve.py"), "--csv", bad],
-                       capture_output=True, text=True)
+    r = run_cli(d, "bad.csv", "2000,w,1.0,0.5,0.6,0.8\n3000,w,1.0,oops,0.6,0.8\n")
     assert r.returncode != 0 and "bad.csv, line 3" in r.stderr, (r.returncode, r.stderr)
     # Percent instead of fractions is refused, not fitted (log(1 - m) of a negative number).
-    pct = os.path.join(d, "pct.csv")
-    with open(pct, "w") as f:
-        f.write("step,weights,l1,less1,less3,auroc\n2000,w,1.0,52.2,66.6,0.81\n")
-    r = subprocess.run([sys.executable, os.path.join(ROOT, "scripts/fit_curve.py"), "--csv", pct],
-                       capture_output=True, text=True)
+    r = run_cli(d, "pct.csv", "2000,w,1.0,52.2,66.6,0.81\n")
     assert r.returncode != 0 and "pct.csv, line 2: less1 = 52.2" in r.stderr, (r.returncode, r.stderr)
 print("fit_curve: ok")
