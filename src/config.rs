@@ -67,7 +67,7 @@ pub fn to_string<T: Serialize>(value: &T, origin: &Path) -> Result<String> {
     })
 }
 
-/// The value of a unit enum named as in config files (`"cuda"` -> `DeviceKind::Cuda`), for the
+/// The value of a unit enum named as in config files (`"bf16"` -> `Precision::Bf16`), for the
 /// `FromStr` of such enums; `None` when no variant has that name.
 pub fn from_name<T: DeserializeOwned>(name: &str) -> Option<T> {
     serde_json::from_value(serde_json::Value::String(name.to_string())).ok()

@@ -3,14 +3,17 @@
 //! tch can save only single-output traces, so the traced function returns one tensor
 //! `[1, 1 + n_stages, h, w]`: the last stage's depth, then every stage's prob map upsampled to the
 //! last stage's resolution (`h, w` = H/2, W/2 for the standard cascade). Inputs are fixed in shape
-//! by the trace: images `[1, N+1, 3, H, W]` (normalised as the official data loaders do, ref first)
-//! and cams
-//! `[1, N+1, 2, 4, 4]` in the official layout at input resolution.
+//! by the trace: images `[1, N+1, 3, H, W]` (normalised as the official data loaders do, ref
+//! first) and cams `[1, N+1, 2, 4, 4]` in the official layout at input resolution.
+//!
+//! The exported network is the one inference runs ([`export_checkpoint`]), on libtorch's
+//! operations only, so that the file runs wherever PyTorch runs (CPU or CUDA).
 use std::path::Path;
 
-use tch::{nn, CModule, Device, Kind, Tensor};
+use tch::{CModule, Device, Kind, Tensor};
 
-use crate::model::{ModelOutput, StageSpec, VisMvsNet};
+use crate::inference::Network;
+use crate::model::{EvalLayout, Kernels, ModelOutput, Precision};
 use crate::{Error, Result};
 
 /// The shape the export is traced for.
@@ -57,19 +60,44 @@ fn example_inputs(shape: &ExportShape) -> (Tensor, Tensor) {
     (images, Tensor::stack(&cams, 0).unsqueeze(0).to_kind(opts.0))
 }
 
-/// Traces `net` (whose variables are in `vs`) in eval mode with `stages` for `shape` and saves
-/// TorchScript at `out` (atomically: a temporary file beside it, then a rename). The variables are
-/// frozen while tracing (a trace stores them as constants) and unfrozen afterwards. A trace
-/// records libtorch operations only, so the network's own fused kernels are off while tracing
-/// (libtorch's kernels give the same values) and on again afterwards.
-pub fn export_torchscript(
-    vs: &mut nn::VarStore,
-    net: &mut VisMvsNet,
-    stages: &[StageSpec],
+/// Builds the network of `checkpoint` exactly as inference does ([`Network::load_with`]: the
+/// `.yaml` beside it, the test cascade unless `depth_nums` says otherwise, float32) with
+/// libtorch's operations only ([`Kernels::Reference`]) on `device`, and exports it to `out` with
+/// [`export_torchscript`]. Returns the network.
+pub fn export_checkpoint(
+    checkpoint: &Path,
+    depth_nums: Option<&[i64]>,
+    device: Device,
     shape: &ExportShape,
     out: &Path,
-) -> Result<()> {
-    net.check_stages(stages)?;
+) -> Result<Network> {
+    let mut network = Network::load_with(
+        checkpoint,
+        depth_nums,
+        Precision::Fp32,
+        device,
+        Kernels::Reference,
+    )?;
+    export_torchscript(&mut network, shape, out)?;
+    Ok(network)
+}
+
+/// Traces `network` in eval mode with its stages for `shape` on its device and saves
+/// TorchScript at `out` (atomically: a temporary file beside it, then a rename).
+///
+/// The network must run on [`Kernels::Reference`] (a trace records libtorch's operations, and
+/// the file must run on any device PyTorch supports); it is traced in the official NCHW layout
+/// ([`EvalLayout::Contiguous`]), restored afterwards. The variables are frozen while tracing (a
+/// trace stores them as constants) and unfrozen afterwards.
+pub fn export_torchscript(network: &mut Network, shape: &ExportShape, out: &Path) -> Result<()> {
+    if network.net.kernels() != Kernels::Reference {
+        return Err(Error::Msg(
+            "export: the network must be built with Kernels::Reference (libtorch's operations \
+             only), as export_checkpoint does"
+                .into(),
+        ));
+    }
+    network.net.check_stages(&network.stages)?;
     if shape.num_src < 1
         || shape.height % 16 != 0
         || shape.width % 16 != 0
@@ -80,10 +108,15 @@ pub fn export_torchscript(
             "export: need num_src >= 1 and H, W positive multiples of 16, got {shape:?}"
         )));
     }
+    let device = network.vs.device();
     let (images, cams) = example_inputs(shape);
+    let (images, cams) = (images.to_device(device), cams.to_device(device));
+    let Network {
+        vs, net, stages, ..
+    } = network;
+    let layout = net.eval_layout();
+    net.set_eval_layout(EvalLayout::Contiguous);
     vs.freeze();
-    let fused = net.fused_kernels();
-    net.set_fused_kernels(false);
     let module = tch::no_grad(|| {
         CModule::create_by_tracing("VisMvsNet", "forward", &[images, cams], &mut |inputs| {
             vec![stack_outputs(
@@ -96,7 +129,7 @@ pub fn export_torchscript(
         .map_err(Error::from)
         .and_then(|m| save_atomically(&m, out));
     vs.unfreeze();
-    net.set_fused_kernels(fused);
+    net.set_eval_layout(layout);
     saved
 }
 

@@ -5,18 +5,21 @@
 //!
 //! Cameras are in the official layout (`[.., 2, 4, 4]`: `[0]` world->camera extrinsic,
 //! `[1][:3, :3]` = K, `[1][3]` = (d_min, Δ, d_num, d_max)); pixel centres are at +0.5.
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
+
+use crate::traceable::{arange_like, ones_like_sized};
 
 /// Homogeneous continuous pixel coordinates of an `h x w` grid, pixel centres at +0.5:
-/// `[3, h*w]` rows (x, y, 1), row-major over pixels.
-pub fn pixel_grid(h: i64, w: i64, kind: Kind, device: Device) -> Tensor {
-    let opts = (kind, device);
-    let ys = Tensor::arange(h, opts) + 0.5;
-    let xs = Tensor::arange(w, opts) + 0.5;
+/// `[3, h*w]` rows (x, y, 1), row-major over pixels, of `like`'s kind and device (made from it:
+/// a trace keeps no device constant, see [`crate::traceable`]).
+pub fn pixel_grid(h: i64, w: i64, like: &Tensor) -> Tensor {
+    let ys = arange_like(like, h) + 0.5;
+    let xs = arange_like(like, w) + 0.5;
     let grid = Tensor::meshgrid_indexing(&[ys, xs], "ij"); // [h, w] each
     let y = grid[0].reshape([1, h * w]);
     let x = grid[1].reshape([1, h * w]);
-    Tensor::cat(&[x, y, Tensor::ones([1, h * w], opts)], 0)
+    let ones = ones_like_sized(like, h * w).view([1, h * w]);
+    Tensor::cat(&[x, y, ones], 0)
 }
 
 /// The intrinsics of `cams` (`[.., 2, 4, 4]`) for features at 1/`scale` of the input:
@@ -64,7 +67,7 @@ pub fn homography_grid(
         let (b, d, h, w) = (size[0], size[1], size[2], size[3]);
         let kind = depths.kind();
         // Small per-batch matrices in double precision.
-        let f64_ = |t: &Tensor| t.detach().to_kind(Kind::Double);
+        let f64_ = |t: &Tensor| t.detach().to_dtype(Kind::Double, false, false);
         let (rk, re, sk, se) = (f64_(ref_k), f64_(ref_e), f64_(src_k), f64_(src_e));
         let r_ref = re.narrow(1, 0, 3).narrow(2, 0, 3);
         let t_ref = re.narrow(1, 0, 3).narrow(2, 3, 1);
@@ -76,9 +79,14 @@ pub fn homography_grid(
                                                           // parallax
                                                           // of the baseline: b = K_s R_s (c_r -
                                                           // c_s) = K_s (t_s - R_rel t_r).
-        let a = sk.matmul(&r_rel).matmul(&rk.inverse()).to_kind(kind);
-        let t = sk.matmul(&(t_src - r_rel.matmul(&t_ref))).to_kind(kind); // [B, 3, 1]
-        let pix = pixel_grid(h, w, kind, depths.device()); // [3, hw]
+        let a = sk
+            .matmul(&r_rel)
+            .matmul(&rk.inverse())
+            .to_dtype(kind, false, false);
+        let t = sk
+            .matmul(&(t_src - r_rel.matmul(&t_ref)))
+            .to_dtype(kind, false, false); // [B, 3, 1]
+        let pix = pixel_grid(h, w, &a); // [3, hw]
         let rays = a.matmul(&pix); // [B, 3, hw]
         let inv_depth = (depths.reshape([b, d, h * w]) + 1e-9).reciprocal(); // [B, D, hw]
 
@@ -110,6 +118,7 @@ pub fn warp(src: &Tensor, grid: &Tensor) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tch::Device;
 
     /// The grid equals, bit for bit, the same formula on the stacked `[B, D, 3, hw]` projection
     /// (how it was computed before), for random cameras (rotations perturbed, so only nearly
@@ -135,20 +144,21 @@ mod tests {
         let depths = Tensor::rand([b, d, h, w], opts) * 4.0 + 0.5;
         let got = homography_grid(&k, &ref_e, &k, &src_e, &depths);
         let want = tch::no_grad(|| {
-            let f64_ = |t: &Tensor| t.to_kind(Kind::Double);
+            let f64_ = |t: &Tensor| t.to_dtype(Kind::Double, false, false);
             let (rk, re, sk, se) = (f64_(&k), f64_(&ref_e), f64_(&k), f64_(&src_e));
             let r_ref = re.narrow(1, 0, 3).narrow(2, 0, 3);
             let t_ref = re.narrow(1, 0, 3).narrow(2, 3, 1);
             let r_src = se.narrow(1, 0, 3).narrow(2, 0, 3);
             let t_src = se.narrow(1, 0, 3).narrow(2, 3, 1);
             let r_rel = r_src.matmul(&r_ref.transpose(1, 2));
-            let a = sk.matmul(&r_rel).matmul(&rk.inverse()).to_kind(Kind::Float);
+            let a = sk
+                .matmul(&r_rel)
+                .matmul(&rk.inverse())
+                .to_dtype(Kind::Float, false, false);
             let t = sk
                 .matmul(&(t_src - r_rel.matmul(&t_ref)))
-                .to_kind(Kind::Float);
-            let rays = a
-                .matmul(&pixel_grid(h, w, Kind::Float, Device::Cpu))
-                .unsqueeze(1);
+                .to_dtype(Kind::Float, false, false);
+            let rays = a.matmul(&pixel_grid(h, w, &a)).unsqueeze(1);
             let inv_depth = (depths.reshape([b, d, 1, h * w]) + 1e-9).reciprocal();
             let proj = rays + t.unsqueeze(1) * inv_depth;
             let z = proj.select(2, 2) + 1e-9;

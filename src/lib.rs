@@ -22,12 +22,14 @@ pub mod fusion;
 pub mod geometry;
 pub mod inference;
 pub mod io;
+pub mod kernels;
 pub mod linalg;
 pub mod metrics;
 pub mod model;
 pub mod optim;
 pub mod runtime;
 pub mod synth;
+pub mod traceable;
 pub mod training;
 pub mod viz;
 

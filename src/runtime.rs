@@ -199,41 +199,91 @@ pub fn load_cuda() -> bool {
     })
 }
 
-/// Where the network runs (`device:` in the inference and training configs, `--device`).
+/// Where the network runs (`device:` in the inference and training configs, `--device`):
+/// `cpu`, `cuda` (the first GPU), `cuda:N` (GPU N, 0-based, as PyTorch numbers them) or `auto`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(try_from = "String", into = "String")]
 pub enum DeviceKind {
     /// The CPU (libtorch's threads: `threads`; bitwise reproducible with a fixed thread count).
     #[default]
     Cpu,
-    /// The first CUDA GPU; an error when none is available.
-    Cuda,
-    /// CUDA when available, else the CPU.
+    /// CUDA GPU N; an error when there is no such GPU.
+    Cuda(usize),
+    /// The first CUDA GPU when there is one, else the CPU.
     Auto,
 }
 
 impl std::str::FromStr for DeviceKind {
     type Err = crate::Error;
-    /// `cpu`, `cuda` or `auto`.
+    /// `cpu`, `cuda`, `cuda:N` or `auto`.
     fn from_str(s: &str) -> crate::Result<Self> {
-        crate::config::from_name(s)
-            .ok_or_else(|| crate::Error::Msg(format!("device {s:?}: expected cpu, cuda or auto")))
+        let bad = || {
+            crate::Error::Msg(format!(
+                "device {s:?}: expected cpu, cuda, cuda:N (N = 0, 1, ...) or auto"
+            ))
+        };
+        match s {
+            "cpu" => Ok(DeviceKind::Cpu),
+            "cuda" => Ok(DeviceKind::Cuda(0)),
+            "auto" => Ok(DeviceKind::Auto),
+            _ => {
+                let index = s.strip_prefix("cuda:").ok_or_else(bad)?;
+                index.parse().map(DeviceKind::Cuda).map_err(|_| bad())
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for DeviceKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeviceKind::Cpu => f.write_str("cpu"),
+            DeviceKind::Cuda(0) => f.write_str("cuda"),
+            DeviceKind::Cuda(n) => write!(f, "cuda:{n}"),
+            DeviceKind::Auto => f.write_str("auto"),
+        }
+    }
+}
+
+impl TryFrom<String> for DeviceKind {
+    type Error = crate::Error;
+    fn try_from(s: String) -> crate::Result<Self> {
+        s.parse()
+    }
+}
+
+impl From<DeviceKind> for String {
+    fn from(d: DeviceKind) -> String {
+        d.to_string()
     }
 }
 
 impl DeviceKind {
-    /// The libtorch device, or an error when CUDA was asked for and is not available. `Cuda` and
-    /// `Auto` first load libtorch's CUDA half ([`load_cuda`]).
+    /// The libtorch device, or an error when CUDA (GPU N) was asked for and is not available.
+    /// `Cuda` and `Auto` first load libtorch's CUDA half ([`load_cuda`]).
     pub fn device(self) -> crate::Result<tch::Device> {
         if self != DeviceKind::Cpu {
             load_cuda();
         }
+        let gpus = || {
+            if tch::Cuda::is_available() {
+                tch::Cuda::device_count().max(0) as usize
+            } else {
+                0
+            }
+        };
         match self {
             DeviceKind::Cpu => Ok(tch::Device::Cpu),
-            DeviceKind::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
-            DeviceKind::Cuda => Err(crate::Error::Msg(
-                "device cuda: no CUDA device is available to libtorch (use device cpu)".into(),
-            )),
+            DeviceKind::Cuda(n) if n < gpus() => Ok(tch::Device::Cuda(n)),
+            DeviceKind::Cuda(_) => Err(crate::Error::Msg(match gpus() {
+                0 => format!(
+                    "device {self}: no CUDA device is available to libtorch (use device cpu)"
+                ),
+                count => format!(
+                    "device {self}: libtorch sees {count} CUDA device(s), cuda:0 to cuda:{}",
+                    count - 1
+                ),
+            })),
             DeviceKind::Auto => Ok(tch::Device::cuda_if_available()),
         }
     }
@@ -331,12 +381,43 @@ mod cuda_tests {
             assert_eq!(auto, Device::Cpu);
             let e = cuda_error().expect("no GPU here");
             assert!(!e.contains("from the 'CUDA' backend"), "{e}");
-            let e = DeviceKind::Cuda.device().unwrap_err().to_string();
+            let e = DeviceKind::Cuda(0).device().unwrap_err().to_string();
             assert!(e.contains("no CUDA device"), "{e}");
+            let e = DeviceKind::Cuda(1).device().unwrap_err().to_string();
+            assert!(e.contains("device cuda:1"), "{e}");
         }
         let x = Tensor::ones([1, 1, 4, 4], (Kind::Float, Device::Cpu));
         let w = Tensor::ones([1, 1, 3, 3], (Kind::Float, Device::Cpu));
         let y = x.conv2d(&w, None::<Tensor>, [1, 1], [0, 0], [1, 1], 1);
         assert_eq!(y.sum(Kind::Float).double_value(&[]), 36.0);
+    }
+}
+
+#[cfg(test)]
+mod device_tests {
+    use super::DeviceKind;
+
+    /// Every spelling parses to its device and back, in configs (YAML) and on the command line.
+    #[test]
+    fn device_names_round_trip() {
+        for (name, kind) in [
+            ("cpu", DeviceKind::Cpu),
+            ("cuda", DeviceKind::Cuda(0)),
+            ("cuda:1", DeviceKind::Cuda(1)),
+            ("cuda:12", DeviceKind::Cuda(12)),
+            ("auto", DeviceKind::Auto),
+        ] {
+            assert_eq!(name.parse::<DeviceKind>().unwrap(), kind, "{name}");
+            assert_eq!(kind.to_string(), name);
+            let yaml = serde_yaml_ng::to_string(&kind).unwrap();
+            assert_eq!(yaml.trim(), name);
+            assert_eq!(serde_yaml_ng::from_str::<DeviceKind>(&yaml).unwrap(), kind);
+        }
+        assert_eq!("cuda:0".parse::<DeviceKind>().unwrap(), DeviceKind::Cuda(0));
+        for bad in ["gpu", "cuda:", "cuda:x", "cuda:-1", "CPU", "cuda1"] {
+            let e = bad.parse::<DeviceKind>().unwrap_err().to_string();
+            assert!(e.contains("cuda:N"), "{bad}: {e}");
+        }
+        assert!(serde_yaml_ng::from_str::<DeviceKind>("cuda:x").is_err());
     }
 }

@@ -1,19 +1,21 @@
-//! Traces the eval-mode network and saves TorchScript with one output tensor
-//! `[1, 1 + n_stages, H/2, W/2]` = depth, prob1, prob2, prob3 (see `vismvsnet::export`).
+//! Traces the eval-mode network of a checkpoint, as `vismvs-infer` builds it, and saves
+//! TorchScript with one output tensor `[1, 1 + n_stages, H/2, W/2]` = depth, prob1, prob2, prob3
+//! (see `vismvsnet::export`).
 use std::path::PathBuf;
+use std::str::FromStr;
 
-use anyhow::{bail, Context, Result};
+use anyhow::Result;
 use clap::Parser;
-use tch::{nn, Device};
-use vismvsnet::checkpoint::load_weights;
-use vismvsnet::export::{export_torchscript, ExportShape};
-use vismvsnet::model::{ModelConfig, VisMvsNet};
+use vismvsnet::export::{export_checkpoint, ExportShape};
+use vismvsnet::runtime::DeviceKind;
 
-/// Export a checkpoint to TorchScript for fixed input sizes.
+/// Export a checkpoint to TorchScript for fixed input sizes (the network vismvs-infer runs, on
+/// libtorch's operations only: the file runs on the CPU and on CUDA).
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version)]
 struct Args {
-    /// Weights (safetensors, as saved by training or converted from an official checkpoint).
+    /// Weights (.safetensors); the model config is read from the same name with .yaml, as
+    /// vismvs-infer reads it.
     #[arg(long)]
     checkpoint: PathBuf,
     /// Output TorchScript file.
@@ -28,45 +30,13 @@ struct Args {
     /// Input width W (multiple of 16).
     #[arg(long)]
     width: i64,
-    /// Model config (YAML: a `model:` section or a bare model config). Default: the test cascade
-    /// (8, 64, 4), (4, 32, 2), (2, 16, 1) with visibility fusion.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Override the stages' depth numbers, e.g. `64,32,16`.
+    /// Hypotheses per stage, e.g. `64,32,16` [default: the test cascade 64,32,16 for three
+    /// stages, the model's own otherwise, as vismvs-infer].
     #[arg(long, value_delimiter = ',')]
     depth_nums: Option<Vec<i64>>,
-}
-
-fn model_config(args: &Args) -> Result<ModelConfig> {
-    let mut cfg = match &args.config {
-        None => ModelConfig {
-            stages: ModelConfig::test_cascade(),
-            ..ModelConfig::default()
-        },
-        Some(path) => {
-            let text =
-                std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-            let value: serde_yaml_ng::Value = serde_yaml_ng::from_str(&text)
-                .with_context(|| format!("config {}", path.display()))?;
-            let model = value.get("model").cloned().unwrap_or(value);
-            serde_yaml_ng::from_value(model)
-                .with_context(|| format!("config {}: model", path.display()))?
-        }
-    };
-    if let Some(nums) = &args.depth_nums {
-        if nums.len() != cfg.stages.len() {
-            bail!(
-                "--depth-nums has {} values for {} stages",
-                nums.len(),
-                cfg.stages.len()
-            );
-        }
-        for (s, &d) in cfg.stages.iter_mut().zip(nums) {
-            s.depth_num = d;
-        }
-    }
-    cfg.validate()?;
-    Ok(cfg)
+    /// The device to trace on: cpu, cuda, cuda:N or auto. The file runs on any device.
+    #[arg(long, default_value = "cpu", value_parser = DeviceKind::from_str)]
+    device: DeviceKind,
 }
 
 fn main() {
@@ -80,24 +50,35 @@ fn main() {
 }
 
 fn run(args: Args) -> Result<()> {
-    let cfg = model_config(&args)?;
-    let mut vs = nn::VarStore::new(Device::Cpu);
-    let mut net = VisMvsNet::new(&vs.root(), &cfg);
-    load_weights(&mut vs, &args.checkpoint)?;
     let shape = ExportShape {
         num_src: args.num_src,
         height: args.height,
         width: args.width,
     };
-    export_torchscript(&mut vs, &mut net, &cfg.stages, &shape, &args.out)?;
+    let network = export_checkpoint(
+        &args.checkpoint,
+        args.depth_nums.as_deref(),
+        args.device.device()?,
+        &shape,
+        &args.out,
+    )?;
+    let depths: Vec<String> = network
+        .stages
+        .iter()
+        .map(|s| s.depth_num.to_string())
+        .collect();
     println!(
-        "wrote {} (images [1, {}, 3, {}, {}], cams [1, {}, 2, 4, 4] -> [1, {}, h, w])",
+        "wrote {} ({:?} fusion, {} hypotheses, model config: {}; images [1, {}, 3, {}, {}], \
+         cams [1, {}, 2, 4, 4] -> [1, {}, h, w])",
         args.out.display(),
+        network.model_cfg.fusion,
+        depths.join("/"),
+        network.model_source,
         args.num_src + 1,
         args.height,
         args.width,
         args.num_src + 1,
-        cfg.stages.len() + 1
+        network.stages.len() + 1
     );
     Ok(())
 }

@@ -39,12 +39,11 @@ mod view;
 mod views;
 
 pub use config::{InferConfig, Shard, SizePlan, SIZE_MULTIPLE};
-pub use network::{model_config_for, test_stages};
+pub use network::{model_config_for, test_stages, Network};
 pub use outputs::OutputNames;
 pub use summary::{summary_name, DoneView, FailedView, Summary};
 pub use views::cover;
 
-use network::Network;
 use summary::Outcome;
 use views::{Datasets, Scene};
 
@@ -130,6 +129,22 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
     let summary = outcome.summary(cfg, &net, device);
     summary::write(&out, cfg, &net, &summary)?;
     Ok(summary)
+}
+
+/// The network inputs of reference view `view` as [`run`] builds them: images
+/// `[1, V+1, 3, H, W]` and cams `[1, V+1, 2, 4, 4]`, on the CPU (every source taken as readable).
+/// For parity checks of other runtimes, e.g. an exported TorchScript file, against [`run`].
+pub fn view_inputs(cfg: &InferConfig, view: usize) -> Result<(tch::Tensor, tch::Tensor)> {
+    cfg.validate()?;
+    let scene = Scene::open(cfg)?;
+    let index = *scene.index_of.get(&view).ok_or_else(|| {
+        Error::Msg(format!(
+            "view {view} is not a reference view of {}",
+            cfg.data.display()
+        ))
+    })?;
+    let sample = Datasets::new(cfg, None)?.get(index)?;
+    Ok((sample.images.unsqueeze(0), sample.cams.unsqueeze(0)))
 }
 
 /// Creates the output folder; returns its absolute path.

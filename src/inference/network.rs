@@ -6,7 +6,7 @@ use serde::Deserialize;
 use tch::Device;
 
 use super::InferConfig;
-use crate::model::{ModelConfig, StageSpec, VisMvsNet};
+use crate::model::{Kernels, ModelConfig, Precision, StageSpec, VisMvsNet};
 use crate::{Error, Result};
 
 /// The model config beside a checkpoint: `F` with extension `.yaml`, key `model:`.
@@ -58,27 +58,49 @@ pub fn test_stages(model: &ModelConfig, depth_nums: Option<&[i64]>) -> Result<Ve
         .collect())
 }
 
-/// The network as a run uses it.
-pub(super) struct Network {
+/// The network as a run uses it: inference, and the TorchScript export, which traces exactly
+/// this network.
+pub struct Network {
     /// Holds the weights `net` reads.
-    _vs: tch::nn::VarStore,
+    pub vs: tch::nn::VarStore,
+    /// The network.
     pub net: VisMvsNet,
+    /// Its config (the `.yaml` beside the checkpoint, or the default).
     pub model_cfg: ModelConfig,
     /// Where `model_cfg` came from (a `.yaml` path, or the default with the reason).
     pub model_source: String,
+    /// The stages run at test time ([`test_stages`]).
     pub stages: Vec<StageSpec>,
 }
 
 impl Network {
-    /// The config beside the checkpoint, the test stages and the weights (strict).
-    pub fn load(cfg: &InferConfig, device: Device) -> Result<Self> {
-        let (model_cfg, model_source) = model_config_for(&cfg.checkpoint)?;
-        let stages = test_stages(&model_cfg, cfg.depth_nums.as_deref())?;
+    /// The network of an inference config on `device`, with the device's default kernels.
+    pub(super) fn load(cfg: &InferConfig, device: Device) -> Result<Self> {
+        Self::load_with(
+            &cfg.checkpoint,
+            cfg.depth_nums.as_deref(),
+            cfg.precision,
+            device,
+            Kernels::for_device(device),
+        )
+    }
+
+    /// The config beside `checkpoint` ([`model_config_for`]), the test stages with `depth_nums`
+    /// ([`test_stages`]) and the weights (strict), on `device` with `kernels`.
+    pub fn load_with(
+        checkpoint: &Path,
+        depth_nums: Option<&[i64]>,
+        precision: Precision,
+        device: Device,
+        kernels: Kernels,
+    ) -> Result<Self> {
+        let (model_cfg, model_source) = model_config_for(checkpoint)?;
+        let stages = test_stages(&model_cfg, depth_nums)?;
         let mut vs = tch::nn::VarStore::new(device);
-        let mut net = VisMvsNet::new(&vs.root(), &model_cfg);
-        net.set_precision(cfg.precision);
+        let mut net = VisMvsNet::with_kernels(&vs.root(), &model_cfg, kernels);
+        net.set_precision(precision);
         net.check_stages(&stages)?;
-        crate::checkpoint::load_weights(&mut vs, &cfg.checkpoint).map_err(|e| match e {
+        crate::checkpoint::load_weights(&mut vs, checkpoint).map_err(|e| match e {
             // Weights of another cascade are the usual cause: say which config was assumed.
             Error::Checkpoint { path, msg }
                 if !model_source.ends_with(".yaml") && msg.starts_with("does not match") =>
@@ -91,7 +113,7 @@ impl Network {
             e => e,
         })?;
         Ok(Network {
-            _vs: vs,
+            vs,
             net,
             model_cfg,
             model_source,

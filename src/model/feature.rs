@@ -1,10 +1,10 @@
-//! `FeatExt` (the official `model_cas.py`): a 5x5/s2 stem, a 2D ResNet-UNet and three bias-free 3x3
-//! heads
-//! giving 32-channel features at 1/8, 1/4 and 1/2 of the input resolution.
+//! `FeatExt` (the official `model_cas.py`): a 5x5/s2 stem, a 2D ResNet-UNet and three bias-free
+//! 3x3 heads giving 32-channel features at 1/8, 1/4 and 1/2 of the input resolution.
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::{relu, BatchNorm, Conv, ConvSpec, Dim, UNet, UNetSpec};
+use super::blocks::{BatchNorm, Conv, ConvSpec, Dim, UNet, UNetSpec};
+use crate::kernels::{Epilogue, Kernels};
 
 /// Channels of every output feature map.
 pub const FEATURE_CHANNELS: i64 = 32;
@@ -53,14 +53,16 @@ impl FeatExt {
     }
 
     /// `[N, 3, H, W]` (H, W multiples of 16) -> `[N, 32, H/8, W/8]`, `[N, 32, H/4, W/4]`,
-    /// `[N, 32, H/2, W/2]`, in the layout of `images` (channels-last or contiguous, blocks.rs).
-    pub fn forward_t(&self, images: &Tensor, train: bool) -> [Tensor; 3] {
-        let x = relu(self.init_conv.forward_bn(images, &self.init_bn, train)); // [N, 16, H/2, W/2]
-        let outs = self.unet.forward_t(x, train); // bottom H/8, dec H/4, dec H/2
+    /// `[N, 32, H/2, W/2]`, in the layout of `images` (channels-last or contiguous).
+    pub fn forward_t(&self, images: &Tensor, train: bool, kernels: Kernels) -> [Tensor; 3] {
+        let x =
+            self.init_conv
+                .forward_bn_then(images, &self.init_bn, Epilogue::Relu, train, kernels); // [N, 16, H/2, W/2]
+        let outs = self.unet.forward_t(x, train, kernels); // bottom H/8, dec H/4, dec H/2
         [
-            self.final_conv_1.forward(&outs[0]),
-            self.final_conv_2.forward(&outs[1]),
-            self.final_conv_3.forward(&outs[2]),
+            self.final_conv_1.forward(&outs[0], kernels),
+            self.final_conv_2.forward(&outs[1], kernels),
+            self.final_conv_3.forward(&outs[2], kernels),
         ]
     }
 }

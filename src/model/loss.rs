@@ -92,8 +92,8 @@ pub fn loss(
         let (less1, less3) = tch::no_grad(|| {
             let e = err.masked_select(&valid);
             (
-                e.lt(1.0).to_kind(e.kind()).mean(e.kind()),
-                e.lt(3.0).to_kind(e.kind()).mean(e.kind()),
+                e.lt(1.0).to_dtype(e.kind(), false, false).mean(e.kind()),
+                e.lt(3.0).to_dtype(e.kind(), false, false).mean(e.kind()),
             )
         });
         let (mut pair_l1, mut pair_uncert) = (None, None);

@@ -6,23 +6,25 @@
 //! `stage1.reg.unet...`, `refine.sobel_conv.weight`); BatchNorm has no `num_batches_tracked`.
 //! The stage module of config entry k (0-based) is `stage{k+1}`.
 pub mod blocks;
-pub mod correlate;
+pub mod cost_volume;
 pub mod feature;
 pub mod loss;
 pub mod refine;
 pub mod regularizer;
 pub mod stage;
 pub mod uncertainty;
-pub mod winograd;
+pub mod volume_fusion;
 
 use serde::{Deserialize, Serialize};
 use tch::nn;
 use tch::{Kind, Tensor};
 
 use crate::geometry;
+use crate::kernels::layout::{channels_last, empty};
+pub use crate::kernels::Kernels;
+use crate::traceable::empty_like_sized;
 use crate::{Error, Result};
 pub use blocks::EvalLayout;
-use blocks::{channels_last, empty};
 use feature::FeatExt;
 use refine::SobelFilters;
 use stage::{Hypotheses, Stage, StageCameras};
@@ -62,7 +64,7 @@ impl VolumeFusion {
 /// moves the depth stays in float32: the features as stored and warped (the homography, its
 /// sampling grid and the bilinear sampling), the group correlation (rounded to bfloat16 once, as
 /// the regulariser's input), the fused-volume sums, the soft-argmax, the probability maps, the
-/// entropy and the uncertainty net. docs/performance.md has the measurements.
+/// entropy and the uncertainty net.
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Precision {
@@ -248,13 +250,21 @@ pub struct VisMvsNet {
     cfg: ModelConfig,
     eval_layout: EvalLayout,
     precision: Precision,
-    fused_kernels: bool,
+    kernels: Kernels,
 }
 
 impl VisMvsNet {
     /// Creates all variables under `p`: `feat_ext`, `stage1..stageN`, `refine.sobel_conv.weight`
-    /// (frozen). Panics on an invalid config (check it with [`ModelConfig::validate`] first).
+    /// (frozen), with the default kernels of `p`'s device ([`Kernels::for_device`]). Panics on an
+    /// invalid config (check it with [`ModelConfig::validate`] first).
     pub fn new(p: &nn::Path, cfg: &ModelConfig) -> Self {
+        Self::with_kernels(p, cfg, Kernels::for_device(p.device()))
+    }
+
+    /// [`VisMvsNet::new`] whose operations run on `kernels`: [`Kernels::Reference`] for libtorch's
+    /// operations only (a TorchScript trace, a reference run), [`Kernels::FastCpu`] for the
+    /// crate's CPU kernels where they apply.
+    pub fn with_kernels(p: &nn::Path, cfg: &ModelConfig, kernels: Kernels) -> Self {
         if let Err(e) = cfg.validate() {
             panic!("invalid model config: {e}");
         }
@@ -267,7 +277,7 @@ impl VisMvsNet {
             cfg: cfg.clone(),
             eval_layout: EvalLayout::Auto,
             precision: Precision::Fp32,
-            fused_kernels: true,
+            kernels,
         }
     }
 
@@ -277,22 +287,19 @@ impl VisMvsNet {
         self.eval_layout = layout;
     }
 
+    /// The eval-mode activation layout.
+    pub fn eval_layout(&self) -> EvalLayout {
+        self.eval_layout
+    }
+
     /// Sets the eval-mode precision (default [`Precision::Fp32`]); training ignores it.
     pub fn set_precision(&mut self, precision: Precision) {
         self.precision = precision;
     }
 
-    /// Whether eval on the CPU may use the crate's own fused kernels (default true: the pair cost
-    /// volume in one pass, [`correlate`], the same values as libtorch's kernels; the regularisers'
-    /// 3D convolutions by [`winograd`], equal to float32 rounding). A TorchScript
-    /// trace records libtorch operations only, so [`crate::export`] turns them off while tracing.
-    pub fn set_fused_kernels(&mut self, on: bool) {
-        self.fused_kernels = on;
-    }
-
-    /// See [`VisMvsNet::set_fused_kernels`].
-    pub fn fused_kernels(&self) -> bool {
-        self.fused_kernels
+    /// The kernels the network runs on, chosen when it was built.
+    pub fn kernels(&self) -> Kernels {
+        self.kernels
     }
 
     /// The eval-mode precision.
@@ -345,7 +352,7 @@ impl VisMvsNet {
 
     /// [`VisMvsNet::forward_t`] that takes the images and lets them go once the feature net has
     /// run: where the caller keeps no other handle on them, their memory is free for the cost
-    /// volumes (195 MB of the peak at 1920x1056 with 8 views).
+    /// volumes.
     pub fn forward_owned_t(
         &self,
         images: Tensor,
@@ -375,7 +382,7 @@ impl VisMvsNet {
         if train {
             // One batch, so that BatchNorm's statistics cover every image as in the official code.
             let all = images.transpose(0, 1).reshape([n * b, s[2], s[3], s[4]]);
-            return self.feat_ext.forward_t(&all, true);
+            return self.feat_ext.forward_t(&all, true, self.kernels);
         }
         // In eval mode BatchNorm uses running statistics, so one view at a time gives the same
         // result with the feature net's memory independent of the number of views. Each view's
@@ -386,15 +393,20 @@ impl VisMvsNet {
         let conv_kind = self.precision.conv_kind(images.kind());
         let mut blocks: Option<[Tensor; 3]> = None;
         for v in 0..n {
-            let view = images.select(1, v).to_kind(conv_kind);
+            let view = images.select(1, v).to_dtype(conv_kind, false, false);
             let view = if cl { channels_last(&view) } else { view };
-            let f = self.feat_ext.forward_t(&view, false);
+            let f = self.feat_ext.forward_t(&view, false, self.kernels);
             // The blocks keep the input's kind: the features are warped in float32 whatever
             // the convolutions ran in (copy_ converts).
             let blocks = blocks.get_or_insert_with(|| {
                 f.each_ref().map(|t| {
                     let z = t.size();
-                    empty(&[n * b, z[1], z[2], z[3]], cl, (images.kind(), t.device()))
+                    let size = [n * b, z[1], z[2], z[3]];
+                    if cl {
+                        empty(&size, true, (images.kind(), t.device()))
+                    } else {
+                        empty_like_sized(t, &size, images.kind())
+                    }
                 })
             });
             for (block, t) in blocks.iter_mut().zip(&f) {
@@ -405,20 +417,6 @@ impl VisMvsNet {
     }
 
     fn run(
-        &self,
-        images: Tensor,
-        cams: &Tensor,
-        stages: &[StageSpec],
-        train: bool,
-        keep_features: bool,
-    ) -> ModelOutput {
-        winograd::with_enabled(self.fused_kernels, || {
-            self.run_stages(images, cams, stages, train, keep_features)
-        })
-    }
-
-    /// [`VisMvsNet::run`] with the crate's convolution kernels allowed or not already set.
-    fn run_stages(
         &self,
         images: Tensor,
         cams: &Tensor,
@@ -490,8 +488,8 @@ impl VisMvsNet {
                 &hyp,
                 self.cfg.fusion,
                 volume_kind,
-                self.fused_kernels,
                 train,
+                self.kernels,
             ));
             drop(srcs);
             if last_use(fi) == Some(k) {

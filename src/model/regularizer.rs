@@ -1,10 +1,11 @@
-//! The 3D cost-volume regularisers of a stage (`Reg` in the official `model_cas.py`, `RegPair` in
-//! the official `model_cas.py`, `RegFuse` in the official `model_cas.py`): `reg` (pair volume
-//! -> 8-channel latent), `reg_pair` (latent -> pair score) and `reg_fuse` (fused volume -> score).
+//! The 3D cost-volume regularisers of a stage (`Reg`, `RegPair` and `RegFuse` in the official
+//! `model_cas.py`): `reg` (pair volume -> 8-channel latent), `reg_pair` (latent -> pair score)
+//! and `reg_fuse` (fused volume -> score).
 use tch::nn;
 use tch::Tensor;
 
 use super::blocks::{Conv, ConvSpec, Dim, UNet, UNetSpec};
+use crate::kernels::Kernels;
 
 /// Channels of the correlation and latent volumes (the 8 correlation groups).
 pub const VOLUME_CHANNELS: i64 = 8;
@@ -47,8 +48,8 @@ impl PairRegularizer {
 
     /// `[N, 8, D, h, w]` correlation -> `[N, 8, D, h, w]` latent volume (D, h, w even). Takes
     /// the volume by value: in eval it is freed once the first block has read it.
-    pub fn forward_t(&self, volume: Tensor, train: bool) -> Tensor {
-        self.unet.forward_last(volume, train)
+    pub fn forward_t(&self, volume: Tensor, train: bool, kernels: Kernels) -> Tensor {
+        self.unet.forward_last(volume, train, kernels)
     }
 }
 
@@ -67,8 +68,8 @@ impl PairScore {
     }
 
     /// `[N, 8, D, h, w]` latent -> `[N, D, h, w]` score (higher = more probable).
-    pub fn forward(&self, latent: &Tensor) -> Tensor {
-        self.final_conv.forward(latent).squeeze_dim(1)
+    pub fn forward(&self, latent: &Tensor, kernels: Kernels) -> Tensor {
+        self.final_conv.forward(latent, kernels).squeeze_dim(1)
     }
 }
 
@@ -89,8 +90,8 @@ impl FusedRegularizer {
     }
 
     /// `[N, 8, D, h, w]` fused volume -> `[N, D, h, w]` score.
-    pub fn forward_t(&self, fused: Tensor, train: bool) -> Tensor {
-        let x = self.unet.forward_last(fused, train);
-        self.final_conv.forward(&x).squeeze_dim(1)
+    pub fn forward_t(&self, fused: Tensor, train: bool, kernels: Kernels) -> Tensor {
+        let x = self.unet.forward_last(fused, train, kernels);
+        self.final_conv.forward(&x, kernels).squeeze_dim(1)
     }
 }

@@ -1,10 +1,10 @@
 //! `UncertNet` (the official `model_cas.py`): from the entropy of a pair's depth distribution to
-//! its
-//! log-uncertainty S (head 0) and the unused occlusion logit (head 1).
+//! its log-uncertainty S (head 0) and the unused occlusion logit (head 1).
 use tch::nn;
 use tch::Tensor;
 
-use super::blocks::{relu, BatchNorm, Conv, ConvSpec, Dim};
+use super::blocks::{BatchNorm, Conv, ConvSpec, Dim};
+use crate::kernels::{Epilogue, Kernels};
 
 const CHANNELS: i64 = 8;
 
@@ -38,11 +38,15 @@ impl UncertNet {
     }
 
     /// `[N, 1, h, w]` entropy -> `[N, 1, h, w]` S.
-    pub fn forward_t(&self, entropy: &Tensor, train: bool) -> Tensor {
-        let x = relu(self.conv1.forward_bn(entropy, &self.bn1, train));
-        let x = relu(self.conv2.forward_bn(&x, &self.bn2, train));
+    pub fn forward_t(&self, entropy: &Tensor, train: bool, kernels: Kernels) -> Tensor {
+        let x = self
+            .conv1
+            .forward_bn_then(entropy, &self.bn1, Epilogue::Relu, train, kernels);
+        let x = self
+            .conv2
+            .forward_bn_then(&x, &self.bn2, Epilogue::Relu, train, kernels);
         // The official `out += x` (in place on a ReLU output) written out of place; the
         // entropy is broadcast onto all 8 channels.
-        self.log_uncertainty_head.forward(&(x + entropy))
+        self.log_uncertainty_head.forward(&(x + entropy), kernels)
     }
 }

@@ -24,15 +24,6 @@ where
     })
 }
 
-const DEVICES: [(&str, &str); 3] = [
-    ("cpu", "The CPU (libtorch's threads: `threads`)"),
-    (
-        "cuda",
-        "The first CUDA GPU; an error when none is available",
-    ),
-    ("auto", "CUDA when available, else the CPU"),
-];
-
 const PRECISIONS: [(&str, &str); 2] = [
     ("fp32", "float32 everywhere (the official code)"),
     (
@@ -92,8 +83,8 @@ pub struct InferArgs {
     /// I/N: every N-th view of the list from the I-th (0-based).
     #[arg(long)]
     pub shard: Option<Shard>,
-    /// cpu, cuda or auto.
-    #[arg(long, value_parser = one_of::<DeviceKind>(&DEVICES))]
+    /// cpu, cuda (the first GPU), cuda:N (GPU N) or auto (the first GPU when there is one).
+    #[arg(long, value_parser = DeviceKind::from_str)]
     pub device: Option<DeviceKind>,
     /// libtorch threads on the CPU (0 = all cores).
     #[arg(long)]

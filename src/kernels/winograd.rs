@@ -21,6 +21,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use tch::{Device, Kind, Tensor};
 
+use super::Epilogue;
+
 /// Output channels per AVX2 register.
 const LANES: usize = 8;
 /// Points of a transformed 4x4 tile.
@@ -51,35 +53,6 @@ const G: [[f64; 3]; 4] = [
     [0.0, 0.0, 1.0],
 ];
 
-thread_local! {
-    static ENABLED: std::cell::Cell<bool> = const { std::cell::Cell::new(true) };
-}
-
-/// Runs `f` with this module's kernels allowed (`on`) or not on this thread, restoring the
-/// previous setting afterwards. A TorchScript trace records libtorch operations only, so the
-/// network turns them off while it is traced ([`super::VisMvsNet::set_fused_kernels`]).
-pub fn with_enabled<T>(on: bool, f: impl FnOnce() -> T) -> T {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            ENABLED.with(|e| e.set(self.0));
-        }
-    }
-    let _restore = Restore(ENABLED.with(|e| e.replace(on)));
-    f()
-}
-
-/// What follows a convolution in the same pass over its output.
-#[derive(Clone, Copy, Debug)]
-pub enum Epilogue<'a> {
-    /// Nothing.
-    Nothing,
-    /// `relu(out)`.
-    Relu,
-    /// `relu(out + residual)`, `residual` of the output's shape (a BasicBlock's end).
-    AddRelu(&'a Tensor),
-}
-
 /// Whether autograd records operations on this thread (libtorch's grad mode).
 fn grad_mode() -> bool {
     // SAFETY: torch-sys's C API: sets the thread's grad mode and returns the previous one (or -1
@@ -94,13 +67,12 @@ fn grad_mode() -> bool {
     }
 }
 
-/// Whether [`conv3d`] takes these operands: allowed on this thread ([`with_enabled`]), a CPU
-/// with AVX2 and FMA, float32 CPU tensors, `x` a dense channels-last `[N, C_in, D, H, W]`,
+/// Whether [`conv3d`] takes these operands: a CPU with AVX2 and FMA, float32 CPU tensors, `x` a dense channels-last `[N, C_in, D, H, W]`,
 /// `weight` `[C_out, C_in, 3, 3, 3]` with (C_in, C_out) 8 -> 8, 16 -> 8 or 16 -> 16, `bias`
 /// `[C_out]`, and no gradient to record; an [`Epilogue::AddRelu`] residual a dense
 /// channels-last float32 CPU tensor of the output's shape.
 pub fn applies(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, then: Epilogue) -> bool {
-    if !ENABLED.with(|e| e.get()) || !crate::runtime::cpu_has_avx2_fma() {
+    if !crate::runtime::cpu_has_avx2_fma() {
         return false;
     }
     let float_cpu = |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float;
@@ -660,8 +632,8 @@ unsafe fn output_tile(
 
 #[cfg(test)]
 mod tests {
+    use super::super::layout::{channels_last, is_channels_last};
     use super::*;
-    use crate::model::blocks::channels_last;
 
     /// The largest |a - b| relative to the largest |b|.
     fn relative_error(a: &Tensor, b: &Tensor) -> f64 {
@@ -697,7 +669,7 @@ mod tests {
                 let got = conv3d(&x, &weight, b, Epilogue::Nothing, threads);
                 let want = x.conv3d(&weight, b, [1, 1, 1], [1, 1, 1], [1, 1, 1], 1);
                 assert_eq!(got.size(), want.size());
-                assert!(crate::model::blocks::is_channels_last(&got));
+                assert!(is_channels_last(&got));
                 let err = relative_error(&got, &want);
                 assert!(
                     err < 2e-6,
@@ -738,7 +710,7 @@ mod tests {
     }
 
     /// Declined: contiguous (NCDHW) input, channel pairs not compiled, other
-    /// kernels, float64, gradients to record, and anywhere inside `with_enabled(false)`.
+    /// kernels, float64 and gradients to record.
     #[test]
     fn declines_what_it_does_not_compute() {
         let opts = (Kind::Float, Device::Cpu);
@@ -774,7 +746,6 @@ mod tests {
         // A 2D block's operands with its residual (the residual's shape is read only for 5D).
         let w2 = randn(&[8, 8, 3, 3]);
         assert!(!applies(&map, &w2, None, Epilogue::AddRelu(&map)));
-        assert!(!with_enabled(false, || takes(&x, &w)));
         assert!(takes(&x, &w));
         drop(_guard);
         let trained = w.set_requires_grad(true);

@@ -245,8 +245,8 @@ impl Sampler {
 
 #[cfg(test)]
 mod tests {
+    use super::super::layout::{channels_last, is_channels_last};
     use super::*;
-    use crate::model::blocks::channels_last;
 
     /// Whether libtorch dispatches to its AVX2 kernels here: it takes the best the CPU has.
     fn libtorch_runs_avx2_kernels() -> bool {
@@ -304,7 +304,7 @@ mod tests {
         for threads in 1..=3 {
             let got = correlate(&reference, &src, &grid, threads);
             assert_eq!(got.size(), [b, 8, d, h, w]);
-            assert!(crate::model::blocks::is_channels_last(&got));
+            assert!(is_channels_last(&got));
             // NaN where libtorch has NaN, equal bits elsewhere.
             let close = if libtorch_runs_avx2_kernels() {
                 got.eq_tensor(&want)
