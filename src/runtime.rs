@@ -1,4 +1,6 @@
-//! Process-wide set-up shared by the binaries.
+//! Process-wide set-up shared by the binaries, and the crate's calls into the allocator, the
+//! operating system and libtorch's CUDA half (with the CPU kernels in [`crate::kernels`], the only
+//! `unsafe` code of the crate).
 //!
 //! Memory: libtorch allocates and frees large tensors all the time. With glibc's defaults each
 //! one is a fresh `mmap` whose pages fault in again, which costs much of the CPU time; keeping
@@ -176,6 +178,28 @@ pub fn cpu_has_native_bf16() -> bool {
     {
         true
     }
+}
+
+/// Asks the kernel to start writing `len` bytes of `file` from `offset` back to disk now
+/// (`sync_file_range` with `SYNC_FILE_RANGE_WRITE` on Linux; nothing elsewhere). A hint: its
+/// failure shows, if at all, in the file's final sync.
+pub fn start_write_back(file: &std::fs::File, offset: u64, len: u64) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        // SAFETY: a valid open descriptor (borrowed for the call); the call only starts
+        // write-back of pages of this range.
+        unsafe {
+            libc::sync_file_range(
+                file.as_raw_fd(),
+                offset as libc::off64_t,
+                len as libc::off64_t,
+                libc::SYNC_FILE_RANGE_WRITE,
+            );
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (file, offset, len);
 }
 
 /// Loads libtorch's CUDA half, `libtorch_cuda.so`, once; returns whether it is loaded.

@@ -83,20 +83,11 @@ impl std::io::Write for WritebackFile {
         let n = self.file.write(buf)?;
         self.written += n as u64;
         if self.written - self.started >= Self::CHUNK {
-            #[cfg(target_os = "linux")]
-            {
-                use std::os::fd::AsRawFd;
-                // SAFETY: a valid open descriptor; the call only starts write-back of pages of
-                // this range. Its result is a hint's: a failure to write shows in the final sync.
-                unsafe {
-                    libc::sync_file_range(
-                        self.file.as_raw_fd(),
-                        self.started as libc::off64_t,
-                        (self.written - self.started) as libc::off64_t,
-                        libc::SYNC_FILE_RANGE_WRITE,
-                    );
-                }
-            }
+            crate::runtime::start_write_back(
+                &self.file,
+                self.started,
+                self.written - self.started,
+            );
             self.started = self.written;
         }
         Ok(n)

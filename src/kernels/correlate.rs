@@ -171,6 +171,9 @@ impl Sampler {
     /// [`Sampler::row`] compiled for AVX2 and FMA: the same operations, so the same bits (the
     /// portable variant's `mul_add` is a correctly rounded library call instead of one
     /// instruction; Rust contracts nothing else).
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn row_avx2(&self, image: &[f32], ref_row: &[f32], grid_row: &[f32], out: &mut [f32]) {

@@ -292,6 +292,7 @@ fn transform_weights(weight: &Tensor, cin: usize, cout: usize) -> Vec<f32> {
 struct OutPtr(*mut f32);
 // SAFETY: the items write disjoint pixels (see `run_item`).
 unsafe impl Send for OutPtr {}
+// SAFETY: as for Send: no two threads write the same pixel, and none reads the output.
 unsafe impl Sync for OutPtr {}
 
 /// One worker's buffers: the ring of three transformed input slices `[3, block / GROUP, 16,
@@ -371,6 +372,10 @@ unsafe fn run_item<const CIN: usize, const COUT: usize>(
 /// (rows 2ty - 1 .. 2ty + 2, zeros outside the volume) into one slice of the ring,
 /// `slot` `[block / GROUP, 16, GROUP, C_in]`. Neighbouring patches share two columns, so
 /// `Bᵀ d` is computed once per input column and the patches combine the columns' results.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA. The slice bounds are asserted at the top; the loads inside them
+/// are unchecked.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
@@ -471,6 +476,10 @@ fn check_operands(
 /// point, so that a point's kernel slice (`C_in` x 8 floats per output block) stays in the L1
 /// cache over the groups. The channel counts are constants, so every offset inside a group is
 /// one too.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA. The operands' lengths are asserted (`check_operands`); the loads
+/// and stores inside them are unchecked.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn multiply_block<const CIN: usize, const COUT: usize>(
@@ -521,6 +530,9 @@ unsafe fn multiply_block<const CIN: usize, const COUT: usize>(
 /// [`multiply_block`] for a multiple of 16 output channels: two registers of output channels
 /// by half a group of tiles, so that each broadcast input feeds two multiply-adds (the same
 /// twelve accumulators; the same sums in the same order).
+///
+/// # Safety
+/// As [`multiply_block`], which has checked the operands.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn multiply_block_wide<const CIN: usize, const COUT: usize>(
@@ -579,6 +591,11 @@ struct Finish<'a> {
 
 /// `Aᵀ m A` of one tile's products `m` `[16, C_out]`, plus the bias, the residual and the ReLU
 /// of `finish`: the 2x2 output pixels of tile (ty, tx) at depth z (those inside the volume).
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; `out` points to a channels-last output of `shape` that nothing
+/// else reads or writes at these pixels while the call runs (each work item writes its own
+/// tiles). The lengths of `m`, the bias and the residual are asserted.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn output_tile(
