@@ -3,6 +3,7 @@ mod colmap;
 mod common;
 mod config;
 mod data;
+mod devices;
 mod docs;
 mod export;
 mod fusion;

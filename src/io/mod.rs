@@ -83,11 +83,7 @@ impl std::io::Write for WritebackFile {
         let n = self.file.write(buf)?;
         self.written += n as u64;
         if self.written - self.started >= Self::CHUNK {
-            crate::runtime::start_write_back(
-                &self.file,
-                self.started,
-                self.written - self.started,
-            );
+            crate::runtime::start_write_back(&self.file, self.started, self.written - self.started);
             self.started = self.written;
         }
         Ok(n)

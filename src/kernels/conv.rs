@@ -3,7 +3,7 @@
 use tch::{Device, Kind, Tensor};
 
 use super::layout::is_channels_last;
-use super::{add, add_relu_applies, add_relu_in_place, relu, winograd, Epilogue};
+use super::{winograd, Epilogue, Kernels};
 
 /// Stride, padding and kind of a convolution (the kernel size comes with its weight).
 #[derive(Clone, Debug)]
@@ -76,14 +76,7 @@ pub(super) fn fast(
     } else {
         geometry.convolve(x, weight, bias)
     };
-    match then {
-        Epilogue::Nothing => out,
-        Epilogue::Relu => relu(out),
-        Epilogue::AddRelu(residual) if add_relu_applies(&out, residual) => {
-            add_relu_in_place(out, residual)
-        }
-        Epilogue::AddRelu(residual) => relu(add(out, residual)),
-    }
+    Kernels::FastCpu.epilogue(out, then)
 }
 
 /// Whether `x` goes through [`depth_taps`]: a 3x3x3 stride-1 pad-1 convolution to one channel
@@ -214,7 +207,6 @@ fn split(geometry: &ConvGeometry, x: &Tensor, weight: &Tensor, bias: Option<&Ten
 #[cfg(test)]
 mod tests {
     use super::super::layout::channels_last;
-    use super::super::Kernels;
     use super::*;
 
     fn geometry(stride: i64, padding: i64, transposed_output_padding: Option<i64>) -> ConvGeometry {

@@ -67,15 +67,17 @@ impl Kernels {
         then: Epilogue,
     ) -> Tensor {
         match self {
-            Kernels::Reference => {
-                let out = geometry.convolve(x, weight, bias);
-                match then {
-                    Epilogue::Nothing => out,
-                    Epilogue::Relu => relu(out),
-                    Epilogue::AddRelu(residual) => relu(add(out, residual)),
-                }
-            }
+            Kernels::Reference => self.epilogue(geometry.convolve(x, weight, bias), then),
             Kernels::FastCpu => conv::fast(geometry, x, weight, bias, then),
+        }
+    }
+
+    /// `then` applied to a convolution's output `out` as its own pass(es).
+    pub fn epilogue(self, out: Tensor, then: Epilogue) -> Tensor {
+        match then {
+            Epilogue::Nothing => out,
+            Epilogue::Relu => relu(out),
+            Epilogue::AddRelu(residual) => self.add_relu(out, residual),
         }
     }
 

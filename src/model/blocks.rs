@@ -160,11 +160,7 @@ impl Conv {
     ) -> Tensor {
         if train || self.geometry.transposed {
             let out = bn.forward_t(&self.forward(x, kernels), train);
-            return match then {
-                Epilogue::Nothing => out,
-                Epilogue::Relu => crate::kernels::relu(out),
-                Epilogue::AddRelu(residual) => kernels.add_relu(out, residual),
-            };
+            return kernels.epilogue(out, then);
         }
         let (scale, shift) = bn.eval_affine();
         let mut shape = vec![1i64; self.weight.dim()];
