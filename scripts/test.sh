@@ -11,7 +11,9 @@ bash scripts/install_colmap.sh
 echo "== python reference self-test" >&2
 .venv/bin/python tests/parity/test_reference.py
 .venv/bin/python tests/scripts/test_fit_curve.py
+.venv/bin/python tests/scripts/test_lint_doc_comments.py
 echo "== format and lints" >&2
+.venv/bin/python scripts/lint_doc_comments.py src tests
 cargo fmt --check
 cargo clippy --all-targets -- -D warnings
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps --quiet
