@@ -28,6 +28,7 @@ END = re.compile(r"[.:!?)][\"'*_`\]]*$")
 ITEM_END = re.compile(r"[.:!?);,][\"'*_`\]]*$")
 LIST_ITEM = re.compile(r"^(?:[-*+]|\d+[.)])\s")
 LINK_DEF = re.compile(r"^\[[^\]]+\]:\s*\S+\s*$")
+HTML = re.compile(r"^<(?!https?:)[A-Za-z/!]")
 SENTENCE = re.compile(r"(?<=[.!?])\s+(?=[A-Z`(])")
 
 
@@ -65,7 +66,7 @@ def paragraphs(block):
             paras.append(cur)
             cur = []
             continue
-        if not t or t.startswith("#") or t.startswith("|") or LINK_DEF.match(t) or t.startswith("<"):
+        if not t or t.startswith("#") or t.startswith("|") or LINK_DEF.match(t) or HTML.match(t):
             paras.append(cur)
             cur = []
             continue

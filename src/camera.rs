@@ -53,8 +53,7 @@ impl DepthRange {
     }
 
     /// The official loader's reading (`load_cam` in the official `utils/io_utils.py`): the interval
-    /// is multiplied by
-    /// `interval_scale`; a missing `num` becomes `max_d`; a missing `max` becomes
+    /// is multiplied by `interval_scale`; a missing `num` becomes `max_d`; a missing `max` becomes
     /// `start + interval' * (num - 1)`. A `max` given in the file is kept as is.
     pub fn resolve(&self, max_d: usize, interval_scale: f64) -> DepthRange {
         let interval = self.interval * interval_scale;
@@ -160,8 +159,8 @@ impl Camera {
         [x * depth, y * depth, depth]
     }
 
-    /// The camera for an image resized by `sx` horizontally and `sy` vertically
-    /// (fx, cx scaled by `sx`; fy, cy by `sy`), as the official preprocessing does.
+    /// The camera for an image resized by `sx` horizontally and `sy` vertically (fx, cx scaled by
+    /// `sx`; fy, cy by `sy`), as the official preprocessing does.
     pub fn scaled(&self, sx: f64, sy: f64) -> Camera {
         let mut c = *self;
         c.intrinsic[0][0] *= sx;
@@ -190,8 +189,8 @@ impl Camera {
     }
 
     /// The official 2x4x4 camera layout (`load_cam` in the official `utils/io_utils.py`): `[0]` =
-    /// extrinsic, `[1][:3,:3]` = K,
-    /// `[1][3]` = (d_min, Δ, d_num, d_max). Returns a float32 tensor `[2, 4, 4]` on the CPU.
+    /// extrinsic, `[1][:3,:3]` = K, `[1][3]` = (d_min, Δ, d_num, d_max). Returns a float32 tensor
+    /// `[2, 4, 4]` on the CPU.
     pub fn to_official_tensor(&self, depth: &DepthRange) -> Tensor {
         let mut v = [0f32; 32];
         for i in 0..4 {

@@ -4,8 +4,7 @@
 //! `[1, 1 + n_stages, h, w]`: the last stage's depth, then every stage's prob map upsampled to the
 //! last stage's resolution (`h, w` = H/2, W/2 for the standard cascade). Inputs are fixed in shape
 //! by the trace: images `[1, N+1, 3, H, W]` (normalised as the official data loaders do, ref first)
-//! and cams
-//! `[1, N+1, 2, 4, 4]` in the official layout at input resolution.
+//! and cams `[1, N+1, 2, 4, 4]` in the official layout at input resolution.
 use std::path::Path;
 
 use tch::{nn, CModule, Device, Kind, Tensor};

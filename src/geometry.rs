@@ -1,7 +1,6 @@
 //! Pixel grids and the plane-sweep homography warp (the official `homography.py` and
-//! `model_cas.py`), shared by the model and by
-//! fusion. Everything here is tensor code (no host round trips), so a traced model keeps the
-//! cameras as inputs.
+//! `model_cas.py`), shared by the model and by fusion. Everything here is tensor code (no host
+//! round trips), so a traced model keeps the cameras as inputs.
 //!
 //! Cameras are in the official layout (`[.., 2, 4, 4]`: `[0]` world->camera extrinsic,
 //! `[1][:3, :3]` = K, `[1][3]` = (d_min, Δ, d_num, d_max)); pixel centres are at +0.5.
@@ -46,12 +45,10 @@ pub fn depth_start_interval(ref_cam: &Tensor) -> (Tensor, Tensor) {
 /// pixel that sees each reference pixel at each hypothesis depth.
 ///
 /// `ref_k`, `src_k`: `[B, 3, 3]` intrinsics at the feature resolution; `ref_e`, `src_e`: `[B, 4,
-/// 4]`
-/// extrinsics; `depths`: `[B, D, h, w]` hypotheses. Returns `[B, D*h, w, 2]` (x, y), clamped to
+/// 4]` extrinsics; `depths`: `[B, D, h, w]` hypotheses. Returns `[B, D*h, w, 2]` (x, y), clamped to
 /// ±1.1, without gradient. Implements H(d) = K_s R_s (I - (c_s - c_r) n_r^T / (d + 1e-9)) R_r^T
-/// K_r^-1
-/// applied to (x + 0.5, y + 0.5, 1) and divided by (z + 1e-9), normalised by the reference grid
-/// size.
+/// K_r^-1 applied to (x + 0.5, y + 0.5, 1) and divided by (z + 1e-9), normalised by the reference
+/// grid size.
 pub fn homography_grid(
     ref_k: &Tensor,
     ref_e: &Tensor,

@@ -1,7 +1,6 @@
 //! Evaluation: depth maps against ground truth (the official `val.py`), the pair uncertainty as an
-//! occlusion
-//! detector (AUROC), and point clouds against a ground-truth cloud (DTU-style accuracy and
-//! completeness, Tanks-and-Temples-style precision, recall and F-score).
+//! occlusion detector (AUROC), and point clouds against a ground-truth cloud (DTU-style accuracy
+//! and completeness, Tanks-and-Temples-style precision, recall and F-score).
 use std::path::{Path, PathBuf};
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -36,10 +35,9 @@ pub fn valid_depths(d_min: f64, interval: f64, max_d: f64) -> std::ops::RangeInc
 }
 
 /// The official validation metrics (the official `val.py`) of `pred` against `gt`, both `[H, W]`
-/// and of the
-/// same size (resize the ground truth first with [`resize_bilinear`], as the official code does).
-/// Valid pixels: `d_min <= gt <= d_min + (max_d - 2) * interval`. `interval` is the base Δ
-/// (including any interval scale); `max_d` the number of hypotheses.
+/// and of the same size (resize the ground truth first with [`resize_bilinear`], as the official
+/// code does). Valid pixels: `d_min <= gt <= d_min + (max_d - 2) * interval`. `interval` is the
+/// base Δ (including any interval scale); `max_d` the number of hypotheses.
 pub fn depth_metrics(
     pred: &Map,
     gt: &Map,
@@ -289,10 +287,10 @@ pub struct DepthReport {
 }
 
 /// Evaluates every final depth map `%08d_flowN.pfm` in `pred` (N stages, [`OutputNames::detect`];
-/// the earlier stages' `%08d_flow{1..N-1}.pfm` where present) against
-/// the BlendedMVS-layout scene `gt` (`rendered_depth_maps/%08d.pfm`, `cams/%08d_cam.txt`, and for
-/// the AUROC `cams/pair.txt` and `occlusion/%08d_%08d.png`). The GT is bilinearly resized to each
-/// prediction's size ([`resize_bilinear`]); d_min and Δ come from the scene's cam file.
+/// the earlier stages' `%08d_flow{1..N-1}.pfm` where present) against the BlendedMVS-layout scene
+/// `gt` (`rendered_depth_maps/%08d.pfm`, `cams/%08d_cam.txt`, and for the AUROC `cams/pair.txt` and
+/// `occlusion/%08d_%08d.png`). The GT is bilinearly resized to each prediction's size
+/// ([`resize_bilinear`]); d_min and Δ come from the scene's cam file.
 pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<DepthReport> {
     let names = OutputNames::detect(pred)?;
     let ids = names.views()?;

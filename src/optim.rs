@@ -1,7 +1,6 @@
 //! Adam on named tensors (torch.optim.Adam's update, the official `train.py`) and the
-//! piecewise-constant
-//! learning-rate schedule. Written here rather than taken from tch because tch's optimizer cannot
-//! export its moments, and an exactly resumable run needs them in the checkpoint.
+//! piecewise-constant learning-rate schedule. Written here rather than taken from tch because tch's
+//! optimizer cannot export its moments, and an exactly resumable run needs them in the checkpoint.
 use std::collections::BTreeMap;
 
 use tch::{Kind, Tensor};

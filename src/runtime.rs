@@ -164,9 +164,9 @@ pub fn cpu_has_avx2_fma() -> bool {
 }
 
 /// Whether this CPU computes bfloat16 natively (AVX-512 BF16; every CPU with AMX has it too).
-/// Without it libtorch's bfloat16 convolutions leave oneDNN for a generic path: on an AVX2-only
-/// CPU (AMD EPYC, 2 threads) one convolution took 8-78x as long as in float32 and the whole
-/// network 65x at 320x256 (docs/performance.md). Always true off x86-64, where this is not known.
+/// Without it libtorch's bfloat16 convolutions leave oneDNN for a generic path, many times slower
+/// than float32 on an AVX2-only CPU (docs/performance.md has the figures). Always true off
+/// x86-64, where this is not known.
 pub fn cpu_has_native_bf16() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
@@ -180,8 +180,8 @@ pub fn cpu_has_native_bf16() -> bool {
 
 /// Loads libtorch's CUDA half, `libtorch_cuda.so`, once; returns whether it is loaded.
 ///
-/// No binary links it (build.rs): it and the CUDA libraries it pulls in cost 0.14 s of every
-/// start and 0.35 GiB of memory, GPU or not. Its static initialisers register libtorch's CUDA
+/// No binary links it (build.rs): it and the CUDA libraries it pulls in cost start-up time and
+/// resident memory in every process, GPU or not (docs/performance.md has the figures). Its static initialisers register libtorch's CUDA
 /// backend when it is opened, at start-up or later (as PyTorch's own extension libraries do), so
 /// CUDA works once this has run. It is opened from the libtorch the crate was built against,
 /// else by name (the library search path); a CPU-only libtorch has none, and CUDA then stays

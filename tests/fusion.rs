@@ -25,8 +25,7 @@ fn small_scene(dir: &Path, seed: u64) -> vismvsnet::synth::SceneSummary {
 }
 
 /// Writes the inference layout (the official `test.py`) into `out` from the scene's ground truth:
-/// depth =
-/// GT, every probability map = 1, cams and images copied. Views in `noisy` get their depth
+/// depth = GT, every probability map = 1, cams and images copied. Views in `noisy` get their depth
 /// multiplied by `1 + N(0, sigma)` per pixel.
 fn infer_layout(scene: &Path, out: &Path, noisy: &[usize], sigma: f64) -> usize {
     std::fs::create_dir_all(out).unwrap();

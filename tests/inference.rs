@@ -426,11 +426,10 @@ fn explicit_size_and_max_dim_resize_and_crop_with_the_intrinsics_adjusted() {
 
 /// The shipped synthetic checkpoint on a held-out scene (a seed the training set does not use):
 /// the final depth is within 3 depth intervals of the ground truth on at least 65 % of the valid
-/// pixels. Measured 2026-12-17 with the shipped weights (the mean of steps 6000-6500): 84.0 %
-/// (l1 3.03 intervals; step 5500: 82.8 %, l1 3.66; step 3500: 80.9 %, l1 4.25; step 2500: 80.5 %, l1 4.51; step 2000: 82.1 %, l1 4.05; step 500: 68.4 %, l1 8.2; step 250:
-/// 58.0 %; the run from scratch at step 1250: 14.3 %, l1 37.2); the
-/// untrained network scored 2.8 % on validation scenes of the plain generator, so the floor
-/// separates a trained from a broken network. Raise it as the shipped checkpoint improves.
+/// pixels. The shipped weights (the mean of steps 6000-6500 of their run) score 84.0 % (l1 3.03
+/// intervals); the untrained network scored 2.8 % on validation scenes of the plain generator, so
+/// the floor separates a trained from a broken network. Raise it as the shipped checkpoint
+/// improves.
 #[test]
 fn synthetic_checkpoint_is_accurate_on_a_held_out_scene() {
     let ckpt = crate::common::root().join("checkpoints/vismvsnet-synth.safetensors");

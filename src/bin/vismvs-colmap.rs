@@ -1,9 +1,12 @@
 //! COLMAP interoperability.
 //!
-//! Import (the default): a COLMAP sparse model of undistorted images -> the MVSNet general layout:
-//!   vismvs-colmap --sparse DENSE/sparse --images DENSE/images --out SCENE [--max-d 256] ...
-//! Export: MVSNet-layout depth maps -> a COLMAP dense workspace for `colmap stereo_fusion`:
-//!   vismvs-colmap export --depth DIR --out WORKSPACE
+//! Import (the default): a COLMAP sparse model of undistorted images -> the MVSNet general layout.
+//! Export: MVSNet-layout depth maps -> a COLMAP dense workspace for `colmap stereo_fusion`.
+//!
+//! ```text
+//! vismvs-colmap --sparse DENSE/sparse --images DENSE/images --out SCENE [--max-d 256] ...
+//! vismvs-colmap export --depth DIR --out WORKSPACE
+//! ```
 use std::path::PathBuf;
 
 use anyhow::Context;

@@ -52,10 +52,8 @@ pub enum Resize {
         height: usize,
     },
     /// For inference of arbitrary sizes: scale (aspect ratio kept, never enlarged) so that the
-    /// longer
-    /// side is at most `max_dim`, then centre-crop to a multiple of `multiple` (or, with `pad`, pad
-    /// the
-    /// right and bottom with zeros up to one). The [`super::Sample`] records which.
+    /// longer side is at most `max_dim`, then centre-crop to a multiple of `multiple` (or, with
+    /// `pad`, pad the right and bottom with zeros up to one). The [`super::Sample`] records which.
     FitMultiple {
         /// Longest side after scaling.
         max_dim: usize,

@@ -233,8 +233,8 @@ impl MvsDataset {
 
     /// The source ids of sample `index`: the first `num_src` of its pair record, or with `rng`
     /// `num_src` (or, with `num_src_min`, a count drawn from `num_src_min..=num_src`) drawn from
-    /// the first `random_sources_from` (kept in pair-list order). The bool
-    /// says fewer were available (only with `allow_fewer` in test mode; otherwise an error).
+    /// the first `random_sources_from` (kept in pair-list order). The bool says fewer were
+    /// available (only with `allow_fewer` in test mode; otherwise an error).
     pub fn sources(
         &self,
         index: usize,

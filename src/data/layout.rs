@@ -1,6 +1,5 @@
 //! Folder layouts as data (the official `data/` loaders): where a dataset keeps each view's image,
-//! camera,
-//! depth map, pair list and occlusion masks.
+//! camera, depth map, pair list and occlusion masks.
 //!
 //! A path is a template relative to the scene folder. Placeholders: `{scene}`, `{view}` (the view
 //! id), `{view1}` (id + 1, DTU's 1-based image names), `{src}` (a source view id, for occlusion

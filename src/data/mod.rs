@@ -4,10 +4,9 @@
 //! [`Loader`].
 //!
 //! A sample is one reference view with its sources: images `[V+1, 3, H, W]` (BGR,
-//! ImageNet-normalised,
-//! reference first), cameras `[V+1, 2, 4, 4]` in the official layout, GT depth `[1, H, W]` and
-//! occlusion masks `[V, 1, H, W]` where the dataset has them. The loader stacks them into a
-//! [`Batch`] with a leading `B`.
+//! ImageNet-normalised, reference first), cameras `[V+1, 2, 4, 4]` in the official layout, GT depth
+//! `[1, H, W]` and occlusion masks `[V, 1, H, W]` where the dataset has them. The loader stacks
+//! them into a [`Batch`] with a leading `B`.
 pub mod config;
 pub mod dataset;
 pub mod layout;

@@ -1,6 +1,5 @@
 //! Preprocessing (the official `train.py` and data loaders): photometric augmentation on the 8-bit
-//! image, then
-//! normalisation, bilinear resize and centre crop, with the cameras adjusted to match.
+//! image, then normalisation, bilinear resize and centre crop, with the cameras adjusted to match.
 use image::{GrayImage, RgbImage};
 use rand::Rng;
 use serde::{Deserialize, Serialize};

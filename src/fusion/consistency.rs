@@ -1,6 +1,5 @@
 //! Geometric consistency of a reference depth map against its source depth maps (the official
-//! `fusion.py`),
-//! and the three depth updates built on it (median, average, check only).
+//! `fusion.py`), and the three depth updates built on it (median, average, check only).
 //!
 //! For every reference pixel with a depth, the 3D point is projected into each source, the source
 //! depth is sampled there, and that source point is projected back into the reference. The source

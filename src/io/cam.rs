@@ -12,8 +12,7 @@
 //!
 //! The file is read as whitespace-separated tokens (so the layout of lines does not matter): the
 //! keyword `extrinsic`, 16 numbers, `intrinsic`, 9 numbers, then 2, 3 or 4 depth numbers, i.e. 29,
-//! 30
-//! or 31 tokens. Any other count is an error, not the official loader's silent all-zero camera.
+//! 30 or 31 tokens. Any other count is an error, not the official loader's silent all-zero camera.
 use std::io::Write;
 use std::path::Path;
 

@@ -1,6 +1,6 @@
 //! PFM float images (the PFM functions of the official `utils/io_utils.py`): `PF` (3 channels) or
-//! `Pf` (1 channel), the size, a scale whose
-//! sign gives the byte order (negative: little-endian), then raw float32 rows stored bottom to top.
+//! `Pf` (1 channel), the size, a scale whose sign gives the byte order (negative: little-endian),
+//! then raw float32 rows stored bottom to top.
 //!
 //! The header reader accepts what real writers produce: any run of whitespace between the header
 //! fields (several spaces, `\r\n`, width and height on separate lines), and exactly one whitespace

@@ -15,10 +15,10 @@
 //!
 //! So the blocks' resident memory (in use plus kept) never exceeds the highest total they had in
 //! use at one time, and pages are faulted in only when that total grows (or after
-//! [`release_kept`], which vismvs-infer calls after each view). docs/performance.md
-//! has the measurements. [`install`] makes the pool libtorch's CPU allocator for blocks of at
-//! least a given size (a small C++ shim, `csrc/cpu_allocator.cpp`, sends smaller ones to
-//! libtorch's own `alloc_cpu`).
+//! [`release_kept`], which vismvs-infer calls after each view). docs/performance.md has the
+//! measurements. [`install`] makes the pool libtorch's CPU allocator for blocks of at least a given
+//! size (a small C++ shim, `csrc/cpu_allocator.cpp`, sends smaller ones to libtorch's own
+//! `alloc_cpu`).
 
 use std::collections::HashMap;
 use std::ffi::c_void;

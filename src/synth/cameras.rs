@@ -334,11 +334,10 @@ pub fn in_frame(cam: &Camera, x: Vec3, width: usize, height: usize) -> Option<(f
 }
 
 /// The colmap2mvsnet view-selection score of every ordered pair `[i][j]` (the official
-/// `colmap2mvsnet.py`): over the
-/// surface `samples` seen by both views (in frame and unoccluded), the sum of
-/// `exp(-(θ - θ0)² / (2σ²))`, θ the angle in degrees at the point between the rays to the two
-/// centres, θ0 = 5, σ = 1 below θ0 and 10 above. The diagonal is 0.
-/// `culls` are the cameras' [`CameraCull`]s.
+/// `colmap2mvsnet.py`): over the surface `samples` seen by both views (in frame and unoccluded),
+/// the sum of `exp(-(θ - θ0)² / (2σ²))`, θ the angle in degrees at the point between the rays to
+/// the two centres, θ0 = 5, σ = 1 below θ0 and 10 above. The diagonal is 0. `culls` are the
+/// cameras' [`CameraCull`]s.
 pub fn pair_scores(
     scene: &Scene,
     cameras: &[Camera],

@@ -382,8 +382,8 @@ impl Texture {
         ]
     }
 
-    /// A random rich texture whose features span a few pixels at scene scale `unit`
-    /// (1 for the objects, larger for the far room walls).
+    /// A random rich texture whose features span a few pixels at scene scale `unit` (1 for the
+    /// objects, larger for the far room walls).
     pub fn random_rich(rng: &mut impl Rng, unit: f64) -> Texture {
         let kind = rng.random_range(0..10);
         let seed = rng.random();

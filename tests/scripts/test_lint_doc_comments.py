@@ -30,6 +30,9 @@ GOOD = '''\
 //! - the second item, which is long enough to wrap onto a second line of the comment before it
 //!   ends (here).
 //!
+//! Vis-MVSNet ("Visibility-aware Multi-view Stereo Network", Zhang et al., BMVC 2020, the paper,
+//! <https://arxiv.org/abs/2008.07928>) is cited by its autolink.
+//!
 //! [`Tensor`]: tch::Tensor
 use tch::Tensor;
 
