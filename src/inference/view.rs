@@ -78,7 +78,7 @@ fn infer_view(
     )?;
     // The pool's kept pages would otherwise stay resident while the outputs are written and
     // the next view is read; faulting them in once per view is cheap beside the reuse within
-    // the view (docs/performance.md, "Fifth round").
+    // the view (docs/performance.md, the pool of resident pages).
     crate::runtime::large_blocks::release_kept();
     let bad = crate::io::count_non_finite(maps.depth.as_slice());
     if bad > 0 {
