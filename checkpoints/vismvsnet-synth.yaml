@@ -1,3 +1,10 @@
+# Config of checkpoints/vismvsnet-synth.safetensors: the resolved config of the run whose
+# checkpoints it averages, the third leg of its recipe (configs/train/synth_leg3.yaml, run directory
+# runs/synth_leg3, started from the second leg's end, train.init below). The weights are the mean of
+# that leg's steps 2500, 2750 and 3000 (scripts/average_weights.py). The recipe, in order:
+# configs/train/synth.yaml (from checkpoints/ablation/average.safetensors), synth_finetune.yaml,
+# synth_leg3.yaml, then the mean: checkpoints/README.md. The model: section is what vismvs-infer
+# and vismvs-export read.
 model:
   stages:
   - feature_scale: 8
@@ -79,4 +86,4 @@ train:
   validate_every: 250
   val_samples: 40
   log_every: 10
-  init: checkpoints/vismvsnet-synth.safetensors
+  init: runs/synth_finetune/step_00001500.safetensors

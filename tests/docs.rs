@@ -172,3 +172,28 @@ fn every_ablation_checkpoint_loads_into_its_network() {
             .unwrap_or_else(|e| panic!("{}: {e}", weights.display()));
     }
 }
+
+/// The shipped synthetic checkpoint's `.yaml` is the resolved config of a run (it loads and
+/// validates as `vismvs-train` reads it), its `model:` section is the network the weights load
+/// into, and it says where the weights came from without naming itself: its `train.init` is the
+/// weights the run started from, which are not this file.
+#[test]
+fn the_shipped_checkpoint_config_names_its_origin_not_itself() {
+    let weights = root().join("checkpoints/vismvsnet-synth.safetensors");
+    let yaml = weights.with_extension("yaml");
+    let cfg = TrainConfig::load(&yaml).unwrap_or_else(|e| panic!("{}: {e}", yaml.display()));
+    let init = cfg.train.init.as_deref().expect("train.init names the starting weights");
+    assert!(
+        !init.ends_with("vismvsnet-synth.safetensors"),
+        "{}: train.init names the checkpoint itself ({})",
+        yaml.display(),
+        init.display()
+    );
+    let (model, source) = vismvsnet::inference::model_config_for(&weights).unwrap();
+    assert_eq!(source, yaml.display().to_string());
+    assert_eq!(model, cfg.model);
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let _net = vismvsnet::model::VisMvsNet::new(&vs.root(), &model);
+    vismvsnet::checkpoint::load_weights(&mut vs, &weights)
+        .unwrap_or_else(|e| panic!("{}: {e}", weights.display()));
+}

@@ -1,4 +1,4 @@
-# The long synthetic training run behind checkpoints/vismvsnet-synth.safetensors.
+# The first leg of the recipe behind checkpoints/vismvsnet-synth.safetensors (checkpoints/README.md).
 # Data (scripts/train_synth.sh renders it when missing; deterministic, so every machine gets the
 # same bytes): 240 scenes of 12 views at 320x256, seeds 1000-1239, the default generator with photo
 # textures (scripts/fetch_photos.sh), all four camera layouts;
@@ -10,15 +10,13 @@
 # cost) drawn from the view's top 5 of pair.txt (the official trainer takes the top 3): the network
 # sees two-view stereo, wide and narrow baselines and many-view fusion alike.
 # Batch 1 on 2 CPU cores; a learning rate of 1e-3, halved at 50/75/90 % of the 3000 steps (1500,
-# 2250, 2700); the run resumes exactly across sessions. The run started with 40 000 steps (halving
-# at 60 %); at step 1400 its validation had flattened at 1e-3 (< 1 interval 55.0 % at step 1000,
-# 55.2 % at 1250), so the schedule was shortened to this one there (a resume keeps the weights,
-# the Adam state and the data position, and takes the schedule from this file).
+# 2250, 2700); the run resumes exactly across sessions. The recipe goes on from its step 2000
+# (configs/train/synth_finetune.yaml), so the run may be stopped once that step is written.
 # Warm start (train.init): the average-fusion network of the ablation (checkpoints/ablation/
 # average.safetensors, 1000 steps at 160x128, docs/ablation.md; the two fusions share every
 # weight). From scratch, visibility fusion's first hundreds of steps are unstable (the untrained
 # exp(-S) weights); from this start its validation < 1 interval reached 40 % in 250 steps, where
-# the run from scratch (runs/synth) had 8 % after 1250.
+# the run from scratch had 8 % after 1250.
 model:
   stages:
     - {feature_scale: 8, depth_num: 32, interval_scale: 4}

@@ -1,14 +1,8 @@
-# The second leg of the long synthetic run behind checkpoints/vismvsnet-synth.safetensors: a
-# warm start from the first leg's best weights (configs/train/synth.yaml, step 2000 of 3000) on the
-# same data, for the low-rate end of the schedule. Sessions on fresh machines lose the first leg's
-# run directory, so this leg cannot be an exact resume of it; it restarts Adam's moments and the
-# data order (seed 8 draws a new order, so the first leg's first samples are not replayed) and
-# takes its rate from where the first leg was when its run stopped (2.5e-4, after the halving at
-# 2250), halved at 40 % and 70 % of 1500 steps (600, 1050).
-# train.init held the first leg's step-2000 weights when this leg started; the file later held this
-# leg's last step, 1500 (3500 steps in all; configs/train/synth_leg3.yaml goes on from it), and now
-# holds the third leg's step 2000. To redo this leg exactly, start it from the first leg's step-2000
-# weights (vismvs-train --init runs/synth_from_average/step_00002000.safetensors).
+# The second leg of the recipe behind checkpoints/vismvsnet-synth.safetensors (checkpoints/README.md):
+# from the first leg's step-2000 weights (configs/train/synth.yaml, its best validation), on the
+# same data, for the low-rate end of the schedule: Adam's moments restarted, a new data order
+# (seed 8, so the first leg's first samples are not replayed) and the rate the first leg had
+# reached (2.5e-4), halved at 40 % and 70 % of 1500 steps (600, 1050).
 #   TRAIN_CONFIG=configs/train/synth_finetune.yaml bash scripts/train_synth.sh
 # Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
 model:
@@ -42,7 +36,7 @@ val:
   augment: false
 train:
   run_dir: runs/synth_finetune
-  init: checkpoints/vismvsnet-synth.safetensors
+  init: runs/synth_from_average/step_00002000.safetensors
   steps: 1500
   batch_size: 1
   learning_rate: 2.5e-4

@@ -1,14 +1,8 @@
-# The third leg of the long synthetic run: from the shipped checkpoint (the second leg's end,
-# configs/train/synth_finetune.yaml, step 3500 in all), a warm restart of the rate. The second leg
-# flattened at 6.25e-5 (< 1 interval +1.1 points in its last 1000 steps); this leg goes back to
-# 2.5e-4, with fresh Adam moments and a new data order (seed 9), for twice the steps (3000, halved
-# at 40 % and 70 %: 1200, 2100). The second leg's restart at the same rate lost a little for 250
-# steps and gained from 500 on.
-# train.init held step 3500 when this leg started; the file later held this leg's step 2000 (5500
-# in all) and now holds the mean of its steps 2500, 2750 and 3000 (checkpoints/README.md). The leg
-# has ended (step 3000); to redo it exactly, start it from the second leg's end (vismvs-train
-# --init runs/synth_finetune/step_00001500.safetensors). The run goes on with
-# configs/train/synth_leg4.yaml.
+# The third leg of the recipe behind checkpoints/vismvsnet-synth.safetensors (checkpoints/README.md):
+# from the second leg's end (configs/train/synth_finetune.yaml, step 1500; 3500 in all), a warm
+# restart of the rate. The second leg had flattened at 6.25e-5; this leg goes back to 2.5e-4, with
+# fresh Adam moments and a new data order (seed 9), for 3000 steps, halved at 40 % and 70 % (1200,
+# 2100). The shipped weights are the mean of its steps 2500, 2750 and 3000.
 #   TRAIN_CONFIG=configs/train/synth_leg3.yaml bash scripts/train_synth.sh
 # Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
 model:
@@ -42,7 +36,7 @@ val:
   augment: false
 train:
   run_dir: runs/synth_leg3
-  init: checkpoints/vismvsnet-synth.safetensors
+  init: runs/synth_finetune/step_00001500.safetensors
   steps: 3000
   batch_size: 1
   learning_rate: 2.5e-4

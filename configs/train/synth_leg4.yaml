@@ -1,8 +1,7 @@
-# The fourth leg of the long synthetic run: from the shipped checkpoint (the mean of the third
-# leg's last three checkpoints, steps 6000-6500 in all; checkpoints/README.md), a warm restart at
-# 1.25e-4, halved at 40 % and 70 % of 1500 steps (600, 1050), fresh Adam moments and a new data
-# order (seed 10). The third leg (configs/train/synth_leg3.yaml) has ended. To resume this leg
-# where runs/synth_leg4 survives, or start it, run:
+# A fourth leg, after the recipe (checkpoints/README.md; not shipped: it was not ahead on every
+# measure): from the shipped checkpoint (the mean of the third leg's last three checkpoints), a warm
+# restart at 1.25e-4, halved at 40 % and 70 % of 1500 steps (600, 1050), fresh Adam moments and a
+# new data order (seed 10). Started or resumed (where runs/synth_leg4 survives) by
 #   TRAIN_CONFIG=configs/train/synth_leg4.yaml bash scripts/train_synth.sh
 # Data, model, loss and validation are those of configs/train/synth.yaml (below, unchanged).
 model:
