@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Fusion benchmark (issue 5 target: under 20 s on 2 cores): 49 views of 800x592 depth maps, default
+# Fusion benchmark (figures in docs/performance.md): 49 views of 800x592 depth maps, default
 # settings (3 prob thresholds, 10 sources, 3 consistent, 1 px, 1 %).
 # The depth maps are the exact GT of a synthetic DTU-like scene (49 views on a spherical cap,
 # rendered at 800x592 directly), the prob maps are 1, cams and images are copied: the layout of
