@@ -10,9 +10,9 @@ doc comment (code fences, headings, table rows and link definitions are not pros
    a table or the end of the comment) ends in `.`, `:`, `!`, `?` or `)`, optionally followed by
    closing quotes, emphasis or a backtick. A list item that is followed by another item may also
    end in `;` or `,`.
-2. broken line: a line of a paragraph stops short although the next line continues the same
-   sentence (it starts in lower case) and that line's first word would have fitted with room to
-   spare (`SLACK` columns under `WIDTH`). This is what an edit that cut a sentence leaves behind:
+2. broken line: a line of a paragraph that does not end in `.`, `!`, `?` or `:` (so the next line
+   continues its sentence) stops short: the next line's first word, or the code span it opens,
+   would have fitted with room to spare (`SLACK` columns under `WIDTH`). This is what an edit that cut a sentence leaves behind:
    "warp its\\n//! features onto the\\n//! reference's ...".
 3. repeated: the same sentence (30 characters or more) twice in one doc comment.
 """
@@ -33,8 +33,8 @@ SENTENCE = re.compile(r"(?<=[.!?])\s+(?=[A-Z`(])")
 
 
 def doc_blocks(lines):
-    """Runs of consecutive doc lines of one kind and indentation: (first line number, marker,
-    [(line number, full line, text after the marker)])."""
+    """Runs of consecutive doc lines of one kind and indentation, each a list of (line number,
+    full line, text after the marker)."""
     blocks, cur, key = [], [], None
     for no, line in enumerate(lines, 1):
         m = DOC.match(line)
