@@ -182,7 +182,11 @@ fn the_shipped_checkpoint_config_names_its_origin_not_itself() {
     let weights = root().join("checkpoints/vismvsnet-synth.safetensors");
     let yaml = weights.with_extension("yaml");
     let cfg = TrainConfig::load(&yaml).unwrap_or_else(|e| panic!("{}: {e}", yaml.display()));
-    let init = cfg.train.init.as_deref().expect("train.init names the starting weights");
+    let init = cfg
+        .train
+        .init
+        .as_deref()
+        .expect("train.init names the starting weights");
     assert!(
         !init.ends_with("vismvsnet-synth.safetensors"),
         "{}: train.init names the checkpoint itself ({})",
