@@ -9,7 +9,7 @@
 //!   TorchScript trace, CUDA and any other device use it; its graph holds no CPU-only operator.
 //! - [`Kernels::FastCpu`]: where an input qualifies (float32 on the CPU, the layouts and shapes each
 //!   kernel was written for, and for most of them no gradient to record), the crate's own kernels;
-//!   everything else falls back to the reference operation. They are
+//!   everything else falls back to the reference operation. They are:
 //!   - [`winograd`]: the regularisers' 3x3x3 convolutions by Winograd's F(2x2, 3x3), with the
 //!     BatchNorm shift, the ReLU and the BasicBlock's residual in the same pass;
 //!   - [`correlate`]: the warp, the product with the reference and the group sums of a pair cost

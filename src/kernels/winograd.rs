@@ -4,15 +4,15 @@
 //! directly. Eval only: no autograd.
 //!
 //! The regularisers' 8- and 16-channel 3D convolutions are most of the network's time at high
-//! resolution (docs/performance.md). A direct convolution spends 9
-//! products per image tap on every output pixel, channel pair and depth tap; F(2x2, 3x3) gets a
-//! 2x2 block of outputs from 16 products instead of 36, after an exact change of basis of the 4x4
-//! input patch (`Bᵀ d B`, sums and differences only) and of the 3x3 kernel (`G g Gᵀ`, computed
-//! once per call in float64), and a change back (`Aᵀ m A`, sums and differences). The products
-//! are 16 matrix products `[tiles, C_in] x [C_in, C_out]`, one per tile point, here as AVX2 fused
-//! multiply-adds with 8 output channels per register and 12 tiles in flight. The result
-//! equals the direct convolution up to float32 rounding (the transforms add a few roundings; the
-//! test bounds the difference).
+//! resolution (docs/performance.md). A direct convolution spends 9 products per image tap on
+//! every output pixel, channel pair and depth tap; F(2x2, 3x3) gets a 2x2 block of outputs from
+//! 16 products instead of 36, after an exact change of basis of the 4x4 input patch (`Bᵀ d B`,
+//! sums and differences only) and of the 3x3 kernel (`G g Gᵀ`, computed once per call in
+//! float64), and a change back (`Aᵀ m A`, sums and differences). The products are 16 matrix
+//! products `[tiles, C_in] x [C_in, C_out]`, one per tile point, here as AVX2 fused multiply-adds
+//! with 8 output channels per register and 12 tiles in flight. The result equals the direct
+//! convolution up to float32 rounding (the transforms add a few roundings; the test bounds the
+//! difference).
 //!
 //! Work is split into items of one tile row (two output rows) and a block of tiles along W, over
 //! all depths: each depth slice of input is transformed once per item and kept in a ring of three
@@ -726,8 +726,8 @@ mod tests {
         }
     }
 
-    /// Declined: contiguous (NCDHW) input, channel pairs not compiled, other
-    /// kernels, float64 and gradients to record.
+    /// Declined: contiguous (NCDHW) input, channel pairs not compiled, other kernels, float64
+    /// and gradients to record.
     #[test]
     fn declines_what_it_does_not_compute() {
         let opts = (Kind::Float, Device::Cpu);

@@ -248,8 +248,8 @@ impl BatchNorm {
 }
 
 /// The ResNet BasicBlock (`BasicBlock` and `_make_layer` in the official `nn_utils.py`):
-/// conv3x3(stride) -> BN -> ReLU -> conv3x3 -> BN,
-/// plus the input (or its 1x1 `downsample` projection), then ReLU.
+/// conv3x3(stride) -> BN -> ReLU -> conv3x3 -> BN, plus the input (or its 1x1 `downsample`
+/// projection), then ReLU.
 #[derive(Debug)]
 pub struct BasicBlock {
     conv1: Conv,

@@ -1,7 +1,7 @@
 //! The cost volumes of a stage (the official `homography.py` and `model_cas.py`): the source
 //! features warped onto the reference's depth hypotheses by a homography, then either correlated
-//! with the reference in 8 groups (one pair volume per source view, the paper's Section 3.2) or,
-//! for MVSNet's variance fusion, reduced to their variance over all views.
+//! with the reference in 8 groups (one pair volume per source view) or, for MVSNet's variance
+//! fusion, reduced to their variance over all views.
 //!
 //! The hypotheses are warped a few at a time, so that the 32-channel warped features (4x the
 //! volume) never exist for all hypotheses at once; the result is the same volume.
@@ -67,9 +67,9 @@ impl<'a> ReferenceFeatures<'a> {
 ///
 /// Channels-last output comes from [`Kernels::correlate`] where the kernels take the inputs (one
 /// pass, the same bits). Otherwise libtorch's operations: the hypotheses are warped a few at a
-/// time (at most `chunk_bytes` of warped features, but one
-/// hypothesis at least); without gradient the group sums are written straight into the output,
-/// with gradient the chunks are concatenated.
+/// time (at most `chunk_bytes` of warped features, but one hypothesis at least); without
+/// gradient the group sums are written straight into the output, with gradient the chunks are
+/// concatenated.
 pub fn warp_correlate(
     reference: &ReferenceFeatures,
     src: &Tensor,
@@ -247,9 +247,8 @@ mod tests {
 
     /// `got` is bfloat16 and equals the float32 `want` rounded once: within half a bfloat16 ulp
     /// (8 significant bits: at most 2^-8 of the value, at the bottom of a binade) plus the float32
-    /// noise of the sums (2e-5 of the largest
-    /// value). Had the sampling or
-    /// the products run in bfloat16, sums with cancellation would be off by many ulps.
+    /// noise of the sums (2e-5 of the largest value). Had the sampling or the products run in
+    /// bfloat16, sums with cancellation would be off by many ulps.
     fn assert_rounded_once(got: &Tensor, want: &Tensor, what: &str) {
         assert_eq!(got.kind(), Kind::BFloat16, "{what}");
         let err = (got.to_dtype(Kind::Float, false, false) - want).abs();

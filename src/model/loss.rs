@@ -1,8 +1,8 @@
 //! The training loss (the loss of the official `model_cas.py`): per stage, the L1 of the stage
-//! depth plus, where the fusion
-//! has a pair branch, the mean pair L1 and (visibility fusion) the mean pair uncertainty loss
-//! |err|·exp(−S) + S; all in units of the base interval Δ, over pixels whose bilinearly
-//! downsampled GT lies in [d_min, d_min + (max_d − 2)Δ]; stages weighted 0.5 / 1 / 2.
+//! depth plus, where the fusion has a pair branch, the mean pair L1 and (visibility fusion) the
+//! mean pair uncertainty loss |err|·exp(−S) + S. All are in units of the base interval Δ, over
+//! pixels whose bilinearly downsampled GT lies in [d_min, d_min + (max_d − 2)Δ]; stages are
+//! weighted 0.5 / 1 / 2.
 use tch::Tensor;
 
 use super::{ModelOutput, VolumeFusion};

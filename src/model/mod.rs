@@ -2,8 +2,8 @@
 //! of [`Stage`]s, each refining the previous depth around its upsampled estimate.
 //!
 //! VarStore paths are the official state_dict keys without `module.`
-//! (`feat_ext.unet.enc_blocks.2d2_0.0.conv1.weight`,
-//! `stage1.reg.unet...`, `refine.sobel_conv.weight`); BatchNorm has no `num_batches_tracked`.
+//! (`feat_ext.unet.enc_blocks.2d2_0.0.conv1.weight`, `stage1.reg.unet...`,
+//! `refine.sobel_conv.weight`); BatchNorm has no `num_batches_tracked`.
 //! The stage module of config entry k (0-based) is `stage{k+1}`.
 pub mod blocks;
 pub mod cost_volume;
@@ -336,8 +336,7 @@ impl VisMvsNet {
     }
 
     /// images `[B, V+1, 3, H, W]` (ref first, the official data loaders normalised, H and W
-    /// multiples of 16), cams
-    /// `[B, V+1, 2, 4, 4]` official layout at input resolution. `stages` may differ from the
+    /// multiples of 16), cams `[B, V+1, 2, 4, 4]` official layout at input resolution. `stages` may differ from the
     /// config's in depth_num and interval_scale, not in count or feature scales (panics otherwise:
     /// see [`VisMvsNet::check_stages`]).
     pub fn forward_t(
