@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Idempotent set-up: PyTorch 2.13.0 (+ numpy) in the project-local .venv. Its libtorch is the one
-# tch builds against (.cargo/config.toml points LIBTORCH there) and the one the Python parity tests use.
+# Idempotent set-up: PyTorch 2.13.0 (+ numpy, and SciPy for the tests' MAT-files and the DTU
+# evaluation's reference) in the project-local .venv. Its libtorch is the one tch builds against
+# (.cargo/config.toml points LIBTORCH there) and the one the Python parity tests use.
 # Also makes sure of the build tools the Rust build needs (a C/C++ compiler for tch's shim, `make` for
 # jemalloc), installing Debian's build-essential when one is missing.
 # A re-run with everything in place returns at once.
@@ -23,9 +24,11 @@ fi
 TORCH_VERSION=2.13.0
 VENV=.venv
 STAMP=$VENV/.vismvs-setup-done
+# What the stamp records; a change (a new package) makes an existing venv install again.
+STAMP_TEXT="torch=$TORCH_VERSION scipy"
 TORCH_DIR=$VENV/lib/python3.11/site-packages/torch
 
-if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "torch=$TORCH_VERSION" ] && [ -f "$TORCH_DIR/lib/libtorch_cpu.so" ]; then
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$STAMP_TEXT" ] && [ -f "$TORCH_DIR/lib/libtorch_cpu.so" ]; then
   exit 0
 fi
 
@@ -38,7 +41,7 @@ PY=$(command -v python3.11 || command -v python3)
 echo "setup: creating $VENV with torch==$TORCH_VERSION (about 2.7 GB download, once)" >&2
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --progress-bar off \
-  "torch==$TORCH_VERSION" numpy safetensors
+  "torch==$TORCH_VERSION" numpy safetensors scipy
 
 got=$("$VENV/bin/python" -c 'import torch; print(torch.__version__.split("+")[0])')
 if [ "$got" != "$TORCH_VERSION" ]; then
@@ -49,5 +52,5 @@ if [ ! -f "$TORCH_DIR/lib/libtorch_cpu.so" ]; then
   echo "error: $TORCH_DIR/lib/libtorch_cpu.so is missing; delete $VENV and re-run" >&2
   exit 1
 fi
-echo "torch=$TORCH_VERSION" > "$STAMP"
+echo "$STAMP_TEXT" > "$STAMP"
 echo "setup: done ($TORCH_DIR)" >&2

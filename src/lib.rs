@@ -9,8 +9,10 @@
 //! 2. [`data`] reads MVSNet-style layouts (BlendedMVS, DTU, Tanks and Temples, general) into batches;
 //! 3. [`model`] estimates depth, per-source pair depth and uncertainty, coarse to fine, and [`training`] fits it;
 //! 4. [`inference`] writes depth and probability maps per reference view;
-//! 5. [`fusion`] filters and merges them into a point cloud and [`metrics`] scores depth maps and clouds.
+//! 5. [`fusion`] filters and merges them into a point cloud and [`metrics`] scores depth maps and clouds
+//!    ([`benchmark`]: the benchmarks' own evaluations, e.g. DTU's).
 
+pub mod benchmark;
 pub mod camera;
 pub mod checkpoint;
 pub mod colmap;

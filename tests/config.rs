@@ -96,3 +96,38 @@ fn config_yaml_syntax_error_names_line() {
         "{msg:?}"
     );
 }
+
+/// configs/train/dtu.yaml loads and validates through the trainer's loader, and its data and
+/// validation sections are the DTU presets (`DatasetConfig::preset`, the official sh/dtu.py and
+/// data/dtu.py) with the scan lists of MVSNet's split: 79 training scans and 18 validation scans,
+/// none of them an evaluation scan.
+#[test]
+fn dtu_training_config_is_the_official_dtu_training() {
+    use vismvsnet::data::{DatasetConfig, Layout, Mode};
+    use vismvsnet::training::TrainConfig;
+    let cfg = TrainConfig::load(&crate::common::root().join("configs/train/dtu.yaml")).unwrap();
+    let preset = |mode, scenes: &[String]| DatasetConfig {
+        scenes: scenes.to_vec(),
+        ..DatasetConfig::preset(Layout::Dtu, mode, "data/dtu")
+    };
+    assert_eq!(cfg.data, preset(Mode::Train, &cfg.data.scenes));
+    let val = cfg.val.as_ref().expect("a validation section");
+    assert_eq!(*val, preset(Mode::Val, &val.scenes));
+    assert_eq!((cfg.data.scenes.len(), val.scenes.len()), (79, 18));
+    let eval: Vec<String> = vismvsnet::data::layout::DTU_EVAL_SCANS
+        .iter()
+        .map(|s| format!("scan{s}"))
+        .collect();
+    assert!(cfg
+        .data
+        .scenes
+        .iter()
+        .chain(&val.scenes)
+        .all(|s| !eval.contains(s)));
+    assert_eq!(cfg.model, vismvsnet::model::ModelConfig::default());
+    assert_eq!(
+        (cfg.train.steps, cfg.train.batch_size, cfg.train.learning_rate),
+        (80_000, 2, 1e-3)
+    );
+    assert_eq!(cfg.train.lr_milestones, [0.625, 0.75, 0.875]);
+}

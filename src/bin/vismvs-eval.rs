@@ -1,7 +1,9 @@
-//! Scores depth maps (per view and stage, AUROC of the pair uncertainty) or point clouds.
+//! Scores depth maps (per view and stage, AUROC of the pair uncertainty) or point clouds (ours,
+//! and the DTU benchmark's evaluation).
 use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
+use vismvsnet::benchmark::dtu::{self, DtuEvalConfig};
 use vismvsnet::metrics::{self, DepthEvalConfig, PointMetricsConfig};
 
 /// Evaluate predictions against ground truth.
@@ -54,6 +56,38 @@ enum What {
         /// The prediction coloured by error [default: STEM_error.ply next to --pred STEM.ply].
         #[arg(long)]
         error_ply: Option<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The DTU benchmark's point-cloud evaluation as its Python port (DTUeval-python) computes
+    /// it: accuracy, completeness and overall in mm per scan and their means over the scans
+    /// (docs/evaluation_dtu.md).
+    Dtu {
+        /// The prediction's PLY (mm, DTU's frame); with several scans a pattern in which `{scan}`
+        /// (or `{scan:03}`, zero-padded) becomes the scan number.
+        #[arg(long)]
+        pred: String,
+        /// The DTU evaluation folder (Points/stl/stlNNN_total.ply, ObsMask/ObsMaskN_10.mat,
+        /// ObsMask/PlaneN.mat).
+        #[arg(long)]
+        dataset_dir: PathBuf,
+        /// Scan number, a comma-separated list (1,4,9) or `eval` (the 22 evaluation scans).
+        #[arg(long)]
+        scan: String,
+        /// Down-sampling radius of the prediction (mm).
+        #[arg(long, default_value_t = 0.2)]
+        downsample_density: f64,
+        /// Bounding-box margin (mm): this much below BB's minimum, twice it above its maximum.
+        #[arg(long, default_value_t = 60.0)]
+        patch_size: f64,
+        /// Outlier distance (mm): distances at or above it are left out of the means.
+        #[arg(long, default_value_t = 20.0)]
+        max_dist: f64,
+        /// Down-sample in a random order drawn from this seed (as the port's shuffle, but
+        /// repeatable) [default: file order].
+        #[arg(long)]
+        shuffle_seed: Option<u64>,
+        /// Write the report as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -145,6 +179,24 @@ fn run(a: Args) -> anyhow::Result<()> {
                 max_dist: Some(max_dist.unwrap_or(10.0 * tau)),
             };
             points(&pred, &gt, &cfg, error_ply, &json)
+        }
+        What::Dtu {
+            pred,
+            dataset_dir,
+            scan,
+            downsample_density,
+            patch_size,
+            max_dist,
+            shuffle_seed,
+            json,
+        } => {
+            let cfg = DtuEvalConfig {
+                downsample_density,
+                patch_size,
+                max_dist,
+                shuffle_seed,
+            };
+            dtu_eval(&pred, &dataset_dir, &scan, &cfg, &json)
         }
         What::Overview {
             pred,
@@ -242,6 +294,66 @@ fn points(
         err_path.display()
     );
     write_json(json, &m)
+}
+
+/// `dtu`: the per-scan table, the means, the JSON; an error (after the JSON) when a scan failed.
+fn dtu_eval(
+    pred: &str,
+    dataset_dir: &Path,
+    scan: &str,
+    cfg: &DtuEvalConfig,
+    json: &Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let scans = dtu::parse_scans(scan)?;
+    if scans.len() > 1 && !pred.contains("{scan") {
+        anyhow::bail!(
+            "--pred {pred:?}: with {} scans it must name each scan's cloud with {{scan}} or {{scan:03}}",
+            scans.len()
+        );
+    }
+    println!(
+        "{:>6} {:>10} {:>12} {:>9} {:>10} {:>11} {:>10} {:>10}",
+        "scan", "accuracy", "completeness", "overall", "acc_med", "comp_med", "masked", "gt_above"
+    );
+    let report = dtu::evaluate_scans(pred, dataset_dir, &scans, cfg, |r| match r {
+        Ok(r) => {
+            let s = &r.scores;
+            println!(
+                "{:>6} {:>10.4} {:>12.4} {:>9.4} {:>10.4} {:>11.4} {:>10} {:>10}",
+                r.scan,
+                s.accuracy,
+                s.completeness,
+                s.overall,
+                s.accuracy_median,
+                s.completeness_median,
+                s.counts.pred_in_mask,
+                s.counts.stl_above_plane
+            );
+        }
+        Err(f) => eprintln!("error: scan {}: {}", f.scan, f.error),
+    })?;
+    if scans.len() > 1 {
+        println!(
+            "{:>6} {:>10.4} {:>12.4} {:>9.4} {:>10.4} {:>11.4}   ({} of {} scans)",
+            "mean",
+            report.accuracy,
+            report.completeness,
+            report.overall,
+            report.accuracy_median,
+            report.completeness_median,
+            report.scans_scored,
+            scans.len()
+        );
+    }
+    write_json(json, &report)?;
+    if !report.failed.is_empty() {
+        anyhow::bail!(
+            "{} of {} scans could not be scored",
+            report.failed.len(),
+            scans.len()
+        );
+    }
+    Ok(())
 }
 
 /// `report`: the demo's summary table from the depth, cloud and inference JSON files.

@@ -11,6 +11,7 @@ pub mod image;
 pub mod map;
 pub mod outputs;
 pub mod pair;
+pub mod mat;
 pub mod pfm;
 pub mod ply;
 

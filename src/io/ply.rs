@@ -221,6 +221,35 @@ fn find_slots(vertex: &Element, origin: &Path, line: usize) -> Result<Slots> {
 
 /// [`read_ply`] on bytes already in memory; `origin` names them in errors.
 pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
+    let builder = visit_vertices(bytes, origin, CloudBuilder::new, CloudBuilder::push)?;
+    Ok(builder.cloud)
+}
+
+/// The `x y z` of the vertices of a PLY file in double precision: the file's own values, so that
+/// a cloud stored as `double` is not rounded to float (the DTU evaluation reads clouds so).
+pub fn read_ply_xyz_f64(path: &Path) -> Result<Vec<[f64; 3]>> {
+    parse_ply_xyz_f64(&read_bytes(path)?, path)
+}
+
+/// [`read_ply_xyz_f64`] on bytes already in memory; `origin` names them in errors.
+pub fn parse_ply_xyz_f64(bytes: &[u8], origin: &Path) -> Result<Vec<[f64; 3]>> {
+    let (_, points) = visit_vertices(
+        bytes,
+        origin,
+        |_, slots, cap| (slots.xyz, Vec::with_capacity(cap)),
+        |(xyz, points): &mut ([usize; 3], Vec<[f64; 3]>), rec| points.push(xyz.map(|i| rec[i])),
+    )?;
+    Ok(points)
+}
+
+/// Parses the header, makes the state with `init(vertex element, slots, capacity)`, then calls
+/// `push(state, record)` for every vertex record (one f64 per property, lists as NaN).
+fn visit_vertices<S>(
+    bytes: &[u8],
+    origin: &Path,
+    init: impl FnOnce(&Element, Slots, usize) -> S,
+    mut push: impl FnMut(&mut S, &[f64]),
+) -> Result<S> {
     let header = parse_header(bytes, origin)?;
     let elements = &header.elements;
     let Some(vi) = elements.iter().position(|e| e.name == "vertex") else {
@@ -233,9 +262,14 @@ pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
     let slots = find_slots(&elements[vi], origin, header.vertex_line)?;
     // Every record takes at least a byte, so a lying count cannot make us allocate beyond the file.
     let cap = elements[vi].count.min(bytes.len() - header.data_start);
-    let mut cloud = CloudBuilder::new(&elements[vi], slots, cap);
+    let mut state = init(&elements[vi], slots, cap);
     // The elements before the vertices are read and dropped; those after are never reached.
     let records = &elements[..=vi];
+    let mut on_record = |ei: usize, rec: &[f64]| {
+        if ei == vi {
+            push(&mut state, rec);
+        }
+    };
     match header.encoding {
         Encoding::Binary { little } => read_binary(
             bytes,
@@ -243,22 +277,14 @@ pub fn parse_ply_bytes(bytes: &[u8], origin: &Path) -> Result<PointCloud> {
             records,
             little,
             origin,
-            &mut |ei, rec| {
-                if ei == vi {
-                    cloud.push(rec);
-                }
-            },
+            &mut on_record,
         )?,
         Encoding::Ascii => {
             let text = String::from_utf8_lossy(&bytes[header.data_start..]);
-            read_ascii(&text, header.lines, records, origin, &mut |ei, rec| {
-                if ei == vi {
-                    cloud.push(rec);
-                }
-            })?
+            read_ascii(&text, header.lines, records, origin, &mut on_record)?
         }
     }
-    Ok(cloud.cloud)
+    Ok(state)
 }
 
 /// A PLY header: the encoding, the elements with their properties, the line of the vertex

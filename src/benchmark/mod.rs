@@ -1,0 +1,2 @@
+//! The benchmarks' own evaluations, computed as their official code computes them.
+pub mod dtu;
