@@ -126,7 +126,11 @@ fn dtu_training_config_is_the_official_dtu_training() {
         .all(|s| !eval.contains(s)));
     assert_eq!(cfg.model, vismvsnet::model::ModelConfig::default());
     assert_eq!(
-        (cfg.train.steps, cfg.train.batch_size, cfg.train.learning_rate),
+        (
+            cfg.train.steps,
+            cfg.train.batch_size,
+            cfg.train.learning_rate
+        ),
         (80_000, 2, 1e-3)
     );
     assert_eq!(cfg.train.lr_milestones, [0.625, 0.75, 0.875]);

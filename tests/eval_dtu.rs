@@ -172,7 +172,12 @@ fn dtu_downsampling_keeps_the_first_of_close_points() {
         [1]
     );
     // In 3D, across grid cells: (0.1, 0.1, 0.1) is 0.173 from the origin.
-    let pts = [[0.0, 0.0, 0.0], [0.1, 0.1, 0.1], [-0.1, 0.1, -0.1], [0.3, 0.0, 0.0]];
+    let pts = [
+        [0.0, 0.0, 0.0],
+        [0.1, 0.1, 0.1],
+        [-0.1, 0.1, -0.1],
+        [0.3, 0.0, 0.0],
+    ];
     assert_eq!(downsample(&pts, 0.2, None), [0, 3]);
 }
 
@@ -181,7 +186,10 @@ fn dtu_scan_lists_and_patterns() {
     assert_eq!(parse_scans("24").unwrap(), [24]);
     assert_eq!(parse_scans("1, 4,9").unwrap(), [1, 4, 9]);
     assert_eq!(parse_scans("eval").unwrap().len(), 22);
-    assert!(parse_scans("1,x").unwrap_err().to_string().contains("\"x\""));
+    assert!(parse_scans("1,x")
+        .unwrap_err()
+        .to_string()
+        .contains("\"x\""));
     assert_eq!(
         expand_scan("out/scan{scan}/fused_{scan:03}.ply", 4).unwrap(),
         "out/scan4/fused_004.ply"
@@ -310,7 +318,10 @@ fn dtu_eval_reports_a_failed_scan_and_scores_the_others() {
     assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("ObsMask7_10.mat"), "{stderr}");
-    assert!(stderr.contains("1 of 2 scans could not be scored"), "{stderr}");
+    assert!(
+        stderr.contains("1 of 2 scans could not be scored"),
+        "{stderr}"
+    );
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["scans_scored"], 1);
@@ -328,4 +339,26 @@ fn dtu_eval_reports_a_failed_scan_and_scores_the_others() {
     ]);
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("{scan}"));
+}
+
+/// `--shuffle-seed`: the same seed gives the same figures; another visiting order moves them by
+/// about 1e-4 mm on the synthetic scan (the port's run-to-run spread), far below the 1e-3 bound.
+#[test]
+fn dtu_seeded_shuffle_is_repeatable_and_moves_the_scores_little() {
+    use vismvsnet::benchmark::dtu::evaluate_scan;
+    let dir = synthetic_dtu();
+    let pred = dir.join("pred/scan1.ply");
+    let score = |seed| {
+        let cfg = DtuEvalConfig {
+            shuffle_seed: seed,
+            ..DtuEvalConfig::default()
+        };
+        evaluate_scan(&pred, dir, 1, &cfg).unwrap().scores
+    };
+    let file_order = score(None);
+    let (a, b) = (score(Some(3)), score(Some(3)));
+    assert_eq!(a, b);
+    assert_ne!(a.counts.pred_in_mask, file_order.counts.pred_in_mask);
+    let moved = (a.overall - file_order.overall).abs();
+    assert!(moved > 0.0 && moved < 1e-3, "{moved}");
 }

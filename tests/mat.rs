@@ -63,7 +63,10 @@ fn mat_reads_scipy_savemat_files_compressed_and_not() {
         assert_eq!(mask.shape(), &[5, 4, 3]);
         // A 1x4 row and a 4x1 column both read as the plane's four values.
         assert_eq!(file.vector("P", 4).unwrap(), manifest.vars["P"].values);
-        assert_eq!(file.vector("Pcol", 4).unwrap(), manifest.vars["Pcol"].values);
+        assert_eq!(
+            file.vector("Pcol", 4).unwrap(),
+            manifest.vars["Pcol"].values
+        );
         assert_eq!(file.vector("Res", 1).unwrap(), vec![0.2]);
         let bb = file.array_f64("BB", &[2, 3]).unwrap();
         assert_eq!(bb[[1, 2]], manifest.vars["BB"].values[5]);
@@ -85,7 +88,10 @@ fn mat_errors_name_the_file_and_the_variable() {
     let path = tmp.path().join("compressed.mat");
     let file = read_mat(&path).unwrap();
     let e = file.get("ObsMsk").unwrap_err().to_string();
-    assert!(e.contains("compressed.mat") && e.contains("\"ObsMsk\"") && e.contains("BB"), "{e}");
+    assert!(
+        e.contains("compressed.mat") && e.contains("\"ObsMsk\"") && e.contains("BB"),
+        "{e}"
+    );
     let e = file.array_f64("BB", &[3, 2]).unwrap_err().to_string();
     assert!(e.contains("\"BB\" is 2x3, expected 3x2"), "{e}");
     let e = file.vector("P", 3).unwrap_err().to_string();
@@ -95,7 +101,9 @@ fn mat_errors_name_the_file_and_the_variable() {
     // A truncated compressed file: an error at a byte offset naming the file, no panic.
     let bytes = std::fs::read(&path).unwrap();
     for cut in [100, 128 + 4, 200, bytes.len() / 2, bytes.len() - 3] {
-        let e = parse_mat_bytes(&bytes[..cut], &path).unwrap_err().to_string();
+        let e = parse_mat_bytes(&bytes[..cut], &path)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("compressed.mat"), "cut at {cut}: {e}");
     }
     // Not a MAT-file at all, and a version 7.3 (HDF5) header.
@@ -121,7 +129,11 @@ fn header(text: &str, le: bool) -> Vec<u8> {
     let mut h = vec![b' '; 116];
     h[..text.len()].copy_from_slice(text.as_bytes());
     h.extend([0u8; 8]);
-    h.extend(if le { 0x0100u16.to_le_bytes() } else { 0x0100u16.to_be_bytes() });
+    h.extend(if le {
+        0x0100u16.to_le_bytes()
+    } else {
+        0x0100u16.to_be_bytes()
+    });
     h.extend(if le { *b"IM" } else { *b"MI" });
     h
 }
@@ -166,16 +178,29 @@ fn mat_big_endian_with_narrowed_storage_types() {
     // A double 2x3 stored as miUINT8 (what MATLAB writes for small non-negative integers).
     f.extend(matrix(le, 6, &[2, 3], "BB", 2, &[1, 2, 3, 4, 5, 6]));
     // A double 1x3 stored as miINT16.
-    let r: Vec<u8> = [-7i16, 300, 2].iter().flat_map(|v| v.to_be_bytes()).collect();
+    let r: Vec<u8> = [-7i16, 300, 2]
+        .iter()
+        .flat_map(|v| v.to_be_bytes())
+        .collect();
     f.extend(matrix(le, 6, &[1, 3], "R", 3, &r));
     // A logical 2x2x2 (class uint8 with the logical flag) as miUINT8.
-    f.extend(matrix(le, 9 | (1 << 9), &[2, 2, 2], "M", 2, &[1, 0, 0, 1, 1, 1, 0, 0]));
+    f.extend(matrix(
+        le,
+        9 | (1 << 9),
+        &[2, 2, 2],
+        "M",
+        2,
+        &[1, 0, 0, 1, 1, 1, 0, 0],
+    ));
     // A single 1x1 as miSINGLE: 4 bytes, so a small data element.
     f.extend(matrix(le, 7, &[1, 1], "S", 7, &1.5f32.to_be_bytes()));
     let file = parse_mat_bytes(&f, &path).unwrap();
     let bb = file.array_f64("BB", &[2, 3]).unwrap();
     // Column-major: BB(1,:) = 1 3 5, BB(2,:) = 2 4 6.
-    assert_eq!(bb.iter().copied().collect::<Vec<_>>(), [1., 3., 5., 2., 4., 6.]);
+    assert_eq!(
+        bb.iter().copied().collect::<Vec<_>>(),
+        [1., 3., 5., 2., 4., 6.]
+    );
     assert_eq!(file.get("BB").unwrap().class, MatClass::Double);
     assert_eq!(file.vector("R", 3).unwrap(), [-7., 300., 2.]);
     let m = file.get("M").unwrap();
@@ -189,7 +214,10 @@ fn mat_big_endian_with_narrowed_storage_types() {
     let mut bad = header("MATLAB 5.0 MAT-file", true);
     bad.extend(matrix(true, 9, &[1, 1], "U", 3, &300i16.to_le_bytes()));
     let e = parse_mat_bytes(&bad, &path).unwrap_err().to_string();
-    assert!(e.contains("handmade.mat") && e.contains("\"U\"") && e.contains("300"), "{e}");
+    assert!(
+        e.contains("handmade.mat") && e.contains("\"U\"") && e.contains("300"),
+        "{e}"
+    );
     // Fewer values than the dimensions say.
     let mut short = header("MATLAB 5.0 MAT-file", true);
     short.extend(matrix(true, 6, &[2, 2], "Q", 2, &[1, 2, 3]));

@@ -179,7 +179,7 @@ pub fn downsample(points: &[[f64; 3]], radius: f64, order: Option<&[usize]>) -> 
             &all
         }
     };
-    if !(radius > 0.0) {
+    if radius.is_nan() || radius <= 0.0 {
         return order.to_vec();
     }
     // A hash grid over the kept points, its cell a hair above the radius: a point's kept
@@ -199,7 +199,8 @@ pub fn downsample(points: &[[f64; 3]], radius: f64, order: Option<&[usize]>) -> 
                     if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
                         for &k in list {
                             let q = &points[k as usize];
-                            let d2 = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)
+                            let d2 = (p[0] - q[0]).powi(2)
+                                + (p[1] - q[1]).powi(2)
                                 + (p[2] - q[2]).powi(2);
                             if d2 <= r2 {
                                 near = true;
@@ -446,9 +447,10 @@ pub fn expand_scan(pattern: &str, scan: u32) -> Result<String> {
     let mut rest = pattern;
     while let Some(open) = rest.find('{') {
         out.push_str(&rest[..open]);
-        let close = rest[open..].find('}').map(|c| open + c).ok_or_else(|| {
-            Error::Msg(format!("--pred {pattern:?}: a `{{` without its `}}`"))
-        })?;
+        let close = rest[open..]
+            .find('}')
+            .map(|c| open + c)
+            .ok_or_else(|| Error::Msg(format!("--pred {pattern:?}: a `{{` without its `}}`")))?;
         let key = &rest[open + 1..close];
         match key.strip_prefix("scan") {
             Some("") => out.push_str(&scan.to_string()),
@@ -464,9 +466,10 @@ pub fn expand_scan(pattern: &str, scan: u32) -> Result<String> {
                 out.push_str(&format!("{scan:0width$}"));
             }
             None => {
+                let only = "only {scan} and {scan:0W}";
                 return Err(Error::Msg(format!(
-                    "--pred {pattern:?}: unknown placeholder `{{{key}}}` (only {{scan}}, {{scan:0W}})"
-                )))
+                    "--pred {pattern:?}: unknown placeholder `{{{key}}}` ({only})"
+                )));
             }
         }
         rest = &rest[close + 1..];

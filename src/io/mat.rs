@@ -340,8 +340,7 @@ pub fn parse_mat_bytes(bytes: &[u8], origin: &Path) -> Result<MatFile> {
         _ => {
             return Err(err(
                 126,
-                "no endian indicator: not a level-5 MAT-file (MATLAB v4 files are not read)"
-                    .into(),
+                "no endian indicator: not a level-5 MAT-file (MATLAB v4 files are not read)".into(),
             ))
         }
     };
@@ -448,9 +447,9 @@ impl Reader<'_> {
     /// The tag at `pos`: (type, byte count, offset of the data). A small element (the upper 16
     /// bits of the first word non-zero) has its count there and its data in the tag's second word.
     fn tag(&self, bytes: &[u8], pos: usize) -> Result<(u32, usize, usize)> {
-        let b = bytes.get(pos..pos + 8).ok_or_else(|| {
-            Error::format(self.origin, pos as u64, "truncated element tag")
-        })?;
+        let b = bytes
+            .get(pos..pos + 8)
+            .ok_or_else(|| Error::format(self.origin, pos as u64, "truncated element tag"))?;
         let w = self.u32(&b[..4]);
         if w >> 16 != 0 {
             let n = (w >> 16) as usize;
@@ -483,8 +482,16 @@ impl Reader<'_> {
         let end = at
             .checked_add(n)
             .filter(|&e| e <= body.len())
-            .ok_or_else(|| bad(format!("the {what} ({n} bytes) runs past the variable's end")))?;
-        let next = if at == pos + 4 { pos + 8 } else { end.div_ceil(8) * 8 };
+            .ok_or_else(|| {
+                bad(format!(
+                    "the {what} ({n} bytes) runs past the variable's end"
+                ))
+            })?;
+        let next = if at == pos + 4 {
+            pos + 8
+        } else {
+            end.div_ceil(8) * 8
+        };
         Ok((ty, &body[at..end], next.min(body.len())))
     }
 
@@ -558,7 +565,12 @@ impl Reader<'_> {
     }
 
     /// Decodes `raw`, stored as element type `ty`, into the array's `class`.
-    fn numeric(&self, ty: u32, raw: &[u8], class: MatClass) -> std::result::Result<MatData, String> {
+    fn numeric(
+        &self,
+        ty: u32,
+        raw: &[u8],
+        class: MatClass,
+    ) -> std::result::Result<MatData, String> {
         let size = match ty {
             MI_INT8 | MI_UINT8 => 1,
             MI_INT16 | MI_UINT16 => 2,
@@ -579,7 +591,11 @@ impl Reader<'_> {
             macro_rules! num {
                 ($t:ty) => {{
                     let a = c.try_into().unwrap();
-                    (if le { <$t>::from_le_bytes(a) } else { <$t>::from_be_bytes(a) }) as f64
+                    (if le {
+                        <$t>::from_le_bytes(a)
+                    } else {
+                        <$t>::from_be_bytes(a)
+                    }) as f64
                 }};
             }
             match ty {
@@ -599,7 +615,11 @@ impl Reader<'_> {
             macro_rules! int {
                 ($t:ty) => {{
                     let a = c.try_into().unwrap();
-                    (if le { <$t>::from_le_bytes(a) } else { <$t>::from_be_bytes(a) }) as i128
+                    (if le {
+                        <$t>::from_le_bytes(a)
+                    } else {
+                        <$t>::from_be_bytes(a)
+                    }) as i128
                 }};
             }
             Ok(match ty {
@@ -626,9 +646,10 @@ impl Reader<'_> {
                 let mut out = Vec::with_capacity(chunks.len());
                 for c in chunks {
                     let v = as_int(c)?;
-                    out.push(<$t>::try_from(v).map_err(|_| {
-                        format!("{v} does not fit the class {}", class.name())
-                    })?);
+                    out.push(
+                        <$t>::try_from(v)
+                            .map_err(|_| format!("{v} does not fit the class {}", class.name()))?,
+                    );
                 }
                 MatData::$variant(out)
             }};

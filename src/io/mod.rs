@@ -9,9 +9,9 @@ pub mod cam;
 pub mod colmap;
 pub mod image;
 pub mod map;
+pub mod mat;
 pub mod outputs;
 pub mod pair;
-pub mod mat;
 pub mod pfm;
 pub mod ply;
 
