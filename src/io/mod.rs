@@ -9,6 +9,7 @@ pub mod cam;
 pub mod colmap;
 pub mod image;
 pub mod map;
+pub mod mat;
 pub mod outputs;
 pub mod pair;
 pub mod pfm;
