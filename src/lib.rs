@@ -11,6 +11,7 @@
 //! 4. [`inference`] writes depth and probability maps per reference view;
 //! 5. [`fusion`] filters and merges them into a point cloud and [`metrics`] scores depth maps and clouds.
 
+pub mod benchmark;
 pub mod camera;
 pub mod checkpoint;
 pub mod colmap;

@@ -4,6 +4,7 @@ mod common;
 mod config;
 mod data;
 mod docs;
+mod eval_tnt;
 mod export;
 mod fusion;
 mod inference;

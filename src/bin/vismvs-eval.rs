@@ -1,7 +1,9 @@
-//! Scores depth maps (per view and stage, AUROC of the pair uncertainty) or point clouds.
+//! Scores depth maps (per view and stage, AUROC of the pair uncertainty) or point clouds, and
+//! evaluates reconstructions as the Tanks and Temples toolbox does.
 use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
+use vismvsnet::benchmark::tnt::{self, RansacConfig, TntConfig};
 use vismvsnet::metrics::{self, DepthEvalConfig, PointMetricsConfig};
 
 /// Evaluate predictions against ground truth.
@@ -56,6 +58,53 @@ enum What {
         error_ply: Option<PathBuf>,
         #[arg(long)]
         json: Option<PathBuf>,
+    },
+    /// Tanks and Temples: precision, recall and F-score as the benchmark's toolbox computes them
+    /// (crop, trajectory alignment, ICP at three scales, voxel down-sampling at tau / 2), with the
+    /// curves as a PNG (docs/benchmarks.md).
+    Tnt {
+        /// The reconstruction (PLY).
+        #[arg(long)]
+        pred: PathBuf,
+        /// The folder holding SCENE.ply, SCENE.json, SCENE_trans.txt and SCENE_COLMAP_SfM.log.
+        #[arg(long)]
+        dataset_dir: PathBuf,
+        /// The scene name as the toolbox spells it (Barn, Caterpillar, Church, Courthouse,
+        /// Ignatius, Meetingroom, Truck).
+        #[arg(long)]
+        scene: String,
+        /// The threshold (metres) [default: the scene's official one; required for other scenes].
+        #[arg(long)]
+        tau: Option<f64>,
+        /// The reconstruction's camera trajectory (`vismvs-eval tnt-log` writes one); without it
+        /// the reconstruction is taken as already in the GT frame.
+        #[arg(long)]
+        log: Option<PathBuf>,
+        /// Score the initial alignment as it is, without the ICP refinement.
+        #[arg(long)]
+        no_refine: bool,
+        /// Seed of the trajectory alignment's RANSAC.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The curves' PNG [default: PR_SCENE_@d_th_0_TAU.png beside --pred].
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Writes the Tanks and Temples `.log` trajectory of a folder's cameras (an inference output's
+    /// cam_%08d_flowN.txt, or a scene's %08d_cam.txt in it or in cams/): entry k is view k.
+    TntLog {
+        /// The folder with the camera files.
+        #[arg(long)]
+        data: PathBuf,
+        /// The `.log` to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Pad the log to this many images (views without a camera get "k -1 0" and the identity).
+        #[arg(long)]
+        images: Option<usize>,
     },
     /// A picture per reference view: image | GT depth | predicted depth | error | confidence |
     /// pair uncertainty next to the GT occlusion mask of that source.
@@ -145,6 +194,39 @@ fn run(a: Args) -> anyhow::Result<()> {
                 max_dist: Some(max_dist.unwrap_or(10.0 * tau)),
             };
             points(&pred, &gt, &cfg, error_ply, &json)
+        }
+        What::Tnt {
+            pred,
+            dataset_dir,
+            scene,
+            tau,
+            log,
+            no_refine,
+            seed,
+            plot,
+            json,
+        } => {
+            let cfg = TntConfig {
+                tau,
+                log,
+                no_refine,
+                ransac: RansacConfig {
+                    seed,
+                    ..RansacConfig::default()
+                },
+            };
+            tnt(&pred, &dataset_dir, &scene, &cfg, plot, &json)
+        }
+        What::TntLog { data, out, images } => {
+            let entries = tnt::trajectory_of_folder(&data, images)?;
+            vismvsnet::io::log::write_log(&out, &entries)?;
+            let missing = entries.iter().filter(|e| e.metadata[1] < 0).count();
+            println!(
+                "{} cameras ({missing} without a pose) -> {}",
+                entries.len(),
+                out.display()
+            );
+            Ok(())
         }
         What::Overview {
             pred,
@@ -242,6 +324,54 @@ fn points(
         err_path.display()
     );
     write_json(json, &m)
+}
+
+/// `tnt`: the scores, the alignment's steps, the curves' PNG, the JSON.
+fn tnt(
+    pred: &Path,
+    dataset_dir: &Path,
+    scene: &str,
+    cfg: &TntConfig,
+    plot: Option<PathBuf>,
+    json: &Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let r = tnt::evaluate_scene(pred, dataset_dir, scene, cfg)?;
+    if let Some(a) = &r.trajectory {
+        println!(
+            "trajectory alignment: {} of {} cameras within 0.2 (rmse {:.4}) after {} hypotheses",
+            a.inliers, a.cameras, a.inlier_rmse, a.iterations
+        );
+    }
+    for s in &r.refinement {
+        let voxel = s
+            .voxel_size
+            .map_or("uniform".into(), |v| format!("voxel {v}"));
+        println!(
+            "icp {voxel:>14}, distance {:<8}: fitness {:.4}, rmse {:.5}, {} iterations ({} / {} points)",
+            s.max_distance,
+            s.registration.fitness,
+            s.registration.inlier_rmse,
+            s.registration.iterations,
+            s.source_points,
+            s.target_points
+        );
+    }
+    println!(
+        "{:>12} {:>8} {:>9} {:>9} {:>9}",
+        "scene", "tau", "precision", "recall", "f-score"
+    );
+    println!(
+        "{:>12} {:>8} {:>9.4} {:>9.4} {:>9.4}",
+        r.scene, r.tau, r.precision, r.recall, r.fscore
+    );
+    println!(
+        "points: pred {} (scored {}), gt {} (scored {})",
+        r.pred_points, r.pred_evaluated, r.gt_points, r.gt_evaluated
+    );
+    let png = plot.unwrap_or_else(|| pred.with_file_name(tnt::plot_name(scene, r.tau)));
+    tnt::plot_curves(&png, &r)?;
+    println!("curves -> {}", png.display());
+    write_json(json, &r)
 }
 
 /// `report`: the demo's summary table from the depth, cloud and inference JSON files.

@@ -8,6 +8,7 @@ use crate::{Error, Result};
 pub mod cam;
 pub mod colmap;
 pub mod image;
+pub mod log;
 pub mod map;
 pub mod outputs;
 pub mod pair;

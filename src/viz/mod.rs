@@ -13,7 +13,9 @@ use crate::{Error, Result};
 use ndarray::{Array2, Zip};
 
 mod curves;
+mod pr;
 pub use curves::plot_training_curves;
+pub use pr::plot_precision_recall;
 
 static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 static FONT_INIT: Once = Once::new();

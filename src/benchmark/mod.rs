@@ -1,0 +1,2 @@
+//! The benchmarks' own scores, computed as their official evaluation code computes them.
+pub mod tnt;
