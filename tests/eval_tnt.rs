@@ -6,9 +6,9 @@ use std::path::Path;
 use std::process::Command;
 
 use vismvsnet::benchmark::tnt::{
-    align_trajectory, evaluate_histo, evaluate_scene, identity4, mat4_mul, plot_name, read_mapping,
-    read_matrix4, registration_icp, scene_tau, trajectory_of_folder, transform_points,
-    voxel_down_sample, CropVolume, IcpCriteria, Point, RansacConfig, TntConfig,
+    align_trajectory, evaluate_histo, evaluate_scene, identity4, mat4_mul, nearest_distances,
+    plot_name, read_mapping, read_matrix4, registration_icp, scene_tau, trajectory_of_folder,
+    transform_points, voxel_down_sample, CropVolume, IcpCriteria, Point, RansacConfig, TntConfig,
 };
 use vismvsnet::camera::{Camera, DepthRange, Mat4};
 use vismvsnet::colmap::model::quaternion_to_rotation;
@@ -37,11 +37,11 @@ fn similarity(q: [f64; 4], s: f64, t: [f64; 3]) -> Mat4 {
     let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
     let r = quaternion_to_rotation(q.map(|v| v / n));
     let mut m = identity4();
-    for i in 0..3 {
-        for j in 0..3 {
-            m[i][j] = s * r[i][j];
+    for (i, row) in m.iter_mut().take(3).enumerate() {
+        for (j, v) in row.iter_mut().take(3).enumerate() {
+            *v = s * r[i][j];
         }
-        m[i][3] = t[i];
+        row[3] = t[i];
     }
     m
 }
@@ -95,6 +95,13 @@ fn tnt_point_exactly_at_tau_is_not_within() {
     let at = |d: f64| c.distance.iter().position(|&x| x > d).unwrap();
     assert_eq!(c.precision[at(0.3)], 1.0 / 3.0);
     assert_eq!(c.precision[at(0.2)], 0.0);
+    // Many identical points (a raw cloud can hold duplicates) and an empty target.
+    let same = vec![[1.0, 0.0, 0.0]; 1000];
+    assert_eq!(
+        nearest_distances(&[[0.0; 3], [1.0, 0.0, 0.0]], &same),
+        vec![1.0, 0.0]
+    );
+    assert_eq!(nearest_distances(&[[0.0; 3]], &[]), vec![0.0]);
     // A GT that the crop empties: all zero, as the toolbox gives.
     let mut far = big_volume();
     far.axis_min = 50.0;
@@ -392,13 +399,11 @@ fn toy_scene() -> ToyScene {
         // The inverse of a similarity s R x + t: (1/s) Rᵀ (y - t).
         let s2: f64 = (0..3).map(|i| m[i][0] * m[i][0]).sum();
         let mut r = identity4();
-        for i in 0..3 {
-            for j in 0..3 {
-                r[i][j] = m[j][i] / s2;
+        for (i, row) in r.iter_mut().take(3).enumerate() {
+            for (j, v) in row.iter_mut().take(3).enumerate() {
+                *v = m[j][i] / s2;
             }
-        }
-        for i in 0..3 {
-            r[i][3] = -(0..3).map(|j| r[i][j] * m[j][3]).sum::<f64>();
+            row[3] = -(0..3).map(|j| m[j][i] / s2 * m[j][3]).sum::<f64>();
         }
         r
     };
@@ -408,8 +413,8 @@ fn toy_scene() -> ToyScene {
             .enumerate()
             .map(|(k, c)| {
                 let mut pose = identity4();
-                for i in 0..3 {
-                    pose[i][3] = c[i];
+                for (row, ci) in pose.iter_mut().zip(c) {
+                    row[3] = *ci;
                 }
                 LogEntry {
                     metadata: [k as i64, k as i64, 0],

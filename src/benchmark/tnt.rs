@@ -98,11 +98,11 @@ fn transform_point(m: &Mat4, p: &Point) -> Point {
 /// `x -> s R x + t` as a 4x4 matrix.
 pub fn similarity_matrix(s: &crate::colmap::align::Similarity) -> Mat4 {
     let mut m = identity4();
-    for i in 0..3 {
-        for j in 0..3 {
-            m[i][j] = s.scale * s.rotation[i][j];
+    for (i, row) in m.iter_mut().take(3).enumerate() {
+        for (j, v) in row.iter_mut().take(3).enumerate() {
+            *v = s.scale * s.rotation[i][j];
         }
-        m[i][3] = s.translation[i];
+        row[3] = s.translation[i];
     }
     m
 }
@@ -891,7 +891,7 @@ pub struct Histo {
 /// `np.arange(0, stop, step)`: `ceil(stop / step)` values `i * step`.
 fn arange(stop: f64, step: f64) -> Vec<f64> {
     let n = (stop / step).ceil();
-    if !(n > 0.0) {
+    if n.is_nan() || n <= 0.0 {
         return Vec::new();
     }
     (0..n as usize).map(|i| i as f64 * step).collect()
