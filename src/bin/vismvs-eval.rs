@@ -86,7 +86,8 @@ enum What {
         /// Seed of the trajectory alignment's RANSAC.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// The curves' PNG [default: PR_SCENE_@d_th_0_TAU.png beside --pred].
+        /// The curves' PNG; by default beside --pred, named as the toolbox names it
+        /// (PR_SCENE_@d_th_0_TAU.png).
         #[arg(long)]
         plot: Option<PathBuf>,
         /// Write the report as JSON here.
