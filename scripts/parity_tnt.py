@@ -193,19 +193,19 @@ def ours(binary, d, ply, tau, log=None, refine=True):
 def compare(name, a, b):
     row = {
         "case": name,
-        "precision": [b["precision"], a["precision"]],
-        "recall": [b["recall"], a["recall"]],
+        "precision": {"ours": b["precision"], "toolbox": a["precision"]},
+        "recall": {"ours": b["recall"], "toolbox": a["recall"]},
         "d_precision": abs(a["precision"] - b["precision"]),
         "d_recall": abs(a["recall"] - b["recall"]),
         "d_fscore": abs(a["fscore"] - b["fscore"]),
-        "evaluated_pred": [b["pred_evaluated"], a["pred_evaluated"]],
-        "evaluated_gt": [b["gt_evaluated"], a["gt_evaluated"]],
+        "evaluated_pred": {"ours": b["pred_evaluated"], "toolbox": a["pred_evaluated"]},
+        "evaluated_gt": {"ours": b["gt_evaluated"], "toolbox": a["gt_evaluated"]},
         "d_transformation": float(np.abs(np.asarray(b["transformation"]) - a["transformation"]).max()),
     }
     n = min(len(a["cum_p"]), len(b["curves"]["precision"]))
     row["d_curves"] = float(max(np.abs(np.asarray(b["curves"]["precision"][:n]) - a["cum_p"][:n]).max(),
                                 np.abs(np.asarray(b["curves"]["recall"][:n]) - a["cum_r"][:n]).max()))
-    row["curve_lengths"] = [len(b["curves"]["precision"]), len(a["cum_p"])]
+    row["curve_lengths"] = {"ours": len(b["curves"]["precision"]), "toolbox": len(a["cum_p"])}
     if b.get("trajectory"):
         row["d_ransac"] = float(np.abs(np.asarray(b["trajectory"]["transformation"]) - a["ransac"]).max())
     return row
@@ -216,6 +216,7 @@ def main():
     ap.add_argument("--bin", default="target/debug/vismvs-eval")
     ap.add_argument("--tau", type=float, default=0.01)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--png", help="keep the curves' PNG of the trajectory case here")
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     rows = []
@@ -231,10 +232,13 @@ def main():
         row = compare("trajectory + ICP", t, o)
         row["d_truth_ours"] = float(np.abs(np.asarray(o["transformation"]) - truth).max())
         row["d_truth_open3d"] = float(np.abs(t["transformation"] - truth).max())
+        if args.png:
+            import shutil
+            shutil.copy(os.path.join(d, "pr.png"), args.png)
         # The toolbox's own spread: its RANSAC under other seeds.
         runs = [toolbox(d, "pred.ply", tau, log="pred.log", seed=k) for k in range(4)]
-        row["toolbox_spread_precision"] = float(np.ptp([r["precision"] for r in runs]))
-        row["toolbox_spread_recall"] = float(np.ptp([r["recall"] for r in runs]))
+        row["toolbox_seeds_precision"] = [min(r["precision"] for r in runs), max(r["precision"] for r in runs)]
+        row["toolbox_seeds_recall"] = [min(r["recall"] for r in runs), max(r["recall"] for r in runs)]
         rows.append(row)
     print(json.dumps(rows, indent=1))
     bad = [r["case"] for r in rows if max(r["d_precision"], r["d_recall"]) > 2e-3]
