@@ -368,6 +368,12 @@ pub fn uniform_down_sample(points: &[Point], every_k: usize) -> Vec<Point> {
     points.iter().step_by(every_k.max(1)).copied().collect()
 }
 
+/// The step of the uniform thinning of `n > MAX_POINT_NUMBER` points:
+/// `int(round(n / MAX_POINT_NUMBER))`, Python's `round` taking halves to the even neighbour.
+fn uniform_rate(n: usize) -> usize {
+    (n as f64 / MAX_POINT_NUMBER as f64).round_ties_even() as usize
+}
+
 /// How `crop_and_downsample` (`registration.py`) thins a cropped cloud.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum DownSample {
@@ -382,9 +388,7 @@ fn down_sample(points: Vec<Point>, how: DownSample) -> Result<Vec<Point>> {
     match how {
         DownSample::Voxel(size) => voxel_down_sample(&points, size),
         DownSample::Uniform if points.len() > MAX_POINT_NUMBER => {
-            // Python's round() rounds halves to even.
-            let rate = (points.len() as f64 / MAX_POINT_NUMBER as f64).round_ties_even() as usize;
-            Ok(uniform_down_sample(&points, rate))
+            Ok(uniform_down_sample(&points, uniform_rate(points.len())))
         }
         DownSample::Uniform => Ok(points),
     }
@@ -1251,11 +1255,11 @@ mod tests {
 
     #[test]
     fn arange_and_cumulative_follow_numpy() {
-        // np.arange(0, 0.015, 0.003 / 100) has 501 values: 0.015 / 3e-5 is a hair above 500.
-        assert_eq!(
-            arange(0.003 * 5.0, 0.003 / 100.0).len(),
-            (0.015f64 / 3e-5).ceil() as usize
-        );
+        // numpy: np.arange(0, tau * 5, tau / 100).size is 500 for each official tau (for 0.003
+        // the quotient is 499.99999999999994).
+        for (_, tau) in SCENE_TAU {
+            assert_eq!(arange(tau * PLOT_STRETCH, tau / 100.0).len(), 500, "{tau}");
+        }
         let e = arange(1.0, 0.25);
         assert_eq!(e, vec![0.0, 0.25, 0.5, 0.75]);
         // np.cumsum(np.histogram([0, 0.25, 0.5, 0.75, 2], e)[0]) / 5 = [1, 2, 4] / 5: the last bin
@@ -1267,9 +1271,14 @@ mod tests {
     }
 
     #[test]
-    fn uniform_rate_rounds_halves_to_even() {
-        let pts = vec![[0.0; 3]; 10];
-        assert_eq!(uniform_down_sample(&pts, 3).len(), 4);
-        assert_eq!((2.5f64).round_ties_even(), 2.0);
+    fn uniform_thinning_as_the_toolbox() {
+        let pts: Vec<Point> = (0..10).map(|i| [i as f64, 0.0, 0.0]).collect();
+        let kept = uniform_down_sample(&pts, 3);
+        assert_eq!(kept, vec![pts[0], pts[3], pts[6], pts[9]]);
+        // round(2.5) = 2 and round(3.5) = 4 in Python.
+        assert_eq!(uniform_rate(10_000_000), 2);
+        assert_eq!(uniform_rate(14_000_000), 4);
+        assert_eq!(uniform_rate(10_000_001), 3);
+        assert_eq!(down_sample(pts.clone(), DownSample::Uniform).unwrap(), pts);
     }
 }
