@@ -6,6 +6,7 @@ mod data;
 mod devices;
 mod docs;
 mod eval_dtu;
+mod eval_tnt;
 mod export;
 mod fusion;
 mod inference;

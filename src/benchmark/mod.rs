@@ -1,2 +1,3 @@
 //! The benchmarks' own evaluations, computed as their official code computes them.
 pub mod dtu;
+pub mod tnt;
