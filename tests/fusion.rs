@@ -28,7 +28,7 @@ fn small_scene(dir: &Path, seed: u64) -> vismvsnet::synth::SceneSummary {
 /// depth =
 /// GT, every probability map = 1, cams and images copied. Views in `noisy` get their depth
 /// multiplied by `1 + N(0, sigma)` per pixel.
-fn infer_layout(scene: &Path, out: &Path, noisy: &[usize], sigma: f64) -> usize {
+pub(crate) fn infer_layout(scene: &Path, out: &Path, noisy: &[usize], sigma: f64) -> usize {
     std::fs::create_dir_all(out).unwrap();
     let pairs = pair::read_pair(&scene.join("cams/pair.txt")).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);

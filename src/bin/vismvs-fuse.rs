@@ -3,8 +3,18 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::Parser;
-use vismvsnet::fusion::{fuse_to_ply, FusionConfig};
+use clap::{Parser, ValueEnum};
+use vismvsnet::fusion::{fuse_official_to_ply, fuse_to_ply, FusionConfig};
+
+/// Which fusion runs (docs/fusion.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Mode {
+    /// Ours: the official filters and passes with the deliberate differences of docs/fusion.md.
+    Ours,
+    /// The official fusion.py reproduced (bilinear sampling of re-projected coordinates,
+    /// fractional masks, kNN normals; all views in memory, no --voxel).
+    Official,
+}
 
 /// Filter the depth maps photometrically and geometrically and merge them into a binary PLY
 /// (xyz, normal, rgb).
@@ -48,6 +58,9 @@ struct Args {
     /// Write the summary as JSON here.
     #[arg(long)]
     summary: Option<PathBuf>,
+    /// The fusion: ours (default) or the official fusion.py reproduced.
+    #[arg(long, value_enum, default_value_t = Mode::Ours)]
+    mode: Mode,
 }
 
 fn main() {
@@ -77,8 +90,12 @@ fn run(a: Args) -> anyhow::Result<()> {
         cache_views: a.cache_views,
         scratch_dir: None,
     };
-    // Streamed into the file: memory holds a few views' points, not the cloud.
-    let summary = fuse_to_ply(&a.data, &pairs, &cfg, &a.out).context("fusion failed")?;
+    let summary = match a.mode {
+        // Streamed into the file: memory holds a few views' points, not the cloud.
+        Mode::Ours => fuse_to_ply(&a.data, &pairs, &cfg, &a.out),
+        Mode::Official => fuse_official_to_ply(&a.data, &pairs, &cfg, &a.out),
+    }
+    .context("fusion failed")?;
     let s = &summary;
     println!(
         "{:>8} {:>9} {:>7} {:>7} {:>7} {:>9} {:>5}",

@@ -12,8 +12,11 @@
 //! Input layout (the inference output, [`crate::io::OutputNames`]), per view `i` of an N-stage
 //! network: `%08d_flowN.pfm` (depth), `%08d_flow{1..N}_prob.pfm`, `cam_%08d_flowN.txt` (camera at
 //! depth resolution), `%08d.jpg`; N is read from the folder ([`OutputNames::detect`]).
+//!
+//! [`official`] is the official script itself, reproduced (`vismvs-fuse --mode official`).
 pub mod cloud;
 pub mod consistency;
+pub mod official;
 pub mod store;
 
 use std::path::{Path, PathBuf};
@@ -28,6 +31,7 @@ use crate::io::ply::PointCloud;
 use crate::io::{Map, OutputNames};
 use crate::{Error, Result};
 pub use consistency::{geometric_pass, ConsistencyThresholds, PassKind, SourceView};
+pub use official::{fuse_official, fuse_official_to_ply};
 
 /// Fusion settings. `Default` holds the official values (the official `fusion.py`).
 #[derive(Debug, Clone, PartialEq)]
