@@ -127,11 +127,12 @@ fn prob_filter(ref_probs: &Tensor, pthresh: &[f32]) -> Tensor {
         .ge(s as f64 - 0.1)
 }
 
-/// The official `get_reproj` (the version that samples a 4-channel map): every source pixel
-/// back-projected and projected into the reference, `(x, y, z)` and `valid` = source depth
-/// > 1e-9, sampled with [`project_img`] at the reference pixels. `ref_depth` `[1, 1, h, w]`,
-/// `srcs_depth` `[1, v, 1, h, w]`, `ref_cam` `[1, 2, 4, 4]`, `srcs_cam` `[1, v, 2, 4, 4]`; returns
-/// `reproj_xyd` `[1, v, 3, h, w]` and `in_range` `[1, v, 1, h, w]` (in range × sampled valid).
+/// The official `get_reproj` (the version that samples a 4-channel map): every source pixel is
+/// back-projected and projected into the reference, and its `(x, y, z)` and `valid` (source
+/// depth above 1e-9) are sampled with [`project_img`] at the reference pixels. `ref_depth`
+/// `[1, 1, h, w]`, `srcs_depth` `[1, v, 1, h, w]`, `ref_cam` `[1, 2, 4, 4]`, `srcs_cam`
+/// `[1, v, 2, 4, 4]`; returns `reproj_xyd` `[1, v, 3, h, w]` and `in_range` `[1, v, 1, h, w]`
+/// (in range × sampled valid).
 fn get_reproj(
     ref_depth: &Tensor,
     srcs_depth: &Tensor,
@@ -681,16 +682,16 @@ fn pca_normal(nb: &[[f64; 3]]) -> [f64; 3] {
     let n = nb.len() as f64;
     let mut mean = [0.0; 3];
     for p in nb {
-        for i in 0..3 {
-            mean[i] += p[i] / n;
+        for (m, x) in mean.iter_mut().zip(p) {
+            *m += x / n;
         }
     }
     let mut c = [[0.0; 3]; 3];
     for p in nb {
         let d = [p[0] - mean[0], p[1] - mean[1], p[2] - mean[2]];
-        for i in 0..3 {
-            for j in 0..3 {
-                c[i][j] += d[i] * d[j] / n;
+        for (row, di) in c.iter_mut().zip(d) {
+            for (cij, dj) in row.iter_mut().zip(d) {
+                *cij += di * dj / n;
             }
         }
     }
@@ -723,11 +724,9 @@ fn smallest_eigenvector(mut a: [[f64; 3]; 3]) -> [f64; 3] {
                 row[p] = c * x - s * y;
                 row[q] = s * x + c * y;
             }
-            for k in 0..3 {
-                let (x, y) = (a[p][k], a[q][k]);
-                a[p][k] = c * x - s * y;
-                a[q][k] = s * x + c * y;
-            }
+            let (rp, rq) = (a[p], a[q]);
+            a[p] = std::array::from_fn(|k| c * rp[k] - s * rq[k]);
+            a[q] = std::array::from_fn(|k| s * rp[k] + c * rq[k]);
             for row in v.iter_mut() {
                 let (x, y) = (row[p], row[q]);
                 row[p] = c * x - s * y;
@@ -792,8 +791,8 @@ mod tests {
         let normals = estimate_normals(&points, &dirs);
         for (i, m) in normals.iter().enumerate() {
             let s = if i % 2 == 0 { 1.0 } else { -1.0 };
-            for k in 0..3 {
-                assert!((m[k] as f64 - s * n[k]).abs() < 1e-5, "{i}: {m:?}");
+            for (mk, nk) in m.iter().zip(n) {
+                assert!((*mk as f64 - s * nk).abs() < 1e-5, "{i}: {m:?}");
             }
         }
     }
@@ -804,7 +803,7 @@ mod tests {
         let (c, s) = (0.6f64, 0.8f64);
         let q = [
             [c, -s, 0.0],
-            [s * 0.5, c * 0.5, -0.75f64.sqrt()],
+            [s * 0.5, c * 0.5, -(0.75f64.sqrt())],
             [0.0, 0.0, 0.0],
         ];
         let q2 = [
