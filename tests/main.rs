@@ -9,6 +9,7 @@ mod eval_dtu;
 mod eval_tnt;
 mod export;
 mod fusion;
+mod fusion_official;
 mod inference;
 mod io;
 mod mat;
