@@ -19,6 +19,29 @@ fn checkpoint_err(path: &Path, msg: impl Into<String>) -> Error {
     }
 }
 
+/// The error for a file that does not parse as safetensors: for a PyTorch checkpoint (the
+/// official `.tar` files: `torch.save`'s zip archive or legacy pickle), the conversion to run.
+fn not_safetensors(path: &Path, bytes: &[u8], e: safetensors::SafeTensorError) -> Error {
+    let zip = bytes.starts_with(b"PK\x03\x04");
+    // Legacy torch.save: a pickle (protocol 2 or later starts with 0x80 and the protocol).
+    let pickle = bytes.len() > 1 && bytes[0] == 0x80 && (2..=5).contains(&bytes[1]);
+    let ext = path.extension().and_then(|x| x.to_str()).unwrap_or("");
+    let torch_ext = matches!(ext, "tar" | "pth" | "pt" | "ckpt");
+    if zip || pickle || torch_ext {
+        let out = path.with_extension("safetensors");
+        return checkpoint_err(
+            path,
+            format!(
+                "a PyTorch checkpoint (torch.save), not safetensors: convert it once with \
+                 `.venv/bin/python scripts/convert_checkpoint.py {} {}` and pass the .safetensors",
+                path.display(),
+                out.display()
+            ),
+        );
+    }
+    checkpoint_err(path, format!("not a safetensors file: {e}"))
+}
+
 fn kind_of(dtype: Dtype) -> Option<Kind> {
     Some(match dtype {
         Dtype::F32 => Kind::Float,
@@ -51,8 +74,7 @@ fn summarise(what: &str, names: &[String]) -> Option<String> {
 /// entries are accepted and ignored. Values are converted to each variable's kind.
 pub fn load_weights(vs: &mut tch::nn::VarStore, path: &Path) -> Result<()> {
     let bytes = crate::io::read_bytes(path)?;
-    let file = SafeTensors::deserialize(&bytes)
-        .map_err(|e| checkpoint_err(path, format!("not a safetensors file: {e}")))?;
+    let file = SafeTensors::deserialize(&bytes).map_err(|e| not_safetensors(path, &bytes, e))?;
     let mut vars = vs.variables();
     let mut names: Vec<String> = file.names().into_iter().cloned().collect();
     names.sort();

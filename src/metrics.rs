@@ -9,6 +9,8 @@ use ndarray::{Array2, ArrayView2, Zip};
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::data::layout::{self, Fill, LayoutPaths};
+use crate::data::Layout;
 use crate::io::ply::PointCloud;
 use crate::io::{Map, OutputNames};
 use crate::{Error, Result};
@@ -236,26 +238,181 @@ pub fn auroc(scores: &[f32], positives: &[bool]) -> Option<f64> {
 }
 
 /// Settings of [`evaluate_depth`].
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct DepthEvalConfig {
-    /// Hypotheses when the scene's cam file gives none (BlendedMVS training uses 128).
-    pub max_d: f64,
-    /// Multiplies the cam file's interval (the official `--interval_scale`).
-    pub interval_scale: f64,
+    /// The scene's folder layout, as `vismvs-infer --layout` (`None`: the one the prediction
+    /// folder's run fingerprint names, else blended).
+    pub layout: Option<Layout>,
+    /// The DTU scan (`None`: the fingerprint's); only for the dtu layout.
+    pub scan: Option<u32>,
+    /// Hypotheses when the scene's cam file gives none. `None`: the number in the cam file
+    /// inference wrote beside each map (else 128, as BlendedMVS training).
+    pub max_d: Option<f64>,
+    /// Multiplies the scene's cam file interval (the official `--interval_scale`). `None`: the
+    /// interval of the cam file inference wrote beside each map (else 1).
+    pub interval_scale: Option<f64>,
     /// Pair uncertainty file names in the prediction folder; `{ref}` and `{src}` (or `{ref:08}`,
     /// `{src:08}`) become the zero-padded view ids. `None`: the folder's own names
     /// ([`OutputNames::uncertainty`], `%08d_flowN_uncert_%08d.pfm`).
     pub uncert_pattern: Option<String>,
 }
 
-impl Default for DepthEvalConfig {
-    fn default() -> Self {
-        DepthEvalConfig {
-            max_d: 128.0,
-            interval_scale: 1.0,
-            uncert_pattern: None,
+/// The ground truth of a scene, read through its layout's path templates
+/// ([`crate::data::layout`], the same ones inference reads).
+struct GtScene {
+    /// The folder the templates are relative to.
+    dir: PathBuf,
+    /// `scanN` for DTU, else empty.
+    scene: String,
+    layout: Layout,
+    paths: LayoutPaths,
+}
+
+impl GtScene {
+    /// The scene `gt` (its own folder, or the DTU root with `scan`) in `layout`.
+    fn open(gt: &Path, layout: Layout, scan: Option<u32>) -> Result<Self> {
+        let paths = layout.paths();
+        let scene = match (layout, scan) {
+            (Layout::Dtu, Some(n)) => format!("scan{n}"),
+            (Layout::Dtu, None) => {
+                return Err(Error::Msg(
+                    "depth evaluation: the dtu layout needs the scan (--scan N)".into(),
+                ))
+            }
+            _ => String::new(),
+        };
+        if paths.depth.is_none() {
+            return Err(Error::invalid(
+                gt,
+                format!(
+                    "the {} layout has no ground-truth depth maps",
+                    layout_name(layout)
+                ),
+            ));
+        }
+        Ok(GtScene {
+            // As inference: the scene folder itself, or the DTU root (the templates name scanN).
+            dir: gt.to_path_buf(),
+            scene,
+            layout,
+            paths,
+        })
+    }
+
+    fn fill(&self, view: usize, src: usize) -> Fill<'_> {
+        Fill {
+            scene: &self.scene,
+            view,
+            src,
+            light: 0,
         }
     }
+
+    /// The GT depth map of `view`.
+    fn depth(&self, view: usize) -> Result<PathBuf> {
+        let t = self.paths.depth.as_deref().expect("checked in open");
+        layout::resolve(&self.dir, t, &self.fill(view, 0))
+    }
+
+    /// The scene's camera file of `view`.
+    fn cam(&self, view: usize) -> Result<PathBuf> {
+        layout::resolve(&self.dir, &self.paths.cam, &self.fill(view, 0))
+    }
+
+    /// The occlusion mask of (`view`, `src`), if the layout has them.
+    fn occlusion(&self, view: usize, src: usize) -> Option<PathBuf> {
+        let t = self.paths.occlusion.as_deref()?;
+        layout::resolve(&self.dir, t, &self.fill(view, src)).ok()
+    }
+
+    /// The scene's pair list, if it reads.
+    fn pairs(&self) -> Option<crate::io::pair::PairList> {
+        let p = layout::resolve(&self.dir, &self.paths.pair, &self.fill(0, 0)).ok()?;
+        crate::io::pair::read_pair(&p).ok()
+    }
+
+    /// The occlusion masks' folder, for messages.
+    fn occlusion_hint(&self) -> String {
+        match &self.paths.occlusion {
+            Some(t) => self.dir.join(t).display().to_string(),
+            None => format!("(the {} layout has none)", layout_name(self.layout)),
+        }
+    }
+}
+
+fn layout_name(l: Layout) -> String {
+    serde_json::to_string(&l)
+        .unwrap_or_default()
+        .trim_matches('"')
+        .to_string()
+}
+
+/// The depth units of one map: d_min, Δ (interval scale included) and the number of hypotheses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Units {
+    start: f64,
+    interval: f64,
+    max_d: f64,
+}
+
+impl Units {
+    fn close(&self, o: &Units) -> bool {
+        let near = |a: f64, b: f64| (a - b).abs() <= 1e-6 * a.abs().max(b.abs()).max(1e-12);
+        near(self.start, o.start) && near(self.interval, o.interval) && near(self.max_d, o.max_d)
+    }
+}
+
+/// The units of view `id`: those of the cam file inference wrote beside the map, unless the
+/// flags of `cfg` say otherwise (then the scene's cam file read with them, and a warning when
+/// the two disagree); without such a cam file, the scene's with the flags (or 1 and 128).
+fn view_units(
+    names: &OutputNames,
+    scene: &GtScene,
+    id: usize,
+    cfg: &DepthEvalConfig,
+) -> Result<(Units, Option<String>)> {
+    let pred_cam = names.cam(id);
+    let written = if pred_cam.is_file() {
+        let (_, r) = crate::io::cam::read_cam(&pred_cam)?;
+        Some(Units {
+            start: r.start,
+            interval: r.interval,
+            max_d: r.num.unwrap_or(cfg.max_d.unwrap_or(128.0)),
+        })
+    } else {
+        None
+    };
+    let flags = cfg.interval_scale.is_some() || cfg.max_d.is_some();
+    if let (Some(w), false) = (written, flags) {
+        return Ok((w, None));
+    }
+    let (_, r) = crate::io::cam::read_cam(&scene.cam(id)?)?;
+    let scale = cfg
+        .interval_scale
+        .or(written.map(|w| w.interval / r.interval))
+        .unwrap_or(1.0);
+    let from_flags = Units {
+        start: r.start,
+        interval: r.interval * scale,
+        max_d: r
+            .num
+            .or(cfg.max_d)
+            .or(written.map(|w| w.max_d))
+            .unwrap_or(128.0),
+    };
+    let warning = written.filter(|w| !w.close(&from_flags)).map(|w| {
+        format!(
+            "view {id}: the flags give d_min {}, interval {}, {} hypotheses, but {} (written by              inference) says d_min {}, interval {}, {} hypotheses; scoring with the flags",
+            from_flags.start,
+            from_flags.interval,
+            from_flags.max_d,
+            pred_cam.display(),
+            w.start,
+            w.interval,
+            w.max_d
+        )
+    });
+    Ok((from_flags, warning))
 }
 
 /// The depth metrics of one view.
@@ -286,14 +443,28 @@ pub struct DepthReport {
     pub skipped: Vec<(usize, String)>,
     /// Notes (no uncertainty maps, ...).
     pub notes: Vec<String>,
+    /// Flags that disagree with the units inference wrote beside the maps, per view.
+    pub warnings: Vec<String>,
 }
 
 /// Evaluates every final depth map `%08d_flowN.pfm` in `pred` (N stages, [`OutputNames::detect`];
-/// the earlier stages' `%08d_flow{1..N-1}.pfm` where present) against
-/// the BlendedMVS-layout scene `gt` (`rendered_depth_maps/%08d.pfm`, `cams/%08d_cam.txt`, and for
-/// the AUROC `cams/pair.txt` and `occlusion/%08d_%08d.png`). The GT is bilinearly resized to each
-/// prediction's size ([`resize_bilinear`]); d_min and Δ come from the scene's cam file.
+/// the earlier stages' `%08d_flow{1..N-1}.pfm` where present) against the scene `gt`, read
+/// through its layout's templates as inference reads it (the GT depth maps, for the AUROC the
+/// pair list and occlusion masks). The GT is bilinearly resized to each prediction's size
+/// ([`resize_bilinear`]). d_min, Δ and the number of hypotheses come from the
+/// `cam_%08d_flowN.txt` inference wrote beside each map (the interval scale it used included);
+/// the flags of `cfg` override them (with a warning where they disagree), and a folder without
+/// those cam files is scored with the scene's cam files and the flags. A folder whose run
+/// fingerprints differ is an error ([`crate::inference::folder_fingerprint`]).
 pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<DepthReport> {
+    // Maps of runs with different settings are not one prediction.
+    let fingerprint = crate::inference::folder_fingerprint(pred)?;
+    let layout = cfg
+        .layout
+        .or(fingerprint.as_ref().map(|f| f.layout))
+        .unwrap_or_default();
+    let scan = cfg.scan.or(fingerprint.as_ref().and_then(|f| f.scan));
+    let scene = GtScene::open(gt, layout, scan)?;
     let names = OutputNames::detect(pred)?;
     let ids = names.views()?;
     if ids.is_empty() {
@@ -305,17 +476,21 @@ pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<D
             ),
         ));
     }
-    let pairs = crate::io::pair::read_pair(&gt.join("cams/pair.txt")).ok();
+    let pairs = scene.pairs();
     let mut notes = Vec::new();
     let mut skipped = Vec::new();
-    let views: Vec<std::result::Result<ViewDepthReport, (usize, Error)>> = ids
+    let mut warnings = Vec::new();
+    let views: Vec<std::result::Result<(ViewDepthReport, Option<String>), (usize, Error)>> = ids
         .par_iter()
-        .map(|&id| evaluate_view(&names, gt, id, pairs.as_ref(), cfg))
+        .map(|&id| evaluate_view(&names, &scene, id, pairs.as_ref(), cfg))
         .collect();
     let mut reports = Vec::new();
     for v in views {
         match v {
-            Ok(r) => reports.push(r),
+            Ok((r, w)) => {
+                reports.push(r);
+                warnings.extend(w);
+            }
             Err((id, e)) => skipped.push((id, e.to_string())),
         }
     }
@@ -343,7 +518,7 @@ pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<D
         notes.push(format!(
             "AUROC skipped: no pair uncertainty map like {} with an occlusion mask in {}",
             uncert_path(&names, cfg, ids[0], ids[0] + 1).display(),
-            gt.join("occlusion").display()
+            scene.occlusion_hint()
         ));
     }
     Ok(DepthReport {
@@ -353,6 +528,7 @@ pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<D
         mean,
         mean_auroc,
         notes,
+        warnings,
     })
 }
 
@@ -371,26 +547,28 @@ fn uncert_path(
 
 fn evaluate_view(
     names: &OutputNames,
-    gt: &Path,
+    scene: &GtScene,
     id: usize,
     pairs: Option<&crate::io::pair::PairList>,
     cfg: &DepthEvalConfig,
-) -> std::result::Result<ViewDepthReport, (usize, Error)> {
-    evaluate_view_inner(names, gt, id, pairs, cfg).map_err(|e| (id, e))
+) -> std::result::Result<(ViewDepthReport, Option<String>), (usize, Error)> {
+    evaluate_view_inner(names, scene, id, pairs, cfg).map_err(|e| (id, e))
 }
 
 fn evaluate_view_inner(
     names: &OutputNames,
-    gt: &Path,
+    scene: &GtScene,
     id: usize,
     pairs: Option<&crate::io::pair::PairList>,
     cfg: &DepthEvalConfig,
-) -> Result<ViewDepthReport> {
-    let gt_depth =
-        crate::io::pfm::read_pfm_map(&gt.join(format!("rendered_depth_maps/{id:08}.pfm")))?;
-    let (_, range) = crate::io::cam::read_cam(&gt.join(format!("cams/{id:08}_cam.txt")))?;
-    let interval = range.interval * cfg.interval_scale;
-    let max_d = range.num.unwrap_or(cfg.max_d);
+) -> Result<(ViewDepthReport, Option<String>)> {
+    let gt_depth = crate::io::pfm::read_pfm_map(&scene.depth(id)?)?;
+    let (units, warning) = view_units(names, scene, id, cfg)?;
+    let Units {
+        start,
+        interval,
+        max_d,
+    } = units;
     let mut stages = Vec::new();
     for stage in 1..=names.stages() {
         let path = names.stage_depth(id, stage);
@@ -399,13 +577,15 @@ fn evaluate_view_inner(
         }
         let p = crate::io::pfm::read_pfm_map(&path)?;
         let g = resize_bilinear(&gt_depth, p.width(), p.height());
-        stages.push((stage, depth_metrics(&p, &g, range.start, interval, max_d)?));
+        stages.push((stage, depth_metrics(&p, &g, start, interval, max_d)?));
     }
     let (mut scores, mut labels, mut n_pairs) = (Vec::new(), Vec::new(), 0);
     for &(src, _) in pairs.and_then(|p| p.sources_of(id)).unwrap_or(&[]) {
         let up = uncert_path(names, cfg, id, src);
-        let occ_path = gt.join(format!("occlusion/{id:08}_{src:08}.png"));
-        if !up.exists() || !occ_path.exists() {
+        let Some(occ_path) = scene.occlusion(id, src) else {
+            continue;
+        };
+        if !up.exists() {
             continue;
         }
         let u = crate::io::pfm::read_pfm_map(&up)?;
@@ -414,7 +594,7 @@ fn evaluate_view_inner(
             .to_luma8();
         let occ_small = resize_nearest(crate::io::image::luma_view(&occ), u.width(), u.height());
         let g = resize_bilinear(&gt_depth, u.width(), u.height());
-        let valid = valid_depths(range.start, interval, max_d);
+        let valid = valid_depths(start, interval, max_d);
         Zip::from(u.view())
             .and(g.view())
             .and(&occ_small)
@@ -426,12 +606,13 @@ fn evaluate_view_inner(
             });
         n_pairs += 1;
     }
-    Ok(ViewDepthReport {
+    let report = ViewDepthReport {
         view: id,
         stages,
         auroc: auroc(&scores, &labels),
         auroc_pairs: n_pairs,
-    })
+    };
+    Ok((report, warning))
 }
 
 /// `pattern` with `{ref}`/`{ref:08}` and `{src}`/`{src:08}` replaced by 8-digit ids.

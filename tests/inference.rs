@@ -41,7 +41,12 @@ fn scene(dir: &Path, seed: u64) -> PathBuf {
 
 /// Random weights of `model` saved as `dir/name.safetensors` (no `.yaml` beside it).
 fn random_checkpoint(dir: &Path, name: &str, model: &ModelConfig) -> PathBuf {
-    tch::manual_seed(7);
+    seeded_checkpoint(dir, name, model, 7)
+}
+
+/// [`random_checkpoint`] with the weights drawn from `seed`.
+fn seeded_checkpoint(dir: &Path, name: &str, model: &ModelConfig, seed: i64) -> PathBuf {
+    tch::manual_seed(seed);
     let vs = VarStore::new(Device::Cpu);
     let _net = VisMvsNet::new(&vs.root(), model);
     let path = dir.join(format!("{name}.safetensors"));
@@ -150,14 +155,27 @@ fn every_output_exists_with_the_right_size_and_a_rerun_skips_done_views() {
         );
     }
 
-    // A second run computes nothing; one missing file makes only that view run again.
+    // A second run computes nothing and its summary still counts every view as done, with the
+    // records of the first; one missing file makes only that view run again.
     let s2 = run_quiet(&cfg);
-    assert_eq!((s2.views_done, s2.views_skipped_existing), (0, 4));
-    assert_eq!(s2.seconds_per_view, None);
+    assert_eq!(
+        (s2.views_done, s2.views_computed, s2.views_skipped_existing),
+        (4, 0, 4)
+    );
+    assert_eq!(s2.views, s.views);
+    assert_eq!(s2.seconds_per_view, s.seconds_per_view);
     std::fs::remove_file(names.prob(2, 1)).unwrap();
     let s3 = run_quiet(&cfg);
-    assert_eq!((s3.views_done, s3.views_skipped_existing), (1, 3));
-    assert_eq!(s3.views[0].view, 2);
+    assert_eq!(
+        (s3.views_done, s3.views_computed, s3.views_skipped_existing),
+        (4, 1, 3)
+    );
+    assert_eq!(
+        s3.views.iter().map(|d| d.view).collect::<Vec<_>>(),
+        [0, 1, 2, 3]
+    );
+    assert_ne!(s3.views[2], s.views[2], "view 2 was computed again");
+    assert_eq!(read_summary(&out), s3);
     assert!(names.prob(2, 1).is_file());
 }
 
@@ -579,7 +597,7 @@ fn the_binary_prints_each_failed_view_and_its_reason_on_stderr() {
 /// The large-block pool (vismvs-infer's default for tensors of 64 MiB and more; here for every
 /// tensor of 100 KiB and more, so that the small test scene moves blocks through it hundreds of
 /// times: cut, joined with `mremap`, reused) changes no byte of the outputs against libtorch's
-/// own allocator, and says on stderr that it served the blocks.
+/// own allocator, and says on stderr that it served the blocks (with `--verbose`).
 #[test]
 fn the_block_pool_changes_no_output_byte() {
     let tmp = tmpdir();
@@ -587,7 +605,15 @@ fn the_block_pool_changes_no_output_byte() {
     let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
     let infer = |pool: &str, out: &Path| {
         let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
-            .args(["--layout", "blended", "--num-src", "2", "--threads", "2"])
+            .args([
+                "--layout",
+                "blended",
+                "--num-src",
+                "2",
+                "--threads",
+                "2",
+                "--verbose",
+            ])
             .args(["--depth-nums", "16,8,4", "--block-pool-mib", pool])
             .arg("--data")
             .arg(&data)
@@ -614,7 +640,8 @@ fn the_block_pool_changes_no_output_byte() {
         .unwrap_or_else(|| panic!("{line}"));
     assert!(reused > 100, "{line}");
     assert!(!infer("0", &without).contains("block pool"));
-    // The run records (summary.json, infer.yaml) name their own folder and timings.
+    // The run records (summary.json, infer.yaml, fingerprint.json) name their own folder and
+    // timings.
     let outputs = |dir: &Path| {
         let mut files = files_under(dir);
         files.retain(|p, _| p.extension().is_some_and(|x| x != "json" && x != "yaml"));
@@ -631,7 +658,15 @@ fn the_block_pool_changes_no_output_byte() {
         );
     }
     let bad = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
-        .args(["--block-pool-mib=-1", "--data", "x"])
+        .args([
+            "--block-pool-mib=-1",
+            "--data",
+            "x",
+            "--checkpoint",
+            "c",
+            "--out",
+            "o",
+        ])
         .output()
         .unwrap();
     assert_eq!(bad.status.code(), Some(2));
@@ -666,4 +701,470 @@ fn vismvs_infer_starts_without_allocator_warnings() {
         let line = format!("opt.oversize_threshold: {threshold}\n");
         assert!(stats.contains(&line), "MALLOC_CONF={conf}: no {line:?}");
     }
+}
+
+/// Runs the vismvs-infer binary on the tiny scene (views 0 and 1, one thread, the blended layout
+/// unless `extra` names one) with `extra` flags; returns the exit code and stderr.
+fn infer_bin(data: &Path, ckpt: &Path, out: &Path, extra: &[&str]) -> (Option<i32>, String) {
+    let layout: &[&str] = if extra.contains(&"--layout") {
+        &[]
+    } else {
+        &["--layout", "blended"]
+    };
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+        .args(layout)
+        .args(["--threads", "1", "--views", "0,1"])
+        .args(["--depth-nums", "8,4,4"])
+        .arg("--data")
+        .arg(data)
+        .arg("--checkpoint")
+        .arg(ckpt)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap();
+    (
+        run.status.code(),
+        String::from_utf8_lossy(&run.stderr).into_owned(),
+    )
+}
+
+/// Every file under `dir` with its bytes and modification time.
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>, std::time::SystemTime)> {
+    files_under(dir)
+        .into_iter()
+        .map(|(p, bytes)| {
+            let t = std::fs::metadata(dir.join(&p)).unwrap().modified().unwrap();
+            (p, bytes, t)
+        })
+        .collect()
+}
+
+#[test]
+fn a_rerun_with_other_settings_is_refused_untouched_unless_overwrite_and_the_record_agrees() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 17);
+    let a = seeded_checkpoint(tmp.path(), "a", &ModelConfig::default(), 7);
+    let b = seeded_checkpoint(tmp.path(), "b", &ModelConfig::default(), 8);
+    let out = tmp.path().join("out");
+    let (code, err) = infer_bin(&data, &a, &out, &["--num-src", "2"]);
+    assert_eq!(code, Some(0), "{err}");
+    let before = snapshot(&out);
+    let fp = vismvsnet::inference::folder_fingerprint(&out)
+        .unwrap()
+        .expect("the run wrote its fingerprint");
+    assert_eq!((fp.num_src, fp.depth_nums.clone()), (2, vec![8, 4, 4]));
+    // mtimes have a coarse grain on some file systems: a change must show in them.
+    std::thread::sleep(std::time::Duration::from_millis(20));
+
+    // Another checkpoint, size and source count: refused, naming the first differing setting,
+    // one line, nothing in the folder changed. Each setting on its own is named too.
+    let size = ["--width", "32", "--height", "32"];
+    for (ckpt, extra, named) in [
+        (&b, [&["--num-src", "1"][..], &size].concat(), "checkpoint"),
+        (&a, [&["--num-src", "2"][..], &size].concat(), "image size"),
+        (&a, vec!["--num-src", "1"], "source views"),
+        (
+            &a,
+            vec!["--num-src", "2", "--interval-scale", "0.5"],
+            "interval scale",
+        ),
+        (
+            &a,
+            vec!["--num-src", "2", "--precision", "bf16"],
+            "precision",
+        ),
+    ] {
+        let (code, err) = infer_bin(&data, ckpt, &out, &extra);
+        assert_eq!(code, Some(2), "{extra:?}: {err}");
+        let line = err.trim_end();
+        assert_eq!(line.lines().count(), 1, "{extra:?}: one line: {err}");
+        assert!(
+            line.contains(&format!("maps made with {named} ")) && line.contains("--overwrite"),
+            "{extra:?} should name {named}: {line}"
+        );
+        assert!(snapshot(&out) == before, "{extra:?} changed the folder");
+    }
+
+    // With --overwrite: every view recomputed with the new settings, and nothing of the old
+    // run left (the second source's uncertainty maps, the old sizes).
+    let new = [&["--num-src", "1"][..], &size].concat();
+    let (code, err) = infer_bin(&data, &b, &out, &[&new[..], &["--overwrite"]].concat());
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("--overwrite: removed"), "{err}");
+    let fp = vismvsnet::inference::folder_fingerprint(&out)
+        .unwrap()
+        .unwrap();
+    assert_eq!(fp.checkpoint, b);
+    assert_eq!(fp.num_src, 1);
+    assert!(fp.image_size.contains("cover 32x32"), "{}", fp.image_size);
+    let s = read_summary(&out);
+    assert_eq!((s.views_done, s.views_computed), (2, 2));
+    assert_eq!(s.checkpoint, b);
+    let recorded = std::fs::read_to_string(out.join("infer.yaml")).unwrap();
+    assert!(recorded.contains("num_src: 1"), "{recorded}");
+    assert!(recorded.contains("b.safetensors"), "{recorded}");
+    let names = OutputNames::new(&out, 3);
+    let cfg = InferConfig {
+        write_uncertainty: true,
+        previews: true,
+        colmap: false,
+        ..InferConfig::default()
+    };
+    let mut expected: Vec<PathBuf> = ["fingerprint.json", "infer.yaml", "summary.json"]
+        .iter()
+        .map(|n| out.join(n))
+        .collect();
+    for d in &s.views {
+        assert_eq!(d.sources.len(), 1);
+        expected.extend(names.required(&cfg, d.view, &d.sources));
+        assert_finite(&names.depth(d.view), 16, 16);
+    }
+    expected.sort();
+    let mut found: Vec<PathBuf> = files_under(&out).into_keys().map(|p| out.join(p)).collect();
+    found.sort();
+    assert_eq!(found, expected);
+
+    // A resumed run (one view's depth map gone) counts both views as done.
+    std::fs::remove_file(names.depth(1)).unwrap();
+    let (code, err) = infer_bin(&data, &b, &out, &new);
+    assert_eq!(code, Some(0), "{err}");
+    let s = read_summary(&out);
+    assert_eq!(
+        (s.views_done, s.views_computed, s.views_skipped_existing),
+        (2, 1, 1)
+    );
+    assert_eq!(s.views.iter().map(|d| d.view).collect::<Vec<_>>(), [0, 1]);
+
+    // Outputs without a fingerprint (an older version's folder): refused, the fix named.
+    std::fs::remove_file(out.join("fingerprint.json")).unwrap();
+    let (code, err) = infer_bin(&data, &b, &out, &new);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("no fingerprint.json") && err.contains("--overwrite"),
+        "{err}"
+    );
+}
+
+#[test]
+fn fusion_and_evaluation_refuse_a_folder_of_mixed_settings() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 18);
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    let out = tmp.path().join("out");
+    for shard in ["0/2", "1/2"] {
+        let (code, err) = infer_bin(&data, &ckpt, &out, &["--num-src", "2", "--shard", shard]);
+        assert_eq!(code, Some(0), "{err}");
+    }
+    // Shards of the same settings are one run: fine.
+    let fp = vismvsnet::inference::folder_fingerprint(&out)
+        .unwrap()
+        .unwrap();
+    let report = vismvsnet::metrics::evaluate_depth(
+        &out,
+        &data,
+        &vismvsnet::metrics::DepthEvalConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(report.views.len(), 2);
+    // One shard's record says it ran with another source count (as a shard started with other
+    // flags before the first one wrote its fingerprint would).
+    let other = vismvsnet::inference::Fingerprint { num_src: 3, ..fp };
+    std::fs::write(
+        out.join("fingerprint.shard-1-of-2.json"),
+        serde_json::to_string(&other).unwrap(),
+    )
+    .unwrap();
+    let e = vismvsnet::metrics::evaluate_depth(
+        &out,
+        &data,
+        &vismvsnet::metrics::DepthEvalConfig::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("mixes the outputs of runs with different settings")
+            && e.contains("fingerprint.shard-0-of-2.json has source views 2")
+            && e.contains("fingerprint.shard-1-of-2.json has 3"),
+        "{e}"
+    );
+    let fuse = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
+        .arg("--data")
+        .arg(&out)
+        .arg("--pair")
+        .arg(data.join("cams/pair.txt"))
+        .arg("--out")
+        .arg(tmp.path().join("fused.ply"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&fuse.stderr);
+    assert!(!fuse.status.success(), "{err}");
+    assert!(err.contains("mixes the outputs"), "{err}");
+    assert!(!tmp.path().join("fused.ply").exists());
+}
+
+#[test]
+fn with_stderr_in_a_file_each_view_gets_one_plain_line() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 19);
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    let out = tmp.path().join("out");
+    let log = tmp.path().join("log.txt");
+    let infer = |views: &str| {
+        let status = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+            .args(["--layout", "blended", "--threads", "1", "--num-src", "2"])
+            .args(["--depth-nums", "8,4,4", "--views", views])
+            // Sources without view 3 in the second run: the first run's maps stay complete.
+            .args(["--write-uncertainty", "false"])
+            .arg("--data")
+            .arg(&data)
+            .arg("--checkpoint")
+            .arg(&ckpt)
+            .arg("--out")
+            .arg(&out)
+            .stderr(std::fs::File::create(&log).unwrap())
+            .status()
+            .unwrap();
+        (status.code(), std::fs::read_to_string(&log).unwrap())
+    };
+    let (code, first) = infer("0,1");
+    assert_eq!(code, Some(0), "{first}");
+    std::fs::write(data.join("blended_images/00000003.jpg"), b"not an image").unwrap();
+    let (code, second) = infer("0,1,2,3");
+    assert_eq!(code, Some(1), "{second}");
+    for (log, expected) in [
+        (&first, &["done", "done"][..]),
+        (
+            &second,
+            &["skipped: complete", "skipped: complete", "done", "FAILED"][..],
+        ),
+    ] {
+        for (v, what) in expected.iter().enumerate() {
+            let prefix = format!("view {v:08} ");
+            let lines: Vec<&str> = log.lines().filter(|l| l.starts_with(&prefix)).collect();
+            assert_eq!(lines.len(), 1, "view {v}: {log}");
+            assert!(lines[0][prefix.len()..].starts_with(what), "{}", lines[0]);
+        }
+        assert_eq!(
+            log.lines().filter(|l| l.starts_with("view ")).count(),
+            expected.len(),
+            "{log}"
+        );
+        // The allocator's diagnostic only with --verbose.
+        assert!(!log.contains("block pool"), "{log}");
+    }
+    assert!(second.contains("00000003.jpg"), "{second}");
+    assert!(
+        first.contains("2 view(s) to compute, 0 already complete"),
+        "{first}"
+    );
+}
+
+/// The scene of [`scene`] copied into the DTU layout as scan 1 of the root `dir/dtu`:
+/// `Rectified/scan1/rect_{v+1:03}_3_r5000.png`, `Cameras/`, `Depths/scan1/depth_map_{v:04}.pfm`.
+fn dtu_copy(blended: &Path, dir: &Path) -> PathBuf {
+    let root = dir.join("dtu");
+    for d in ["Rectified/scan1", "Cameras", "Depths/scan1"] {
+        std::fs::create_dir_all(root.join(d)).unwrap();
+    }
+    for v in 0..VIEWS {
+        // Images are read by their content: the JPEG bytes under the .png name are fine.
+        std::fs::copy(
+            blended.join(format!("blended_images/{v:08}.jpg")),
+            root.join(format!("Rectified/scan1/rect_{:03}_3_r5000.png", v + 1)),
+        )
+        .unwrap();
+        let cam = format!("{v:08}_cam.txt");
+        std::fs::copy(
+            blended.join("cams").join(&cam),
+            root.join("Cameras").join(&cam),
+        )
+        .unwrap();
+        std::fs::copy(
+            blended.join(format!("rendered_depth_maps/{v:08}.pfm")),
+            root.join(format!("Depths/scan1/depth_map_{v:04}.pfm")),
+        )
+        .unwrap();
+    }
+    std::fs::copy(blended.join("cams/pair.txt"), root.join("Cameras/pair.txt")).unwrap();
+    root
+}
+
+#[test]
+fn depth_evaluation_takes_the_layout_and_the_units_inference_used() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 20);
+    let dtu = dtu_copy(&data, tmp.path());
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    let out = tmp.path().join("out");
+    // The DTU preset's interval scale 0.75, at the scene's own size.
+    let (code, err) = infer_bin(
+        &dtu,
+        &ckpt,
+        &out,
+        &[
+            "--layout",
+            "dtu",
+            "--scan",
+            "1",
+            "--num-src",
+            "2",
+            "--width",
+            "64",
+            "--height",
+            "48",
+        ],
+    );
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(
+        vismvsnet::inference::folder_fingerprint(&out)
+            .unwrap()
+            .unwrap()
+            .interval_scale,
+        0.75
+    );
+    let eval = |flags: &[&str]| {
+        let json = tmp.path().join("eval.json");
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+            .args(["depth", "--pred"])
+            .arg(&out)
+            .arg("--gt")
+            .arg(&dtu)
+            .arg("--json")
+            .arg(&json)
+            .args(flags)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+        assert!(run.status.success(), "{flags:?}: {stderr}");
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        (report["mean"].clone(), stderr)
+    };
+    // Layout and scan from the fingerprint, units from the cam files beside the maps: the same
+    // scores as with every flag given, and no warning.
+    let (bare, said) = eval(&[]);
+    assert!(!said.contains("warning"), "{said}");
+    let (flagged, said) = eval(&["--layout", "dtu", "--scan", "1", "--interval-scale", "0.75"]);
+    assert!(!said.contains("warning"), "{said}");
+    assert_eq!(bare, flagged);
+    assert!(bare[0][4].as_u64() == Some(2), "two views scored: {bare}");
+    // Another interval scale scores in other units, and says so.
+    let (other, said) = eval(&["--interval-scale", "1"]);
+    assert_ne!(other, bare);
+    assert!(
+        said.contains("warning: view 0: the flags give") && said.contains("cam_00000000_flow3.txt"),
+        "{said}"
+    );
+    // The scene read as the blended layout has no such files: an error naming one.
+    let json = tmp.path().join("x.json");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+        .args(["depth", "--layout", "blended", "--pred"])
+        .arg(&out)
+        .arg("--gt")
+        .arg(&dtu)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        stderr.contains("rendered_depth_maps/00000000.pfm"),
+        "{stderr}"
+    );
+}
+
+/// vismvs-infer with exactly `args`; returns the exit code and stderr.
+fn infer_args(args: &[std::ffi::OsString]) -> (Option<i32>, String) {
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-infer"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        run.status.code(),
+        String::from_utf8_lossy(&run.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn the_first_errors_a_newcomer_meets_say_what_to_do() {
+    let tmp = tmpdir();
+    let data = scene(tmp.path(), 22);
+    let ckpt = random_checkpoint(tmp.path(), "rand", &ModelConfig::default());
+    let out = tmp.path().join("out");
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let base = |ckpt: &Path| {
+        vec![
+            os("--data"),
+            data.clone().into_os_string(),
+            os("--checkpoint"),
+            ckpt.to_path_buf().into_os_string(),
+            os("--out"),
+            out.clone().into_os_string(),
+            os("--threads"),
+            os("1"),
+        ]
+    };
+
+    // An official checkpoint (torch.save: a zip archive, or a legacy pickle), given as is.
+    for (name, bytes) in [
+        (
+            "20000.tar",
+            &b"PK\x03\x04\x14\x00\x00\x00 archive/data.pkl"[..],
+        ),
+        ("legacy.pth", &b"\x80\x02\x8a\x0al\xfc\x9cF\xf9 j\xa8P"[..]),
+    ] {
+        let tar = tmp.path().join(name);
+        std::fs::write(&tar, bytes).unwrap();
+        let (code, err) = infer_args(&[base(&tar), vec![os("--layout"), os("blended")]].concat());
+        assert_eq!(code, Some(2), "{err}");
+        assert!(
+            err.contains("a PyTorch checkpoint")
+                && err.contains("scripts/convert_checkpoint.py")
+                && err.contains(name),
+            "{err}"
+        );
+        assert!(!out.exists(), "a failed run leaves no output folder");
+    }
+
+    // A BlendedMVS scene read with the default (general) layout.
+    let (code, err) = infer_args(&base(&ckpt));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("pair.txt")
+            && err.contains("looks like the blended layout (it has cams/pair.txt)")
+            && err.contains("add --layout blended"),
+        "{err}"
+    );
+    assert!(!out.exists(), "a failed run leaves no output folder");
+
+    // No --out: clap's own message, not a failed run into "".
+    let (code, err) = infer_args(&base(&ckpt)[..4]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("required arguments were not provided") && err.contains("--out"),
+        "{err}"
+    );
+    assert!(!err.contains("inference into"), "{err}");
+
+    // A view whose every source is unreadable is reported against the scene's pair.txt, not the
+    // filtered copy inference reads.
+    for v in 1..VIEWS {
+        std::fs::write(data.join(format!("blended_images/{v:08}.jpg")), b"broken").unwrap();
+    }
+    let s = run(&config(&data, &ckpt, &out), &mut |_| {}).unwrap();
+    let f = s
+        .views_failed
+        .iter()
+        .find(|f| f.view == 0)
+        .expect("view 0 fails");
+    assert!(
+        f.reason
+            .contains(&data.join("cams/pair.txt").display().to_string())
+            && f.reason.contains("view 0 has 0 source view(s)")
+            && !f.reason.contains(".pair.readable"),
+        "{}",
+        f.reason
+    );
 }

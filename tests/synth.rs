@@ -543,3 +543,41 @@ fn layout_cycle_gives_each_scene_its_layout() {
         ]
     );
 }
+
+#[test]
+fn the_binary_refuses_a_non_empty_folder_unless_overwrite() {
+    let tmp = tmpdir();
+    let out = tmp.path().join("data");
+    // An earlier, larger dataset's leftovers, and a file of the user's.
+    std::fs::create_dir_all(out.join("scene_007/cams")).unwrap();
+    std::fs::write(out.join("notes.txt"), "mine").unwrap();
+    let synth = |extra: &[&str]| {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-synth"))
+            .arg("--out")
+            .arg(&out)
+            .args(["--views", "3", "--width", "64", "--height", "48"])
+            .args(["--supersampling", "1"])
+            .args(extra)
+            .output()
+            .unwrap();
+        (
+            run.status.success(),
+            String::from_utf8_lossy(&run.stderr).into_owned(),
+        )
+    };
+    let (ok, err) = synth(&[]);
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains("is not empty") && err.contains("--overwrite"),
+        "{err}"
+    );
+    assert!(!out.join("scene_000").exists() && out.join("scene_007").exists());
+    let (ok, err) = synth(&["--overwrite"]);
+    assert!(ok, "{err}");
+    assert!(out.join("scene_000/cams/pair.txt").is_file());
+    assert!(!out.join("scene_007").exists(), "stale scene left");
+    assert_eq!(
+        std::fs::read_to_string(out.join("notes.txt")).unwrap(),
+        "mine"
+    );
+}

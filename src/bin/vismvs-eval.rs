@@ -2,6 +2,7 @@
 use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
+use vismvsnet::data::Layout;
 use vismvsnet::metrics::{self, DepthEvalConfig, PointMetricsConfig};
 
 /// Evaluate predictions against ground truth.
@@ -19,15 +20,26 @@ enum What {
         /// The inference output folder.
         #[arg(long)]
         pred: PathBuf,
-        /// The scene (rendered_depth_maps/, cams/, occlusion/).
+        /// The scene, read as vismvs-infer reads it: its folder, or the DTU root (with --scan).
         #[arg(long)]
         gt: PathBuf,
-        /// Hypotheses when a cam file gives none.
-        #[arg(long, default_value_t = 128.0)]
-        max_d: f64,
-        /// Multiplies the cam files' depth interval.
-        #[arg(long, default_value_t = 1.0)]
-        interval_scale: f64,
+        /// The scene's layout: general, blended, dtu or tnt [default: the one the prediction
+        /// folder's fingerprint.json names, else blended].
+        #[arg(long)]
+        layout: Option<Layout>,
+        /// DTU scan number [default: the fingerprint's].
+        #[arg(long)]
+        scan: Option<u32>,
+        /// Hypotheses when the scene's cam file gives none [default: the number in the
+        /// cam_%08d_flowN.txt inference wrote beside each map, else 128]. Overrides it, with a
+        /// warning where they disagree.
+        #[arg(long)]
+        max_d: Option<f64>,
+        /// Multiplies the scene's cam file interval [default: the interval of the cam file
+        /// inference wrote beside each map, else 1]. Overrides it, with a warning where they
+        /// disagree.
+        #[arg(long)]
+        interval_scale: Option<f64>,
         /// Pair uncertainty file names ({ref}, {src} become 8-digit ids) [default: the folder's
         /// own, {ref:08}_flowN_uncert_{src:08}.pfm for an N-stage network].
         #[arg(long)]
@@ -118,12 +130,16 @@ fn run(a: Args) -> anyhow::Result<()> {
         What::Depth {
             pred,
             gt,
+            layout,
+            scan,
             max_d,
             interval_scale,
             uncert_pattern,
             json,
         } => {
             let cfg = DepthEvalConfig {
+                layout,
+                scan,
                 max_d,
                 interval_scale,
                 uncert_pattern,
@@ -210,6 +226,15 @@ fn depth(
     }
     for n in &r.notes {
         eprintln!("note: {n}");
+    }
+    if let Some(w) = r.warnings.first() {
+        eprintln!("warning: {w}");
+        if r.warnings.len() > 1 {
+            eprintln!(
+                "warning: ... and {} more view(s) like it",
+                r.warnings.len() - 1
+            );
+        }
     }
     write_json(json, &r)
 }

@@ -65,6 +65,8 @@ fn run(a: Args) -> anyhow::Result<()> {
             a.prob_thresholds
         )
     })?;
+    // Maps of runs with different settings must not be fused together.
+    vismvsnet::inference::folder_fingerprint(&a.data)?;
     let pairs = vismvsnet::io::pair::read_pair(&a.pair)?;
     let cfg = FusionConfig {
         prob_thresholds,

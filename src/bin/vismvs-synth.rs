@@ -1,5 +1,7 @@
 //! Renders synthetic occlusion-heavy scenes in the BlendedMVS layout (see `vismvsnet::synth`).
+use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -54,6 +56,10 @@ struct Args {
     /// occlusion mask against that source.
     #[arg(long)]
     preview: Option<PathBuf>,
+    /// Render into a non-empty --out: first remove what an earlier run wrote there (scene_NNN
+    /// folders, the lists, synth.json).
+    #[arg(long)]
+    overwrite: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -93,6 +99,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     if layouts.is_empty() {
         anyhow::bail!("--layout needs at least one layout");
     }
+    vismvsnet::synth::prepare_output(&a.out, a.overwrite)?;
     let base = if a.plain {
         SceneConfig::plain()
     } else {
@@ -123,7 +130,21 @@ fn run(a: Args) -> anyhow::Result<()> {
         "{elapsed_precise} [{bar:40}] {pos}/{len} {msg}",
     )?);
     let t0 = std::time::Instant::now();
-    let summary = render_dataset(&cfg, a.scenes, a.seed, &a.out, &|n| bar.set_position(n))?;
+    // Not a terminal (a batch job's log file): the bar is hidden, a plain line per scene instead.
+    let plain = !std::io::stderr().is_terminal();
+    let (units, scenes_done) = (cfg.progress_units(), AtomicU64::new(0));
+    let tick = |n: u64| {
+        bar.set_position(n);
+        let done = n / units;
+        if plain && scenes_done.fetch_max(done, Ordering::Relaxed) < done {
+            eprintln!(
+                "scene {done}/{} rendered ({:.1} s)",
+                a.scenes,
+                t0.elapsed().as_secs_f64()
+            );
+        }
+    };
+    let summary = render_dataset(&cfg, a.scenes, a.seed, &a.out, &tick)?;
     bar.finish_and_clear();
     for s in &summary.scenes {
         println!(

@@ -88,6 +88,31 @@ impl std::str::FromStr for Layout {
 }
 
 impl Layout {
+    /// The name in configs and on the command line (`blended`, `dtu`, `tnt`, `general`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::Blended => "blended",
+            Layout::Dtu => "dtu",
+            Layout::Tnt => "tnt",
+            Layout::General => "general",
+        }
+    }
+
+    /// The layout the folder `dir` looks like, with the files that say so (for the error of a
+    /// scene read with another layout). Tanks and Temples scenes with `cams/` instead of
+    /// `cams_s/` look like the general layout, which reads them the same way.
+    pub fn guess(dir: &Path) -> Option<(Layout, &'static str)> {
+        [
+            (Layout::Blended, "cams/pair.txt", "blended_images"),
+            (Layout::Dtu, "Cameras/pair.txt", "Rectified"),
+            (Layout::Tnt, "pair.txt", "cams_s"),
+            (Layout::General, "pair.txt", "images"),
+        ]
+        .into_iter()
+        .find(|(_, a, b)| dir.join(a).is_file() && dir.join(b).is_dir())
+        .map(|(l, a, _)| (l, a))
+    }
+
     /// The folder layout the official loaders read.
     pub fn paths(self) -> LayoutPaths {
         let s = |x: &str| x.to_string();

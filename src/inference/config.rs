@@ -101,6 +101,10 @@ pub struct InferConfig {
     pub previews: bool,
     /// Write COLMAP `.geometric.bin` depth maps.
     pub colmap: bool,
+    /// Remove every inference output of the folder first and recompute every view, whatever
+    /// settings made them (`--overwrite`; never read from a config file).
+    #[serde(skip)]
+    pub overwrite: bool,
 }
 
 impl Default for InferConfig {
@@ -126,6 +130,7 @@ impl Default for InferConfig {
             write_uncertainty: true,
             previews: true,
             colmap: false,
+            overwrite: false,
         }
     }
 }
@@ -277,6 +282,12 @@ impl InferConfig {
         if let Some(s) = self.shard {
             if s.count == 0 || s.index >= s.count {
                 return bad(format!("shard {s}: need 0 <= index < count"));
+            }
+            if self.overwrite {
+                return bad(format!(
+                    "--overwrite with --shard {s} would remove the other shards' outputs: \
+                     clear the folder once (or choose another --out), then run the shards"
+                ));
             }
         }
         Ok(())

@@ -12,16 +12,18 @@
 //!   final probability, 0..1) (with `previews`); `%08d.geometric.bin` (with `colmap`).
 //!
 //! Every file is written atomically and the depth map last, so a view whose files all exist is
-//! complete and a re-run skips it. `summary.json` (`summary.shard-I-of-N.json` for a shard)
-//! reports the run; `infer.yaml` holds the resolved settings and the model config.
+//! complete and a re-run skips it, provided the folder's run fingerprint (`fingerprint.json`,
+//! [`Fingerprint`]) equals the run's: a folder made with other settings is refused unless
+//! `overwrite`. `summary.json` (`summary.shard-I-of-N.json` for a shard) reports the run, the views
+//! of earlier runs included; `infer.yaml` holds the resolved settings and the model config.
 //!
 //! Memory: the network runs under no-grad in eval mode, features one view at a time and pair
 //! volumes in fixed-size groups, so memory does not grow with the number of source views; nothing
 //! of a view is kept once its files are written.
 //!
-//! The parts: `config` (the settings), `network` (model config, stages, weights), `views` (which
-//! views, which datasets), `view` (one view through the network), `outputs` (its files),
-//! `summary` (what the run reports). [`run`] ties them together and reports progress as
+//! The parts: `config` (the settings), `fingerprint` (what made a folder), `network` (model
+//! config, stages, weights), `views` (which views, which datasets), `view` (one view through the
+//! network), `outputs` (its files), `summary` (what the run reports). [`run`] ties them together and reports progress as
 //! [`Event`]s; it prints nothing.
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -32,6 +34,7 @@ use crate::model::Precision;
 use crate::{Error, Result};
 
 mod config;
+mod fingerprint;
 mod network;
 mod outputs;
 mod summary;
@@ -39,6 +42,9 @@ mod view;
 mod views;
 
 pub use config::{InferConfig, Shard, SizePlan, SIZE_MULTIPLE};
+pub use fingerprint::{
+    fingerprint_name, folder_fingerprint, is_output_name, read_fingerprints, Fingerprint,
+};
 pub use network::{model_config_for, test_stages};
 pub use outputs::OutputNames;
 pub use summary::{summary_name, DoneView, FailedView, Summary};
@@ -58,6 +64,8 @@ pub enum Event<'a> {
         /// Views already complete.
         skipped_existing: usize,
     },
+    /// After [`Event::Started`], once per view found complete (not computed again).
+    ViewSkipped(usize),
     /// A view was written.
     ViewDone(&'a DoneView),
     /// A view failed (the run goes on).
@@ -68,39 +76,94 @@ pub enum Event<'a> {
 
 /// Runs inference as `cfg` says and writes the summary. Per-view problems (unreadable image,
 /// missing cam, bad depth range, no sources) are reported in the summary and the other views
-/// still run; errors that concern the whole run (config, checkpoint, pair file, output folder)
-/// are returned.
+/// still run; errors that concern the whole run (config, checkpoint, pair file, output folder,
+/// an output folder made with other settings: [`Fingerprint`]) are returned before anything is
+/// written where they can be, and a folder the failed run created is removed again.
 pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary> {
     cfg.validate()?;
     let device = cfg.device.device()?;
     crate::runtime::set_threads(cfg.threads);
-    let out = output_folder(&cfg.out)?;
+    let out = std::path::absolute(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
     let net = Network::load(cfg, device)?;
-    let names = OutputNames::new(&out, net.stages.len());
+    let fp = Fingerprint::of(cfg, &net)?;
+    if !cfg.overwrite {
+        fingerprint::check_resume(&out, &fp)?;
+    }
+    let scene = Scene::open(cfg)?;
+    let created = !out.exists();
+    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    let result = run_in(cfg, &out, &net, &fp, &scene, device, progress);
+    if result.is_err() && created {
+        // Only what this run wrote is there: the fingerprint, perhaps a pair file.
+        let _ = fingerprint::remove_outputs(&out);
+        let _ = std::fs::remove_dir(&out);
+    }
+    result
+}
+
+/// [`run`] once the settings are checked and the folder `out` exists.
+fn run_in(
+    cfg: &InferConfig,
+    out: &Path,
+    net: &Network,
+    fp: &Fingerprint,
+    scene: &Scene,
+    device: Device,
+    progress: &mut dyn FnMut(Event),
+) -> Result<Summary> {
+    let names = OutputNames::new(out, net.stages.len());
     let mut outcome = Outcome::default();
-    for w in setup_warnings(cfg, &net, device) {
+    if cfg.overwrite {
+        let n = fingerprint::remove_outputs(out)?;
+        if n > 0 {
+            let w = format!(
+                "--overwrite: removed {n} file(s) of earlier runs from {}",
+                out.display()
+            );
+            warn(w, progress, &mut outcome);
+        }
+    }
+    let fp_path = out.join(fingerprint_name(cfg.shard));
+    let fp_json =
+        serde_json::to_string_pretty(fp).map_err(|e| Error::Msg(format!("fingerprint: {e}")))?;
+    crate::io::atomic_write(&fp_path, |w| {
+        std::io::Write::write_all(w, fp_json.as_bytes())
+    })?;
+    for w in setup_warnings(cfg, net, device) {
         warn(w, progress, &mut outcome);
     }
 
-    let scene = Scene::open(cfg)?;
     let (selected, unlisted) = scene.select(cfg);
     for f in &unlisted {
         progress(Event::ViewFailed(f));
     }
     outcome.views_total = selected.len() + unlisted.len();
     outcome.failed = unlisted;
-    let pairs = readable_pairs(&scene, &selected, &out, progress, &mut outcome)?;
-    let mut datasets = Datasets::new(cfg, pairs)?;
+    let pairs = readable_pairs(scene, &selected, out, progress, &mut outcome)?;
+    // Reasons name the user's pair file, not the filtered copy the datasets read.
+    let user_pairs = scene.probe.scenes()[0].pair_path.display().to_string();
+    let in_user_terms = |reason: String| match &pairs {
+        Some(p) if reason.contains(&p.display().to_string()) => format!(
+            "{} (with the unreadable source views left out)",
+            reason.replace(&p.display().to_string(), &user_pairs)
+        ),
+        _ => reason,
+    };
+    let mut datasets = Datasets::new(cfg, pairs.clone())?;
     let (todo, complete) = datasets.to_compute(&selected, &scene.index_of, &names);
-    outcome.skipped_existing = complete;
+    outcome.skipped_existing = complete.len();
+    outcome.earlier = summary::earlier_views(out, cfg.shard, &complete);
     progress(Event::Started {
         to_compute: todo.len(),
-        skipped_existing: complete,
+        skipped_existing: complete.len(),
     });
+    for &id in &complete {
+        progress(Event::ViewSkipped(id));
+    }
 
     for (id, index) in todo {
         let t0 = Instant::now();
-        let result = view::attempt(|| datasets.get(index), &net, device, &names, cfg);
+        let result = view::attempt(|| datasets.get(index), net, device, &names, cfg);
         match result {
             Ok(view) => {
                 if !outcome.geometry.contains(&view.geometry) {
@@ -120,22 +183,16 @@ pub fn run(cfg: &InferConfig, progress: &mut dyn FnMut(Event)) -> Result<Summary
             Err(e) => {
                 let f = FailedView {
                     view: id,
-                    reason: e.to_string(),
+                    reason: in_user_terms(e.to_string()),
                 };
                 progress(Event::ViewFailed(&f));
                 outcome.failed.push(f);
             }
         }
     }
-    let summary = outcome.summary(cfg, &net, device);
-    summary::write(&out, cfg, &net, &summary)?;
+    let summary = outcome.summary(cfg, net, device);
+    summary::write(out, cfg, net, &summary)?;
     Ok(summary)
-}
-
-/// Creates the output folder; returns its absolute path.
-fn output_folder(out: &Path) -> Result<PathBuf> {
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    std::path::absolute(out).map_err(|e| Error::io(out, e))
 }
 
 /// Reports `w` and keeps it for the summary.

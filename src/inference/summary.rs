@@ -35,13 +35,17 @@ pub struct DoneView {
 pub struct Summary {
     /// Reference views selected for this run (after `views` and `shard`).
     pub views_total: usize,
-    /// Views computed in this run.
+    /// Views complete after this run: computed in it, or found complete (made by an earlier run
+    /// with the same [`super::Fingerprint`]).
     pub views_done: usize,
+    /// Views computed in this run.
+    #[serde(default)]
+    pub views_computed: usize,
     /// Views whose outputs already existed.
     pub views_skipped_existing: usize,
     /// Views that failed, with the reason.
     pub views_failed: Vec<FailedView>,
-    /// Mean wall time of the views computed in this run (null when none).
+    /// Mean wall time of the views in `views` (null when none).
     pub seconds_per_view: Option<f64>,
     /// Peak resident memory of the process.
     pub peak_rss_bytes: u64,
@@ -62,7 +66,8 @@ pub struct Summary {
     pub precision: Precision,
     /// The shard, if any.
     pub shard: Option<Shard>,
-    /// Per computed view.
+    /// Per view computed in this run, or in an earlier run of the same folder and shard whose
+    /// summary recorded it, by view id.
     pub views: Vec<DoneView>,
     /// Fewer sources than asked, dropped unreadable sources, non-finite outputs.
     pub warnings: Vec<String>,
@@ -84,6 +89,8 @@ pub(super) struct Outcome {
     /// Views found complete.
     pub skipped_existing: usize,
     pub done: Vec<DoneView>,
+    /// The records of the views found complete, from the previous summary.
+    pub earlier: Vec<DoneView>,
     pub failed: Vec<FailedView>,
     /// The distinct resize plans seen.
     pub geometry: Vec<String>,
@@ -93,12 +100,16 @@ pub(super) struct Outcome {
 impl Outcome {
     /// The summary of a run on `device` that came to this.
     pub fn summary(self, cfg: &InferConfig, net: &Network, device: Device) -> Summary {
-        let done = self.done;
-        let seconds_per_view = (!done.is_empty())
-            .then(|| done.iter().map(|d| d.seconds).sum::<f64>() / done.len() as f64);
+        let computed = self.done.len();
+        let mut views = self.earlier;
+        views.extend(self.done);
+        views.sort_by_key(|d| d.view);
+        let seconds_per_view = (!views.is_empty())
+            .then(|| views.iter().map(|d| d.seconds).sum::<f64>() / views.len() as f64);
         Summary {
             views_total: self.views_total,
-            views_done: done.len(),
+            views_done: computed + self.skipped_existing,
+            views_computed: computed,
             views_skipped_existing: self.skipped_existing,
             views_failed: self.failed,
             seconds_per_view,
@@ -114,10 +125,26 @@ impl Outcome {
             threads: tch::get_num_threads() as usize,
             precision: cfg.precision,
             shard: cfg.shard,
-            views: done,
+            views,
             warnings: self.warnings,
         }
     }
+}
+
+/// The records of the `complete` views in the summary an earlier run of this shard left in
+/// `out` (none when there is no summary or it does not parse).
+pub(super) fn earlier_views(out: &Path, shard: Option<Shard>, complete: &[usize]) -> Vec<DoneView> {
+    let Ok(text) = std::fs::read_to_string(out.join(summary_name(shard))) else {
+        return Vec::new();
+    };
+    let Ok(prev) = serde_json::from_str::<Summary>(&text) else {
+        return Vec::new();
+    };
+    let wanted: std::collections::HashSet<usize> = complete.iter().copied().collect();
+    prev.views
+        .into_iter()
+        .filter(|d| wanted.contains(&d.view))
+        .collect()
 }
 
 /// The settings a run used, saved beside its outputs.

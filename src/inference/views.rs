@@ -23,7 +23,17 @@ pub(super) struct Scene {
 impl Scene {
     /// Reads the scene's pair file and view list.
     pub fn open(cfg: &InferConfig) -> Result<Self> {
-        let probe = MvsDataset::new(cfg.dataset_config(Resize::Keep, None))?;
+        let probe = MvsDataset::new(cfg.dataset_config(Resize::Keep, None)).map_err(|e| {
+            match crate::data::Layout::guess(&cfg.data) {
+                Some((l, marker)) if l != cfg.layout => Error::Msg(format!(
+                    "{e}; {} looks like the {} layout (it has {marker}): add --layout {}",
+                    cfg.data.display(),
+                    l.name(),
+                    l.name()
+                )),
+                _ => e,
+            }
+        })?;
         let index_of = probe
             .items()
             .iter()
@@ -174,16 +184,16 @@ impl<'a> Datasets<'a> {
         MvsDataset::new(d)
     }
 
-    /// The views of `selected` still to compute, as (view id, dataset index), and how many are
-    /// complete already (every file the settings ask for exists).
+    /// The views of `selected` still to compute, as (view id, dataset index), and the ids of
+    /// those complete already (every file the settings ask for exists).
     pub fn to_compute(
         &self,
         selected: &[usize],
         index_of: &HashMap<usize, usize>,
         names: &OutputNames,
-    ) -> (Vec<(usize, usize)>, usize) {
+    ) -> (Vec<(usize, usize)>, Vec<usize>) {
         let mut todo = Vec::new();
-        let mut complete = 0;
+        let mut complete = Vec::new();
         for &id in selected {
             let index = index_of[&id];
             let done = match self.base.sources(index, None) {
@@ -194,7 +204,7 @@ impl<'a> Datasets<'a> {
                 Err(_) => false,
             };
             if done {
-                complete += 1;
+                complete.push(id);
             } else {
                 todo.push((id, index));
             }

@@ -512,6 +512,55 @@ pub fn split_scenes(k: usize) -> (Vec<String>, Vec<String>) {
     (train.to_vec(), val.to_vec())
 }
 
+/// Makes `out` ready for a new dataset. A folder that holds anything is refused (the files of an
+/// earlier, larger dataset would stay beside the new ones) unless `overwrite`, which first removes
+/// what the generator writes there (`scene_NNN` folders, the two lists, `synth.json`); other
+/// files stay. Returns how many entries were removed.
+pub fn prepare_output(out: &Path, overwrite: bool) -> Result<usize> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(0);
+    };
+    let mut names: Vec<String> = entries
+        .map(|e| e.map(|e| e.file_name().to_string_lossy().into_owned()))
+        .collect::<std::io::Result<_>>()
+        .map_err(|e| Error::io(out, e))?;
+    names.sort();
+    if names.is_empty() {
+        return Ok(0);
+    }
+    if !overwrite {
+        return Err(Error::invalid(
+            out,
+            format!(
+                "is not empty ({} entries, e.g. {}): an earlier dataset's files would stay beside \
+                 the new ones; add --overwrite to replace the generator's files there, or choose \
+                 an empty --out",
+                names.len(),
+                names[0]
+            ),
+        ));
+    }
+    let ours = |n: &str| {
+        n == "training_list.txt"
+            || n == "validation_list.txt"
+            || n == "synth.json"
+            || n.strip_prefix("scene_")
+                .is_some_and(|k| k.len() >= 3 && k.bytes().all(|b| b.is_ascii_digit()))
+    };
+    let mut removed = 0;
+    for n in names.iter().filter(|n| ours(n)) {
+        let p = out.join(n);
+        let r = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        r.map_err(|e| Error::io(&p, e))?;
+        removed += 1;
+    }
+    Ok(removed)
+}
+
 /// Renders `scenes` scenes into `out` (BlendedMVS layout, see the module doc) with the lists and
 /// `synth.json`. `progress` gets the units finished so far over all scenes.
 pub fn render_dataset(

@@ -48,7 +48,7 @@ pub struct InferArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// The scene folder (general, blended, tnt) or the DTU root (with --scan).
-    #[arg(long)]
+    #[arg(long, required_unless_present = "config")]
     pub data: Option<PathBuf>,
     /// general, blended, dtu or tnt.
     #[arg(long)]
@@ -57,10 +57,10 @@ pub struct InferArgs {
     #[arg(long)]
     pub scan: Option<u32>,
     /// Weights (.safetensors); the model config is read from the same name with .yaml.
-    #[arg(long)]
+    #[arg(long, required_unless_present = "config")]
     pub checkpoint: Option<PathBuf>,
     /// Output folder.
-    #[arg(long)]
+    #[arg(long, required_unless_present = "config")]
     pub out: Option<PathBuf>,
     /// Source views per reference view.
     #[arg(long)]
@@ -110,6 +110,10 @@ pub struct InferArgs {
     /// Write COLMAP .geometric.bin depth maps (default false).
     #[arg(long, num_args = 0..=1, default_missing_value = "true")]
     pub colmap: Option<bool>,
+    /// Remove the folder's earlier inference outputs and recompute every view (needed when
+    /// they were made with other settings: another checkpoint, size, source count, ...).
+    #[arg(long)]
+    pub overwrite: bool,
 }
 
 impl InferArgs {
@@ -155,6 +159,7 @@ impl InferArgs {
         if self.max_dim.is_some() {
             c.size = None;
         }
+        c.overwrite = self.overwrite;
         Ok(c)
     }
 }

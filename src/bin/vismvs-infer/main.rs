@@ -1,5 +1,6 @@
 //! Depth maps for every reference view of one scene (the official `test.py`, docs/inference.md).
-use anyhow::Context;
+use std::io::IsTerminal;
+
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
 use vismvsnet::inference::{run, summary_name, Event};
@@ -19,6 +20,9 @@ struct Args {
     /// their live peak (docs/performance.md). 0 = libtorch's allocator.
     #[arg(long, default_value_t = vismvsnet::runtime::DEFAULT_BLOCK_POOL_MIB)]
     block_pool_mib: f64,
+    /// Also print diagnostics: the large-block pool's use at the end.
+    #[arg(long)]
+    verbose: bool,
 }
 
 fn main() {
@@ -43,33 +47,60 @@ fn main() {
 /// Ok(false) when some view failed.
 fn main_inner(a: Args) -> anyhow::Result<bool> {
     let cfg = a.infer.resolve()?;
-    let bar = ProgressBar::new(0).with_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} views  {msg}  ETA {eta}")
-            .expect("valid template"),
-    );
+    // Not a terminal (a batch job's log file): no bar, one plain line per view instead.
+    let plain = !std::io::stderr().is_terminal();
+    let bar = if plain {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0).with_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} views  {msg}  ETA {eta}")
+                .expect("valid template"),
+        )
+    };
+    // Above the bar, or on stderr when there is none (a hidden bar prints nothing).
+    let line = |bar: &ProgressBar, text: String| {
+        if plain {
+            eprintln!("{text}");
+        } else {
+            bar.println(text);
+        }
+    };
     let mut seconds = 0.0;
+    let mut to_do = 0;
     let summary = run(&cfg, &mut |e| match e {
         Event::Started {
             to_compute,
             skipped_existing,
         } => {
+            to_do = to_compute;
             bar.set_length(to_compute as u64);
-            if skipped_existing > 0 {
+            if plain {
+                eprintln!("{to_compute} view(s) to compute, {skipped_existing} already complete");
+            } else if skipped_existing > 0 {
                 bar.println(format!(
                     "{skipped_existing} view(s) already complete, skipped"
                 ));
             }
         }
+        Event::ViewSkipped(id) => {
+            if plain {
+                eprintln!("view {id:08} skipped: complete");
+            }
+        }
         Event::ViewDone(d) => {
             seconds += d.seconds;
             bar.inc(1);
-            bar.set_message(format!("{:.2} s/view", seconds / bar.position() as f64));
-            bar.println(format!(
-                "view {:08}: {:.2} s ({} sources)",
-                d.view,
-                d.seconds,
-                d.sources.len()
-            ));
+            let n = bar.position();
+            bar.set_message(format!("{:.2} s/view", seconds / n as f64));
+            line(
+                &bar,
+                format!(
+                    "view {:08} done: {:.2} s ({} sources) [{n}/{to_do}]",
+                    d.view,
+                    d.seconds,
+                    d.sources.len()
+                ),
+            );
         }
         // On stderr whether or not the bar is drawn (a hidden bar prints nothing).
         Event::ViewFailed(f) => {
@@ -77,8 +108,7 @@ fn main_inner(a: Args) -> anyhow::Result<bool> {
             bar.suspend(|| eprintln!("view {:08} FAILED: {}", f.view, f.reason));
         }
         Event::Warning(w) => bar.suspend(|| eprintln!("warning: {w}")),
-    })
-    .with_context(|| format!("inference into {} failed", cfg.out.display()))?;
+    })?;
     bar.finish_and_clear();
     let spv = summary
         .seconds_per_view
@@ -104,8 +134,10 @@ fn main_inner(a: Args) -> anyhow::Result<bool> {
         summary.peak_rss_bytes as f64 / (1u64 << 30) as f64,
         cfg.out.join(summary_name(cfg.shard)).display()
     );
-    if let Some(line) = vismvsnet::runtime::block_pool_report() {
-        eprintln!("{line}");
+    if a.verbose {
+        if let Some(line) = vismvsnet::runtime::block_pool_report() {
+            eprintln!("{line}");
+        }
     }
     Ok(summary.views_failed.is_empty())
 }
