@@ -51,7 +51,7 @@ PYEOF
 
 echo "fusing with RAYON_NUM_THREADS=$THREADS ..."
 t0=$(date +%s.%N)
-RAYON_NUM_THREADS=$THREADS target/release/vismvs-fuse --data "$DATA" --pair "$SCENE/cams/pair.txt" \
+RAYON_NUM_THREADS=$THREADS target/release/vismvs-fuse --depth "$DATA" --pair "$SCENE/cams/pair.txt" \
   --out "$WORK/fused.ply" | tail -n 3
 t1=$(date +%s.%N)
 echo "fusion wall time: $(echo "$t1 - $t0" | bc) s (49 views, 800x592, $THREADS threads)"

@@ -49,8 +49,8 @@ for size in $SIZES; do
         echo "bench: $size, $p ..." >&2
         target/release/vismvs-infer --data "$scene" --layout blended --checkpoint "$CHECKPOINT" \
             --out "$o" --num-src "$SOURCES" --views "$REFS" --threads "$THREADS" --precision "$p" \
-            --previews false --write-uncertainty false >&2
-        target/release/vismvs-eval depth --pred "$o" --gt "$scene" --json "$o/depth.json" >&2
+            --no-previews --no-write-uncertainty >&2
+        target/release/vismvs-eval depth --depth "$o" --data "$scene" --json "$o/depth.json" >&2
     done
     "$py" - "$WORK/out_${size}_fp32" "$WORK/out_${size}_bf16" "$size" >> "$results" <<'PY'
 import json, pathlib, sys

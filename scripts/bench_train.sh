@@ -27,7 +27,9 @@ for size in $SIZES; do
   echo "bench_train: $size: rendering" >&2
   $BIN/vismvs-synth --out "$tmp/data-$size" --scenes 12 --views 6 --width "$w" --height "$h" \
     --seed 424242 --photos data/photos > /dev/null
-  sed -e "s#root: data/synth_train#root: $tmp/data-$size#" -e "s#run_dir: runs/synth#run_dir: $tmp/run-$size#" \
+  # The config's relative paths are its folder's (configs/train): the copy in $tmp names them in full.
+  sed -e "s#root: ../../data/synth_train#root: $tmp/data-$size#" -e "s#run_dir: ../../runs/synth#run_dir: $tmp/run-$size#" \
+    -e "s#init: ../../#init: $PWD/#" \
     -e "s#^  steps: .*#  steps: $STEPS#" -e "s#^  validate_every: .*#  validate_every: $STEPS#" \
     -e "s#^  val_samples: .*#  val_samples: $((STEPS / 6))#" -e "s#^  num_src: 5#  num_src: 3#" \
     -e "/^  num_src_min:/d" configs/train/synth.yaml > "$tmp/train-$size.yaml"

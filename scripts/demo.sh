@@ -38,10 +38,10 @@ $BIN/vismvs-infer --data "$SCENE" --layout blended --checkpoint "$CKPT" --out "$
   --num-src 4 --width "$WIDTH" --height "$HEIGHT" --threads "$THREADS"
 
 step "fuse the depth maps into a point cloud"
-$BIN/vismvs-fuse --data "$OUT/depth" --pair "$SCENE/cams/pair.txt" --out "$OUT/cloud.ply"
+$BIN/vismvs-fuse --depth "$OUT/depth" --pair "$SCENE/cams/pair.txt" --out "$OUT/cloud.ply"
 
 step "score the depth maps against the ground truth"
-$BIN/vismvs-eval depth --pred "$OUT/depth" --gt "$SCENE" --json "$OUT/depth_metrics.json" | tee "$OUT/depth_metrics.txt"
+$BIN/vismvs-eval depth --depth "$OUT/depth" --data "$SCENE" --json "$OUT/depth_metrics.json" | tee "$OUT/depth_metrics.txt"
 
 # Precision/recall threshold: 3 base depth intervals of the first view.
 TAU=$(awk 'END { printf "%.6f", 3 * $2 }' "$SCENE/cams/00000000_cam.txt")
@@ -50,7 +50,7 @@ $BIN/vismvs-eval points --pred "$OUT/cloud.ply" --gt "$SCENE/gt/points.ply" \
   --json "$OUT/cloud_metrics.json" --tau "$TAU" --error-ply "$OUT/cloud_error.ply" | tee "$OUT/cloud_metrics.txt"
 
 step "draw overview.png"
-$BIN/vismvs-eval overview --pred "$OUT/depth" --gt "$SCENE" --views 0,7,14 --out "$OUT/overview.png"
+$BIN/vismvs-eval overview --depth "$OUT/depth" --data "$SCENE" --views 0,7,14 --out "$OUT/overview.png"
 
 total_ms=$(( ($(date +%s%N) - t0) / 1000000 ))
 step "summary"

@@ -13,6 +13,7 @@
 
 pub mod camera;
 pub mod checkpoint;
+pub mod cli;
 pub mod colmap;
 pub mod config;
 pub mod data;

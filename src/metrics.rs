@@ -480,7 +480,7 @@ pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<D
     let mut notes = Vec::new();
     let mut skipped = Vec::new();
     let mut warnings = Vec::new();
-    let views: Vec<std::result::Result<(ViewDepthReport, Option<String>), (usize, Error)>> = ids
+    let views: Vec<ViewResult> = ids
         .par_iter()
         .map(|&id| evaluate_view(&names, &scene, id, pairs.as_ref(), cfg))
         .collect();
@@ -545,13 +545,16 @@ fn uncert_path(
     }
 }
 
+/// A view's report and its units warning, or the view and why it could not be scored.
+type ViewResult = std::result::Result<(ViewDepthReport, Option<String>), (usize, Error)>;
+
 fn evaluate_view(
     names: &OutputNames,
     scene: &GtScene,
     id: usize,
     pairs: Option<&crate::io::pair::PairList>,
     cfg: &DepthEvalConfig,
-) -> std::result::Result<(ViewDepthReport, Option<String>), (usize, Error)> {
+) -> ViewResult {
     evaluate_view_inner(names, scene, id, pairs, cfg).map_err(|e| (id, e))
 }
 

@@ -143,7 +143,11 @@ fn every_shipped_training_config_loads_and_validates() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|e| e == "yaml") {
                 // `load` validates too.
-                TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                let cfg = TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+                // Relative paths are the config folder's: the weights to start from are there.
+                if let Some(init) = &cfg.train.init {
+                    assert!(init.is_file(), "{}: no {}", p.display(), init.display());
+                }
                 n += 1;
             }
         }

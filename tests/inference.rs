@@ -348,8 +348,7 @@ fn config_file_flags_and_presets() {
         "1,2",
         "--shard",
         "0/2",
-        "--previews",
-        "false",
+        "--no-previews",
         "--colmap",
     ]);
     let c = a.i.resolve().unwrap();
@@ -358,7 +357,8 @@ fn config_file_flags_and_presets() {
     assert_eq!(c.views, Some(vec![1, 2]));
     assert_eq!(c.shard, Some(Shard { index: 0, count: 2 }));
     assert!(!c.previews && c.colmap && c.write_uncertainty);
-    assert_eq!(c.data, PathBuf::from("scenes/a"));
+    // Relative to the config file's folder.
+    assert_eq!(c.data, tmp.path().join("scenes/a"));
     assert!(c
         .validate()
         .unwrap_err()
@@ -890,7 +890,7 @@ fn fusion_and_evaluation_refuse_a_folder_of_mixed_settings() {
         "{e}"
     );
     let fuse = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
-        .arg("--data")
+        .arg("--depth")
         .arg(&out)
         .arg("--pair")
         .arg(data.join("cams/pair.txt"))
@@ -916,7 +916,7 @@ fn with_stderr_in_a_file_each_view_gets_one_plain_line() {
             .args(["--layout", "blended", "--threads", "1", "--num-src", "2"])
             .args(["--depth-nums", "8,4,4", "--views", views])
             // Sources without view 3 in the second run: the first run's maps stay complete.
-            .args(["--write-uncertainty", "false"])
+            .arg("--no-write-uncertainty")
             .arg("--data")
             .arg(&data)
             .arg("--checkpoint")
@@ -1027,9 +1027,9 @@ fn depth_evaluation_takes_the_layout_and_the_units_inference_used() {
     let eval = |flags: &[&str]| {
         let json = tmp.path().join("eval.json");
         let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
-            .args(["depth", "--pred"])
+            .args(["depth", "--depth"])
             .arg(&out)
-            .arg("--gt")
+            .arg("--data")
             .arg(&dtu)
             .arg("--json")
             .arg(&json)

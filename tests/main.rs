@@ -1,4 +1,5 @@
 //! The integration tests: one crate, so libtorch links once.
+mod cli;
 mod colmap;
 mod common;
 mod config;

@@ -573,3 +573,105 @@ fn average_weights_is_the_mean_of_the_checkpoints() {
     );
     assert!(!refused.exists());
 }
+
+#[test]
+fn a_resume_says_where_it_continues_and_refuses_a_changed_schedule() {
+    let tmp = crate::common::tmpdir();
+    let run = tmp.path().join("run");
+    let config = tiny_run(tmp.path(), &run, 2);
+    let out = train_bin(&config, false).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // --steps 4 moves the milestones (steps 1, 1, 1 of 2 -> 2, 3, 3 of 4): refused, nothing
+    // changed in the run folder.
+    let before = crate::common::files_under(&run);
+    let out = train_bin(&config, true)
+        .args(["--steps", "4"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("resuming at step 2: the run's schedule is 2 steps")
+            && err.contains("at steps 1, 1, 1")
+            && err.contains("this config's 4 steps")
+            && err.contains("--new-schedule"),
+        "{err}"
+    );
+    assert!(
+        crate::common::files_under(&run) == before,
+        "the run folder changed"
+    );
+    // Asked for: it continues, saying from which step and with which schedule.
+    let out = train_bin(&config, true)
+        .args(["--steps", "4", "--new-schedule"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains(
+            "resuming at step 2; schedule: 4 steps, learning rate 0.001 times 0.5 at steps 2, 3, 3"
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn config_paths_are_relative_to_the_config_and_data_root_reaches_val() {
+    let tmp = crate::common::tmpdir();
+    let run = tmp.path().join("run");
+    let config = tiny_run(tmp.path(), &run, 1);
+    let text = std::fs::read_to_string(&config).unwrap();
+    let data = tmp.path().join("data");
+    // Both sets elsewhere; the weights named relative to the config's folder.
+    let moved = text.replace(&data.display().to_string(), "nowhere");
+    let dir = tmp.path().join("configs");
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg_path = dir.join("run.yaml");
+    std::fs::write(
+        &cfg_path,
+        moved.replace("train:\n", "train:\n  init: ../weights/w.safetensors\n"),
+    )
+    .unwrap();
+    let cfg = TrainConfig::load(&cfg_path).unwrap();
+    assert_eq!(cfg.train.init, Some(dir.join("../weights/w.safetensors")));
+    assert_eq!(cfg.data.root, dir.join("nowhere"));
+    assert_eq!(cfg.val.as_ref().unwrap().root, dir.join("nowhere"));
+
+    // The missing weights: the error names the field, and no run folder is left.
+    let out = Command::new(env!("CARGO_BIN_EXE_vismvs-train"))
+        .arg("--config")
+        .arg(&cfg_path)
+        .arg("--data-root")
+        .arg(&data)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("train.init: ") && err.contains("weights/w.safetensors"),
+        "{err}"
+    );
+    assert!(!run.exists(), "a failed start leaves no run folder");
+
+    // --data-root reaches the validation set too: validating the seeded network finds it.
+    let val_cfg = dir.join("val.yaml");
+    std::fs::write(&val_cfg, &moved).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_vismvs-train"))
+        .arg("--config")
+        .arg(&val_cfg)
+        .arg("--data-root")
+        .arg(&data)
+        .args(["--evaluate", "init"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -14,7 +14,7 @@ model:
   fusion: visibility
 data:
   layout: blended
-  root: data/ablation_train
+  root: ../../data/ablation_train
   scene_list: training_list.txt
   mode: train
   num_src: 3
@@ -26,7 +26,7 @@ data:
   augment: true
 val:
   layout: blended
-  root: data/ablation_train
+  root: ../../data/ablation_train
   scene_list: validation_list.txt
   mode: val
   num_src: 3
@@ -35,7 +35,7 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/ablation/single_stage
+  run_dir: ../../runs/ablation/single_stage
   steps: 1000
   batch_size: 1
   learning_rate: 1.0e-3

@@ -12,7 +12,7 @@ model:
 # data: is not read by --evaluate; it names the same scenes so that the file is a valid config.
 data:
   layout: blended
-  root: data/ablation_test
+  root: ../../data/ablation_test
   scenes: [scene_000, scene_001, scene_002, scene_003, scene_004, scene_005, scene_006, scene_007, scene_008, scene_009, scene_010, scene_011, scene_012, scene_013, scene_014, scene_015]
   mode: train
   num_src: 4
@@ -22,7 +22,7 @@ data:
   augment: false
 val:
   layout: blended
-  root: data/ablation_test
+  root: ../../data/ablation_test
   scenes: [scene_000, scene_001, scene_002, scene_003, scene_004, scene_005, scene_006, scene_007, scene_008, scene_009, scene_010, scene_011, scene_012, scene_013, scene_014, scene_015]
   mode: val
   num_src: 4
@@ -31,7 +31,7 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/ablation/test
+  run_dir: ../../runs/ablation/test
   steps: 1
   batch_size: 1
   threads: 2

@@ -15,7 +15,7 @@ model:
   fusion: variance
 data:
   layout: blended
-  root: data/ablation_train
+  root: ../../data/ablation_train
   scene_list: training_list.txt
   mode: train
   num_src: 3
@@ -27,7 +27,7 @@ data:
   augment: true
 val:
   layout: blended
-  root: data/ablation_train
+  root: ../../data/ablation_train
   scene_list: validation_list.txt
   mode: val
   num_src: 3
@@ -36,7 +36,7 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/ablation/variance
+  run_dir: ../../runs/ablation/variance
   steps: 1000
   batch_size: 1
   learning_rate: 1.0e-3

@@ -11,7 +11,7 @@ model:
   fusion: visibility
 data:
   layout: blended
-  root: data/BlendedMVS
+  root: ../../data/BlendedMVS
   scene_list: training_list.txt
   mode: train
   num_src: 3
@@ -21,7 +21,7 @@ data:
   augment: true
 val:
   layout: blended
-  root: data/BlendedMVS
+  root: ../../data/BlendedMVS
   scene_list: validation_list.txt
   mode: val
   num_src: 3
@@ -30,7 +30,7 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/blended
+  run_dir: ../../runs/blended
   steps: 80000
   batch_size: 2
   learning_rate: 1.0e-3

@@ -27,7 +27,7 @@ model:
   fusion: visibility
 data:
   layout: blended
-  root: data/synth_train
+  root: ../../data/synth_train
   scene_list: training_list.txt
   mode: train
   num_src: 5
@@ -40,7 +40,7 @@ data:
   augment: true
 val:
   layout: blended
-  root: data/synth_train
+  root: ../../data/synth_train
   scene_list: validation_list.txt
   mode: val
   num_src: 3
@@ -49,8 +49,8 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/synth_from_average
-  init: checkpoints/ablation/average.safetensors
+  run_dir: ../../runs/synth_from_average
+  init: ../../checkpoints/ablation/average.safetensors
   steps: 3000
   batch_size: 1
   learning_rate: 1.0e-3

@@ -19,7 +19,7 @@ model:
   fusion: visibility
 data:
   layout: blended
-  root: data/synth_train
+  root: ../../data/synth_train
   scene_list: training_list.txt
   mode: train
   num_src: 5
@@ -32,7 +32,7 @@ data:
   augment: true
 val:
   layout: blended
-  root: data/synth_train
+  root: ../../data/synth_train
   scene_list: validation_list.txt
   mode: val
   num_src: 3
@@ -41,8 +41,8 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/synth_finetune
-  init: checkpoints/vismvsnet-synth.safetensors
+  run_dir: ../../runs/synth_finetune
+  init: ../../checkpoints/vismvsnet-synth.safetensors
   steps: 1500
   batch_size: 1
   learning_rate: 2.5e-4

@@ -13,7 +13,7 @@ model:
   fusion: visibility
 data:
   layout: blended
-  root: data/synth_train
+  root: ../../data/synth_train
   scene_list: training_list.txt
   mode: train
   num_src: 5
@@ -26,7 +26,7 @@ data:
   augment: true
 val:
   layout: blended
-  root: data/synth_train
+  root: ../../data/synth_train
   scene_list: validation_list.txt
   mode: val
   num_src: 3
@@ -35,8 +35,8 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/synth_leg4
-  init: checkpoints/vismvsnet-synth.safetensors
+  run_dir: ../../runs/synth_leg4
+  init: ../../checkpoints/vismvsnet-synth.safetensors
   steps: 1500
   batch_size: 1
   learning_rate: 1.25e-4

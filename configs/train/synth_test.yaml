@@ -15,7 +15,7 @@ model:
 # data: is not read by --evaluate; it names the same scenes so that the file is a valid config.
 data:
   layout: blended
-  root: data/synth_test
+  root: ../../data/synth_test
   scenes: [scene_000, scene_001, scene_002, scene_003, scene_004, scene_005, scene_006, scene_007]
   mode: train
   num_src: 4
@@ -25,7 +25,7 @@ data:
   augment: false
 val:
   layout: blended
-  root: data/synth_test
+  root: ../../data/synth_test
   scenes: [scene_000, scene_001, scene_002, scene_003, scene_004, scene_005, scene_006, scene_007]
   mode: val
   num_src: 4
@@ -34,7 +34,7 @@ val:
   crop: null
   augment: false
 train:
-  run_dir: runs/synth_test
+  run_dir: ../../runs/synth_test
   steps: 1
   batch_size: 1
   threads: 2

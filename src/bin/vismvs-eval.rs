@@ -2,6 +2,7 @@
 use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand};
+use vismvsnet::cli::Legacy;
 use vismvsnet::data::Layout;
 use vismvsnet::metrics::{self, DepthEvalConfig, PointMetricsConfig};
 
@@ -19,10 +20,10 @@ enum What {
     Depth {
         /// The inference output folder.
         #[arg(long)]
-        pred: PathBuf,
+        depth: PathBuf,
         /// The scene, read as vismvs-infer reads it: its folder, or the DTU root (with --scan).
         #[arg(long)]
-        gt: PathBuf,
+        data: PathBuf,
         /// The scene's layout: general, blended, dtu or tnt [default: the one the prediction
         /// folder's fingerprint.json names, else blended].
         #[arg(long)]
@@ -50,8 +51,10 @@ enum What {
     },
     /// Point clouds: accuracy, completeness (DTU) and precision, recall, F-score at tau (TnT).
     Points {
+        /// The predicted cloud (PLY), e.g. vismvs-fuse's.
         #[arg(long)]
         pred: PathBuf,
+        /// The ground-truth cloud (PLY).
         #[arg(long)]
         gt: PathBuf,
         /// Distance threshold of precision and recall (units of the clouds).
@@ -66,6 +69,7 @@ enum What {
         /// The prediction coloured by error [default: STEM_error.ply next to --pred STEM.ply].
         #[arg(long)]
         error_ply: Option<PathBuf>,
+        /// Write the metrics as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -74,10 +78,10 @@ enum What {
     Overview {
         /// The inference output folder.
         #[arg(long)]
-        pred: PathBuf,
+        depth: PathBuf,
         /// The scene (BlendedMVS layout, as vismvs-synth writes it).
         #[arg(long)]
-        gt: PathBuf,
+        data: PathBuf,
         /// Reference views, one row each.
         #[arg(long, value_delimiter = ',', default_values_t = [0usize])]
         views: Vec<usize>,
@@ -111,7 +115,13 @@ fn read_json(path: &std::path::Path) -> anyhow::Result<serde_json::Value> {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
+    let legacy = [
+        Legacy::renamed(Some("depth"), "--pred", "--depth"),
+        Legacy::renamed(Some("depth"), "--gt", "--data"),
+        Legacy::renamed(Some("overview"), "--pred", "--depth"),
+        Legacy::renamed(Some("overview"), "--gt", "--data"),
+    ];
+    if let Err(e) = run(Args::parse_from(vismvsnet::cli::args(&legacy))) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
@@ -128,8 +138,8 @@ fn write_json(path: &Option<PathBuf>, value: &impl serde::Serialize) -> anyhow::
 fn run(a: Args) -> anyhow::Result<()> {
     match a.what {
         What::Depth {
-            pred,
-            gt,
+            depth: pred,
+            data: gt,
             layout,
             scan,
             max_d,
@@ -163,8 +173,8 @@ fn run(a: Args) -> anyhow::Result<()> {
             points(&pred, &gt, &cfg, error_ply, &json)
         }
         What::Overview {
-            pred,
-            gt,
+            depth: pred,
+            data: gt,
             views,
             out,
             heading,

@@ -11,7 +11,7 @@ use vismvsnet::model::{ModelConfig, VisMvsNet};
 
 /// Export a checkpoint to TorchScript for fixed input sizes.
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version)]
 struct Args {
     /// Weights (safetensors, as saved by training or converted from an official checkpoint).
     #[arg(long)]

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
+use vismvsnet::cli::Legacy;
 use vismvsnet::fusion::{fuse_to_ply, FusionConfig};
 
 /// Filter the depth maps photometrically and geometrically and merge them into a binary PLY
@@ -14,7 +15,7 @@ struct Args {
     /// The inference output folder of an N-stage network (%08d_flowN.pfm,
     /// %08d_flow{1..N}_prob.pfm, cam_%08d_flowN.txt, %08d.jpg; N found in the folder).
     #[arg(long)]
-    data: PathBuf,
+    depth: PathBuf,
     /// The pair list (which views are fused and their sources).
     #[arg(long)]
     pair: PathBuf,
@@ -22,7 +23,7 @@ struct Args {
     #[arg(long)]
     out: PathBuf,
     /// Strict lower bounds of the stage 1, 2, 3 probability maps (N < 3 stages: the last N).
-    #[arg(long, value_delimiter = ',', default_values_t = [0.8, 0.7, 0.8])]
+    #[arg(long, value_delimiter = ',', default_value = "0.8,0.7,0.8")]
     prob_thresholds: Vec<f32>,
     /// Consistent source views a pixel needs.
     #[arg(long, default_value_t = 3)]
@@ -47,11 +48,15 @@ struct Args {
     cache_views: usize,
     /// Write the summary as JSON here.
     #[arg(long)]
-    summary: Option<PathBuf>,
+    json: Option<PathBuf>,
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
+    let legacy = [
+        Legacy::renamed(None, "--data", "--depth"),
+        Legacy::renamed(None, "--summary", "--json"),
+    ];
+    if let Err(e) = run(Args::parse_from(vismvsnet::cli::args(&legacy))) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
@@ -66,7 +71,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         )
     })?;
     // Maps of runs with different settings must not be fused together.
-    vismvsnet::inference::folder_fingerprint(&a.data)?;
+    vismvsnet::inference::folder_fingerprint(&a.depth)?;
     let pairs = vismvsnet::io::pair::read_pair(&a.pair)?;
     let cfg = FusionConfig {
         prob_thresholds,
@@ -80,7 +85,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         scratch_dir: None,
     };
     // Streamed into the file: memory holds a few views' points, not the cloud.
-    let summary = fuse_to_ply(&a.data, &pairs, &cfg, &a.out).context("fusion failed")?;
+    let summary = fuse_to_ply(&a.depth, &pairs, &cfg, &a.out).context("fusion failed")?;
     let s = &summary;
     println!(
         "{:>8} {:>9} {:>7} {:>7} {:>7} {:>9} {:>5}",
@@ -105,7 +110,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     for w in &s.warnings {
         eprintln!("warning: {w}");
     }
-    if let Some(p) = &a.summary {
+    if let Some(p) = &a.json {
         let json = serde_json::to_string_pretty(s)?;
         vismvsnet::io::atomic_write(p, |w| std::io::Write::write_all(w, json.as_bytes()))?;
     }

@@ -35,9 +35,13 @@ struct Args {
     /// Overrides train.threads.
     #[arg(long)]
     threads: Option<usize>,
-    /// Overrides data.root.
+    /// Overrides data.root and val.root (the training and validation sets' dataset folder).
     #[arg(long)]
     data_root: Option<PathBuf>,
+    /// With --resume: continue even though train.steps or the learning-rate settings differ from
+    /// the run's (the milestones move with train.steps).
+    #[arg(long, requires = "resume")]
+    new_schedule: bool,
     /// Overrides train.init: start a new run from these weights (a `.safetensors` of the same
     /// model) instead of the seeded initialisation.
     #[arg(long)]
@@ -82,7 +86,13 @@ fn run(args: Args) -> Result<()> {
     if let Some(init) = args.init {
         t.init = Some(init);
     }
-    cfg.data.root = args.data_root.unwrap_or(cfg.data.root.clone());
+    t.new_schedule = args.new_schedule;
+    if let Some(root) = args.data_root {
+        if let Some(v) = &mut cfg.val {
+            v.root = root.clone();
+        }
+        cfg.data.root = root;
+    }
     if args.plot {
         let png = training::plot_log(&cfg.train.run_dir, cfg.model.stages.len())?;
         println!("wrote {}", png.display());
@@ -128,8 +138,16 @@ fn run(args: Args) -> Result<()> {
             .progress_chars("=> "),
     );
     let log_every = cfg.train.log_every;
-    let s = training::train(&cfg, args.resume, &mut |e| show(&bar, log_every, e))
-        .context("training")?;
+    let schedule = cfg.schedule();
+    let s = training::train(&cfg, args.resume, &mut |e| {
+        if let Event::Started { step, .. } = e {
+            if step > 0 {
+                bar.suspend(|| eprintln!("resuming at step {step}; schedule: {schedule}"));
+            }
+        }
+        show(&bar, log_every, e)
+    })
+    .context("training")?;
     bar.finish();
     println!(
         "{} steps ({} this session, {} skipped), {} unusable samples skipped, {:.2} s/step, {:.0} s in all; last weights {}",

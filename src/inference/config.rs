@@ -153,7 +153,7 @@ pub enum SizePlan {
 
 impl InferConfig {
     /// Reads the `inference:` section of the YAML file `path` (other sections belong to other
-    /// tools and are ignored).
+    /// tools and are ignored); its relative paths are relative to the file's folder.
     pub fn load(path: &Path) -> Result<Self> {
         let value: serde_yaml_ng::Value = crate::config::load(path)?;
         let section = match value {
@@ -179,6 +179,14 @@ impl InferConfig {
             },
             e => e,
         })?;
+        // Relative paths of the file are relative to its folder (docs/config.md).
+        let mut cfg = cfg;
+        let base = path.parent().unwrap_or(Path::new(""));
+        for p in [&mut cfg.data, &mut cfg.checkpoint, &mut cfg.out] {
+            if p.is_relative() && !p.as_os_str().is_empty() {
+                *p = base.join(&*p);
+            }
+        }
         Ok(cfg)
     }
 

@@ -55,6 +55,10 @@ pub struct TrainOptions {
     pub log_every: usize,
     /// Start from these weights instead of the seeded initialisation.
     pub init: Option<PathBuf>,
+    /// Resume even when `steps`, `learning_rate`, `lr_milestones` or `lr_factor` differ from the
+    /// run's (`--new-schedule`; never read from a config file).
+    #[serde(skip)]
+    pub new_schedule: bool,
 }
 
 impl Default for TrainOptions {
@@ -80,6 +84,7 @@ impl Default for TrainOptions {
             val_samples: 0,
             log_every: 100,
             init: None,
+            new_schedule: false,
         }
     }
 }
@@ -100,9 +105,55 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
-    /// Reads a YAML config.
+    /// Reads a YAML config. Its relative paths (`data.root`, `val.root`, `train.run_dir`,
+    /// `train.init`) are relative to the file's folder, so a config works from any directory.
     pub fn load(path: &Path) -> Result<Self> {
-        crate::config::load_checked(path, Self::validate)
+        let mut cfg: TrainConfig = crate::config::load(path)?;
+        cfg.resolve_paths(path.parent().unwrap_or(Path::new("")));
+        cfg.validate().map_err(|e| Error::Config {
+            path: path.to_path_buf(),
+            msg: e.to_string(),
+        })?;
+        Ok(cfg)
+    }
+
+    /// Joins the relative paths of the config (`data.root`, `val.root`, `train.run_dir`,
+    /// `train.init`) to `base`, the config file's folder.
+    pub fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() && !p.as_os_str().is_empty() {
+                *p = base.join(&*p);
+            }
+        };
+        fix(&mut self.data.root);
+        if let Some(v) = &mut self.val {
+            fix(&mut v.root);
+        }
+        fix(&mut self.train.run_dir);
+        if let Some(i) = &mut self.train.init {
+            fix(i);
+        }
+    }
+
+    /// The learning-rate schedule in words: the rate, and the steps where it is multiplied.
+    pub fn schedule(&self) -> String {
+        let t = &self.train;
+        let at: Vec<String> = t
+            .lr_milestones
+            .iter()
+            .map(|f| ((t.steps as f64 * f).floor() as usize).to_string())
+            .collect();
+        format!(
+            "{} steps, learning rate {} times {} at steps {}",
+            t.steps,
+            t.learning_rate,
+            t.lr_factor,
+            if at.is_empty() {
+                "none".into()
+            } else {
+                at.join(", ")
+            }
+        )
     }
 
     /// Checks values that serde cannot.

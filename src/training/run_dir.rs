@@ -99,13 +99,24 @@ pub(super) fn prepare(dir: &Path, cfg: &TrainConfig, resume: bool) -> Result<Opt
     }
     let config_path = dir.join("config.yaml");
     let latest = existing.last().copied().filter(|_| resume);
-    if latest.is_some() {
+    if let Some(step) = latest {
         let saved: TrainConfig = crate::config::load(&config_path)?;
         if saved.model != cfg.model {
             return Err(Error::Config {
                 path: config_path,
                 msg: "the run was trained with another model config; resuming needs the same"
                     .into(),
+            });
+        }
+        let (old, new) = (saved.schedule(), cfg.schedule());
+        if old != new && !cfg.train.new_schedule {
+            return Err(Error::Config {
+                path: config_path,
+                msg: format!(
+                    "resuming at step {step}: the run's schedule is {old}, this config's {new} \
+                     (train.steps, e.g. --steps, moves the milestones): pass --new-schedule to \
+                     continue with the new one, or resume with the run's settings"
+                ),
             });
         }
     }

@@ -54,8 +54,9 @@ impl<'a> Session<'a> {
         crate::runtime::set_threads(t.threads);
         let device = t.device.device()?;
         let dir = &t.run_dir;
-        let latest = run_dir::prepare(dir, cfg, resume)?;
+        // The weights first: a bad train.init leaves no run folder behind.
         let mut trainer = Trainer::new(cfg, device)?;
+        let latest = run_dir::prepare(dir, cfg, resume)?;
         let (mut loader, val_set) = open_data(cfg)?;
         let state = match latest {
             Some(step) => run_dir::resume(dir, step, &mut trainer, &mut loader)?,

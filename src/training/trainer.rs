@@ -5,7 +5,7 @@ use super::{DepthStats, TrainConfig};
 use crate::model::loss::{loss, LossConfig, LossOutput};
 use crate::model::VisMvsNet;
 use crate::optim::{scalar, Adam, AdamConfig};
-use crate::Result;
+use crate::{Error, Result};
 
 /// What one step did.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,7 +39,8 @@ impl Trainer {
         let mut vs = nn::VarStore::new(device);
         let net = VisMvsNet::new(&vs.root(), &cfg.model);
         if let Some(init) = &cfg.train.init {
-            crate::checkpoint::load_weights(&mut vs, init)?;
+            crate::checkpoint::load_weights(&mut vs, init)
+                .map_err(|e| Error::Msg(format!("train.init: {e}")))?;
         }
         let params: Vec<(String, Tensor)> = vs
             .variables()

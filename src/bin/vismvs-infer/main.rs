@@ -29,7 +29,7 @@ fn main() {
     for w in vismvsnet::runtime::keep_freed_memory() {
         eprintln!("warning: {w}");
     }
-    let args = Args::parse();
+    let args = Args::parse_from(vismvsnet::cli::args(&args::LEGACY));
     if let Err(e) = vismvsnet::runtime::use_block_pool(args.block_pool_mib) {
         eprintln!("error: --block-pool-mib: {e}");
         std::process::exit(2);
