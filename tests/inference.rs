@@ -370,6 +370,15 @@ fn config_file_flags_and_presets() {
     std::fs::write(&path, "inference:\n  num_scr: 3\n").unwrap();
     let e = InferConfig::load(&path).unwrap_err().to_string();
     assert!(e.contains("num_scr") && e.contains("run.yaml"), "{e}");
+    // Line numbers are the file's, whatever comes before the section.
+    std::fs::write(
+        &path,
+        "model: {fusion: visibility}\n# a comment\ninference:\n  layout: dtu\n  num_src: three\n",
+    )
+    .unwrap();
+    let e = InferConfig::load(&path).unwrap_err().to_string();
+    assert!(e.contains("num_src") && e.contains("line 5"), "{e}");
+    assert!(!e.contains("within the section"), "{e}");
     let bad = InferConfig {
         size: Some(Size::new(650, 512)),
         ..config(Path::new("d"), Path::new("c"), Path::new("o"))

@@ -155,32 +155,16 @@ impl InferConfig {
     /// Reads the `inference:` section of the YAML file `path` (other sections belong to other
     /// tools and are ignored); its relative paths are relative to the file's folder.
     pub fn load(path: &Path) -> Result<Self> {
-        let value: serde_yaml_ng::Value = crate::config::load(path)?;
-        let section = match value {
-            serde_yaml_ng::Value::Null => serde_yaml_ng::Value::Null,
-            serde_yaml_ng::Value::Mapping(mut m) => {
-                m.remove("inference").unwrap_or(serde_yaml_ng::Value::Null)
-            }
-            _ => {
-                return Err(Error::Config {
-                    path: path.to_path_buf(),
-                    msg: "expected a mapping with an `inference:` section".into(),
-                })
-            }
-        };
-        let text = serde_yaml_ng::to_string(&section).map_err(|e| Error::Config {
-            path: path.to_path_buf(),
-            msg: e.to_string(),
-        })?;
-        let cfg: InferConfig = crate::config::from_str(&text, path).map_err(|e| match e {
-            Error::Config { path, msg } => Error::Config {
-                path,
-                msg: format!("inference: {msg} (line numbers within the section)"),
-            },
-            e => e,
-        })?;
+        /// The file: other sections belong to other tools and are skipped unread, so errors
+        /// in this one keep their line numbers in the file.
+        #[derive(Deserialize)]
+        struct File {
+            #[serde(default)]
+            inference: Option<InferConfig>,
+        }
+        let file: File = crate::config::load(path)?;
+        let mut cfg = file.inference.unwrap_or_default();
         // Relative paths of the file are relative to its folder (docs/config.md).
-        let mut cfg = cfg;
         let base = path.parent().unwrap_or(Path::new(""));
         for p in [&mut cfg.data, &mut cfg.checkpoint, &mut cfg.out] {
             if p.is_relative() && !p.as_os_str().is_empty() {
