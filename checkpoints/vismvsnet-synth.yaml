@@ -19,7 +19,7 @@ model:
   fusion: visibility
 data:
   layout: blended
-  root: data/synth_train
+  root: ../data/synth_train
   paths: null
   scenes: []
   scene_list: training_list.txt
@@ -40,7 +40,7 @@ data:
   skip_invalid: true
 val:
   layout: blended
-  root: data/synth_train
+  root: ../data/synth_train
   paths: null
   scenes: []
   scene_list: validation_list.txt
@@ -60,7 +60,7 @@ val:
   allow_fewer: false
   skip_invalid: true
 train:
-  run_dir: runs/synth_leg3
+  run_dir: ../runs/synth_leg3
   steps: 3000
   batch_size: 1
   learning_rate: 0.00025
@@ -86,4 +86,4 @@ train:
   validate_every: 250
   val_samples: 40
   log_every: 10
-  init: runs/synth_finetune/step_00001500.safetensors
+  init: ../runs/synth_finetune/step_00001500.safetensors

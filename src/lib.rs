@@ -15,6 +15,7 @@
 pub mod benchmark;
 pub mod camera;
 pub mod checkpoint;
+pub mod cli;
 pub mod colmap;
 pub mod config;
 pub mod data;

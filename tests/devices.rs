@@ -51,7 +51,7 @@ fn cuda_1_reaches_the_device_in_infer_export_and_training() {
         .unwrap()
         .replace("device: cpu", "device: cuda:1")
         .replace(
-            "runs/synth_test",
+            "../../runs/synth_test",
             &dir.path().join("run").display().to_string(),
         );
     let path = dir.path().join("train.yaml");

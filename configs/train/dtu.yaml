@@ -16,7 +16,7 @@ model:
   fusion: visibility
 data:
   layout: dtu
-  root: data/dtu
+  root: ../../data/dtu
   scene_list: null
   scenes: [
     scan2, scan6, scan7, scan8, scan14, scan16, scan18, scan19, scan20, scan22, scan30, scan31,
@@ -37,7 +37,7 @@ data:
   augment: false
 val:
   layout: dtu
-  root: data/dtu
+  root: ../../data/dtu
   scene_list: null
   scenes: [
     scan3, scan5, scan17, scan21, scan28, scan35, scan37, scan38, scan40, scan43, scan56, scan59,
@@ -52,7 +52,7 @@ val:
   crop: {width: 640, height: 512}
   augment: false
 train:
-  run_dir: runs/dtu
+  run_dir: ../../runs/dtu
   steps: 80000
   batch_size: 2
   learning_rate: 1.0e-3

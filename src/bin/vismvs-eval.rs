@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 use clap::{Parser, Subcommand};
 use vismvsnet::benchmark::dtu::{self, DtuEvalConfig};
 use vismvsnet::benchmark::tnt::{self, RansacConfig, TntConfig};
+use vismvsnet::cli::Legacy;
+use vismvsnet::data::Layout;
 use vismvsnet::metrics::{self, DepthEvalConfig, PointMetricsConfig};
 
 /// Evaluate predictions against ground truth.
@@ -21,16 +23,27 @@ enum What {
     Depth {
         /// The inference output folder.
         #[arg(long)]
-        pred: PathBuf,
-        /// The scene (rendered_depth_maps/, cams/, occlusion/).
+        depth: PathBuf,
+        /// The scene, read as vismvs-infer reads it: its folder, or the DTU root (with --scan).
         #[arg(long)]
-        gt: PathBuf,
-        /// Hypotheses when a cam file gives none.
-        #[arg(long, default_value_t = 128.0)]
-        max_d: f64,
-        /// Multiplies the cam files' depth interval.
-        #[arg(long, default_value_t = 1.0)]
-        interval_scale: f64,
+        data: PathBuf,
+        /// The scene's layout: general, blended, dtu or tnt [default: the one the prediction
+        /// folder's fingerprint.json names, else blended].
+        #[arg(long)]
+        layout: Option<Layout>,
+        /// DTU scan number [default: the fingerprint's].
+        #[arg(long)]
+        scan: Option<u32>,
+        /// Hypotheses when the scene's cam file gives none [default: the number in the
+        /// cam_%08d_flowN.txt inference wrote beside each map, else 128]. Overrides it, with a
+        /// warning where they disagree.
+        #[arg(long)]
+        max_d: Option<f64>,
+        /// Multiplies the scene's cam file interval [default: the interval of the cam file
+        /// inference wrote beside each map, else 1]. Overrides it, with a warning where they
+        /// disagree.
+        #[arg(long)]
+        interval_scale: Option<f64>,
         /// Pair uncertainty file names ({ref}, {src} become 8-digit ids) [default: the folder's
         /// own, {ref:08}_flowN_uncert_{src:08}.pfm for an N-stage network].
         #[arg(long)]
@@ -41,8 +54,10 @@ enum What {
     },
     /// Point clouds: accuracy, completeness (DTU) and precision, recall, F-score at tau (TnT).
     Points {
+        /// The predicted cloud (PLY), e.g. vismvs-fuse's.
         #[arg(long)]
         pred: PathBuf,
+        /// The ground-truth cloud (PLY).
         #[arg(long)]
         gt: PathBuf,
         /// Distance threshold of precision and recall (units of the clouds).
@@ -57,6 +72,7 @@ enum What {
         /// The prediction coloured by error [default: STEM_error.ply next to --pred STEM.ply].
         #[arg(long)]
         error_ply: Option<PathBuf>,
+        /// Write the metrics as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
     },
@@ -145,10 +161,10 @@ enum What {
     Overview {
         /// The inference output folder.
         #[arg(long)]
-        pred: PathBuf,
+        depth: PathBuf,
         /// The scene (BlendedMVS layout, as vismvs-synth writes it).
         #[arg(long)]
-        gt: PathBuf,
+        data: PathBuf,
         /// Reference views, one row each.
         #[arg(long, value_delimiter = ',', default_values_t = [0usize])]
         views: Vec<usize>,
@@ -182,7 +198,13 @@ fn read_json(path: &std::path::Path) -> anyhow::Result<serde_json::Value> {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
+    let legacy = [
+        Legacy::renamed(Some("depth"), "--pred", "--depth"),
+        Legacy::renamed(Some("depth"), "--gt", "--data"),
+        Legacy::renamed(Some("overview"), "--pred", "--depth"),
+        Legacy::renamed(Some("overview"), "--gt", "--data"),
+    ];
+    if let Err(e) = run(Args::parse_from(vismvsnet::cli::args(&legacy))) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }
@@ -199,14 +221,18 @@ fn write_json(path: &Option<PathBuf>, value: &impl serde::Serialize) -> anyhow::
 fn run(a: Args) -> anyhow::Result<()> {
     match a.what {
         What::Depth {
-            pred,
-            gt,
+            depth: pred,
+            data: gt,
+            layout,
+            scan,
             max_d,
             interval_scale,
             uncert_pattern,
             json,
         } => {
             let cfg = DepthEvalConfig {
+                layout,
+                scan,
                 max_d,
                 interval_scale,
                 uncert_pattern,
@@ -281,8 +307,8 @@ fn run(a: Args) -> anyhow::Result<()> {
             Ok(())
         }
         What::Overview {
-            pred,
-            gt,
+            depth: pred,
+            data: gt,
             views,
             out,
             heading,
@@ -344,6 +370,15 @@ fn depth(
     }
     for n in &r.notes {
         eprintln!("note: {n}");
+    }
+    if let Some(w) = r.warnings.first() {
+        eprintln!("warning: {w}");
+        if r.warnings.len() > 1 {
+            eprintln!(
+                "warning: ... and {} more view(s) like it",
+                r.warnings.len() - 1
+            );
+        }
     }
     write_json(json, &r)
 }

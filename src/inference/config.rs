@@ -101,6 +101,10 @@ pub struct InferConfig {
     pub previews: bool,
     /// Write COLMAP `.geometric.bin` depth maps.
     pub colmap: bool,
+    /// Remove every inference output of the folder first and recompute every view, whatever
+    /// settings made them (`--overwrite`; never read from a config file).
+    #[serde(skip)]
+    pub overwrite: bool,
 }
 
 impl Default for InferConfig {
@@ -126,6 +130,7 @@ impl Default for InferConfig {
             write_uncertainty: true,
             previews: true,
             colmap: false,
+            overwrite: false,
         }
     }
 }
@@ -148,32 +153,24 @@ pub enum SizePlan {
 
 impl InferConfig {
     /// Reads the `inference:` section of the YAML file `path` (other sections belong to other
-    /// tools and are ignored).
+    /// tools and are ignored); its relative paths are relative to the file's folder.
     pub fn load(path: &Path) -> Result<Self> {
-        let value: serde_yaml_ng::Value = crate::config::load(path)?;
-        let section = match value {
-            serde_yaml_ng::Value::Null => serde_yaml_ng::Value::Null,
-            serde_yaml_ng::Value::Mapping(mut m) => {
-                m.remove("inference").unwrap_or(serde_yaml_ng::Value::Null)
+        /// The file: other sections belong to other tools and are skipped unread, so errors
+        /// in this one keep their line numbers in the file.
+        #[derive(Deserialize)]
+        struct File {
+            #[serde(default)]
+            inference: Option<InferConfig>,
+        }
+        let file: File = crate::config::load(path)?;
+        let mut cfg = file.inference.unwrap_or_default();
+        // Relative paths of the file are relative to its folder (docs/config.md).
+        let base = path.parent().unwrap_or(Path::new(""));
+        for p in [&mut cfg.data, &mut cfg.checkpoint, &mut cfg.out] {
+            if p.is_relative() && !p.as_os_str().is_empty() {
+                *p = base.join(&*p);
             }
-            _ => {
-                return Err(Error::Config {
-                    path: path.to_path_buf(),
-                    msg: "expected a mapping with an `inference:` section".into(),
-                })
-            }
-        };
-        let text = serde_yaml_ng::to_string(&section).map_err(|e| Error::Config {
-            path: path.to_path_buf(),
-            msg: e.to_string(),
-        })?;
-        let cfg: InferConfig = crate::config::from_str(&text, path).map_err(|e| match e {
-            Error::Config { path, msg } => Error::Config {
-                path,
-                msg: format!("inference: {msg} (line numbers within the section)"),
-            },
-            e => e,
-        })?;
+        }
         Ok(cfg)
     }
 
@@ -277,6 +274,12 @@ impl InferConfig {
         if let Some(s) = self.shard {
             if s.count == 0 || s.index >= s.count {
                 return bad(format!("shard {s}: need 0 <= index < count"));
+            }
+            if self.overwrite {
+                return bad(format!(
+                    "--overwrite with --shard {s} would remove the other shards' outputs: \
+                     clear the folder once (or choose another --out), then run the shards"
+                ));
             }
         }
         Ok(())
