@@ -78,15 +78,17 @@ fn every_binary_uses_the_shared_flag_names() {
         (
             "vismvs-eval",
             &["tnt"],
-            &["--pred", "--dataset-dir", "--scene", "--tau", "--log", "--json"],
+            &[
+                "--pred",
+                "--dataset-dir",
+                "--scene",
+                "--tau",
+                "--log",
+                "--json",
+            ],
             &[],
         ),
-        (
-            "vismvs-eval",
-            &["tnt-log"],
-            &["--data", "--out"],
-            &[],
-        ),
+        ("vismvs-eval", &["tnt-log"], &["--data", "--out"], &[]),
         (
             "vismvs-export",
             &[],
