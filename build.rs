@@ -6,14 +6,40 @@
 //! passes in `VISMVS_LIBTORCH_LIB`, only when a network is to run on CUDA. It also compiles the
 //! C++ shim that makes the crate's large-block pool libtorch's CPU allocator (`csrc/cpu_allocator.cpp`,
 //! src/runtime/large_blocks.rs) against the same libtorch's headers.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-const EXPECTED: &str = "2.13.0";
+/// The libtorch release each supported tch release is built for (tch's own `TORCH_VERSION`):
+/// Cargo.toml uses 0.26; scripts/build_gpu_binaries.sh builds a copy of the manifest with 0.24 for
+/// the PyTorch 2.11.0 of the GPU machines (docs/gpu.md).
+const LIBTORCH_OF_TCH: [(&str, &str); 2] = [("0.26", "2.13.0"), ("0.24", "2.11.0")];
+
+/// The tch version requirement of the manifest in `dir` (the `tch = "X"` line).
+fn tch_requirement(dir: &Path) -> String {
+    let manifest = dir.join("Cargo.toml");
+    let text = std::fs::read_to_string(&manifest)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", manifest.display()));
+    text.lines()
+        .find_map(|l| {
+            let rest = l
+                .trim()
+                .strip_prefix("tch")?
+                .trim_start()
+                .strip_prefix('=')?;
+            Some(rest.trim().trim_matches('"').to_owned())
+        })
+        .unwrap_or_else(|| panic!("{}: no `tch = \"...\"` line", manifest.display()))
+}
 
 fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo:rerun-if-changed=csrc/cpu_allocator.cpp");
+    println!("cargo:rerun-if-changed=Cargo.toml");
+    let manifest_dir = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo"));
+    let tch = tch_requirement(&manifest_dir);
+    let Some(&(_, expected)) = LIBTORCH_OF_TCH.iter().find(|(t, _)| *t == tch) else {
+        panic!("Cargo.toml asks for tch {tch}, for which build.rs knows no libtorch version (LIBTORCH_OF_TCH)");
+    };
     let Some(root) = std::env::var_os("LIBTORCH").map(PathBuf::from) else {
         panic!("LIBTORCH is not set: run scripts/setup.sh (it makes .venv and .cargo/config.toml points there)");
     };
@@ -34,9 +60,9 @@ fn main() {
         })
         .or_else(|| std::fs::read_to_string(root.join("build-version")).ok());
     match version {
-        Some(v) if v.trim().starts_with(EXPECTED) => {}
+        Some(v) if v.trim().starts_with(expected) => {}
         Some(v) => panic!(
-            "libtorch at {} is version {}, but tch 0.26 needs {EXPECTED}: run scripts/setup.sh",
+            "libtorch at {} is version {}, but tch {tch} needs {expected}: run scripts/setup.sh",
             root.display(),
             v.trim()
         ),

@@ -4,7 +4,10 @@
 //!
 //!     cargo run --release --example bench_model -- --inputs I.safetensors --weights W.safetensors \
 //!         --depth-nums 64,32,16 [--train] [--fusion variance] [--precision bf16] [--threads 2] \
-//!         [--repeats 3]
+//!         [--repeats 3] [--device cuda]
+//!
+//! On CUDA the weights and inputs are moved to the GPU before the warm-up, each timed run ends
+//! with a device synchronisation (`peak_rss_gib` is then the host's memory only).
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -43,6 +46,14 @@ struct Args {
     /// (0 = libtorch's allocator, as in vismvs-train).
     #[arg(long, default_value_t = vismvsnet::runtime::DEFAULT_BLOCK_POOL_MIB)]
     block_pool_mib: f64,
+    /// After the timed runs, write one more eval forward's output `[1, 1 + stages, H/2, W/2]`
+    /// (depth, then the stage prob maps: the TorchScript export's layout) to this safetensors
+    /// file as `output`.
+    #[arg(long, conflicts_with = "train")]
+    write_output: Option<PathBuf>,
+    /// Where the network runs, as vismvs-infer's `--device`.
+    #[arg(long, default_value = "cpu")]
+    device: vismvsnet::runtime::DeviceKind,
 }
 
 fn parse_fusion(s: &str) -> Result<VolumeFusion, String> {
@@ -56,11 +67,19 @@ fn main() -> Result<()> {
     let args = Args::parse();
     vismvsnet::runtime::set_threads(args.threads);
     vismvsnet::runtime::use_block_pool(args.block_pool_mib).map_err(anyhow::Error::msg)?;
+    let device = args.device.device()?;
     let load = || -> Result<std::collections::HashMap<String, Tensor>> {
         Ok(Tensor::read_safetensors(&args.inputs)
             .with_context(|| args.inputs.display().to_string())?
             .into_iter()
+            .map(|(k, t)| (k, t.to_device(device)))
             .collect())
+    };
+    // Kernels are queued on CUDA: a run is over when the device has finished them.
+    let sync = || {
+        if let Device::Cuda(i) = device {
+            tch::Cuda::synchronize(i as i64);
+        }
     };
     // The images are read again for every run and handed to the network, which frees them after
     // the feature net, as vismvs-infer does: no copy of them is held during the cost volumes.
@@ -80,7 +99,7 @@ fn main() -> Result<()> {
         stages: stages.clone(),
         fusion: args.fusion,
     };
-    let mut vs = nn::VarStore::new(Device::Cpu);
+    let mut vs = nn::VarStore::new(device);
     let mut net = VisMvsNet::new(&vs.root(), &cfg);
     net.set_precision(args.precision);
     load_weights(&mut vs, &args.weights)?;
@@ -106,12 +125,22 @@ fn main() -> Result<()> {
         }
     };
     step(first); // warm-up
+    sync();
     let mut runs = Vec::new();
     for _ in 0..args.repeats {
         let images = take_images(&mut load()?)?;
+        sync();
         let t = Instant::now();
         step(images);
+        sync();
         runs.push(t.elapsed().as_secs_f64());
+    }
+    if let Some(path) = &args.write_output {
+        let images = take_images(&mut load()?)?;
+        let out = tch::no_grad(|| net.forward_owned_t(images, cams, &stages, false));
+        let output = vismvsnet::export::stack_outputs(&out).to_device(Device::Cpu);
+        Tensor::write_safetensors(&[("output", &output)], path)
+            .with_context(|| path.display().to_string())?;
     }
     let mut sorted = runs.clone();
     sorted.sort_by(f64::total_cmp);
@@ -132,6 +161,7 @@ fn main() -> Result<()> {
             "threads": args.threads,
             "fusion": args.fusion,
             "precision": args.precision,
+            "device": format!("{device:?}").to_lowercase(),
         })
     );
     Ok(())

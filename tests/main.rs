@@ -6,6 +6,7 @@ mod data;
 mod docs;
 mod export;
 mod fusion;
+mod gpu_check;
 mod inference;
 mod io;
 mod metrics;
