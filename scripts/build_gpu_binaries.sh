@@ -12,7 +12,8 @@
 # All three are git-ignored. A second run rebuilds only what changed.
 #   usage: scripts/build_gpu_binaries.sh            # build gpu-bin/
 #          scripts/build_gpu_binaries.sh --test     # build, then the named test subset against this build
-#   env: JOBS (cargo -j, default 2), TEST_FILTERS ("parity model export": `cargo test --test main F` each)
+#   env: JOBS (cargo -j, default 2), TEST_FILTERS ("parity model export gpu_check": `cargo test --test main F`
+#   each)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -22,12 +23,12 @@ VENV=.venv-torch211
 BUILD=build-torch211
 BIN=gpu-bin
 JOBS=${JOBS:-2}
-TEST_FILTERS=${TEST_FILTERS:-"parity model export"}
+TEST_FILTERS=${TEST_FILTERS:-"parity model export gpu_check"}
 RUN_TESTS=0
 for a in "$@"; do
     case $a in
         --test) RUN_TESTS=1 ;;
-        -h | --help) sed -n '2,17p' "$0"; exit 0 ;;
+        -h | --help) sed -n '2,16p' "$0"; exit 0 ;;
         *) echo "error: unknown argument $a (expected --test)" >&2; exit 2 ;;
     esac
 done
@@ -80,7 +81,9 @@ rm -f "$BUILD/Cargo.toml.new"
 export LIBTORCH=$ROOT/$BUILD/libtorch
 export CARGO_TARGET_DIR=$ROOT/$BUILD/target
 export CARGO_PROFILE_RELEASE_STRIP=true
-cargo_211() { (cd "$BUILD" && nice cargo "$@" -j "$JOBS" --manifest-path Cargo.toml); }
+cargo_211() { # SUBCOMMAND ARGS...
+    (cd "$BUILD" && nice cargo "$1" -j "$JOBS" --manifest-path Cargo.toml "${@:2}")
+}
 
 t0=$(date +%s)
 BINS=(vismvs-synth vismvs-infer vismvs-train vismvs-export)

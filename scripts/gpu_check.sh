@@ -25,7 +25,7 @@ OUTDIR=
 for a in "$@"; do
     case $a in
         --dry-run) DRY=1 ;;
-        -h | --help) sed -n '2,20p' "$0"; exit 0 ;;
+        -h | --help) sed -n '2,19p' "$0"; exit 0 ;;
         -*) echo "error: unknown flag $a (expected --dry-run)" >&2; exit 2 ;;
         *) OUTDIR=$a ;;
     esac
@@ -74,10 +74,10 @@ done
 CKPT=$ROOT/checkpoints/vismvsnet-synth.safetensors
 GPY=$ROOT/tests/parity/gpu_check.py
 # libtorch from this Python's torch: the binaries link libtorch_cpu and open libtorch_cuda at run
-# time (build.rs), both found here.
-TORCH_LIB=$("$PY" "$GPY" torch-lib) \
-    || { echo "error: $PY cannot import torch" >&2; exit 2; }
-export LD_LIBRARY_PATH=$TORCH_LIB${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}
+# time (build.rs), both found here. A dry run keeps the libtorch the binaries were built against
+# (their RUNPATH), which need not be this Python's (the 2.11 build's tests use .venv's 2.13).
+TORCH_LIB=$("$PY" "$GPY" torch-lib) || { echo "error: $PY has no torch" >&2; exit 2; }
+[ "$DRY" = 1 ] || export LD_LIBRARY_PATH=$TORCH_LIB${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}
 # What the step functions read (each step runs in a fresh bash, below).
 export W BIN BENCH PY CKPT GPY PARTS THREADS DEV INFER_SRC TRAIN_SRC REPEATS
 
@@ -175,7 +175,8 @@ step compare_train "$PY" "$GPY" losses "$W/train_dev/log.csv" "$W/train_cpu/log.
 # 4. Timings: the Rust network (bench_model) and the PyTorch reference on the same inputs and
 # weights (gpu_check.py builds them as bench_ref.py does, seed 0), one after the other.
 bench_case() { # index case
-    local i=$1 case=$2 mode n d size dir=$W/bench$i extra=()
+    local i=$1 case=$2 mode n d size extra=()
+    local dir=$W/bench$i
     IFS=: read -r mode n d size <<< "$case"
     [ "$mode" = train ] && extra=(--train --block-pool-mib 0)
     local line
