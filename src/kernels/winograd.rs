@@ -4,15 +4,15 @@
 //! directly. Eval only: no autograd.
 //!
 //! The regularisers' 8- and 16-channel 3D convolutions are most of the network's time at high
-//! resolution (docs/performance.md). A direct convolution spends 9
-//! products per image tap on every output pixel, channel pair and depth tap; F(2x2, 3x3) gets a
-//! 2x2 block of outputs from 16 products instead of 36, after an exact change of basis of the 4x4
-//! input patch (`Bᵀ d B`, sums and differences only) and of the 3x3 kernel (`G g Gᵀ`, computed
-//! once per call in float64), and a change back (`Aᵀ m A`, sums and differences). The products
-//! are 16 matrix products `[tiles, C_in] x [C_in, C_out]`, one per tile point, here as AVX2 fused
-//! multiply-adds with 8 output channels per register and 12 tiles in flight. The result
-//! equals the direct convolution up to float32 rounding (the transforms add a few roundings; the
-//! test bounds the difference).
+//! resolution (docs/performance.md). A direct convolution spends 9 products per image tap on
+//! every output pixel, channel pair and depth tap; F(2x2, 3x3) gets a 2x2 block of outputs from
+//! 16 products instead of 36, after an exact change of basis of the 4x4 input patch (`Bᵀ d B`,
+//! sums and differences only) and of the 3x3 kernel (`G g Gᵀ`, computed once per call in
+//! float64), and a change back (`Aᵀ m A`, sums and differences). The products are 16 matrix
+//! products `[tiles, C_in] x [C_in, C_out]`, one per tile point, here as AVX2 fused multiply-adds
+//! with 8 output channels per register and 12 tiles in flight. The result equals the direct
+//! convolution up to float32 rounding (the transforms add a few roundings; the test bounds the
+//! difference).
 //!
 //! Work is split into items of one tile row (two output rows) and a block of tiles along W, over
 //! all depths: each depth slice of input is transformed once per item and kept in a ring of three
@@ -20,6 +20,8 @@
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use tch::{Device, Kind, Tensor};
+
+use super::Epilogue;
 
 /// Output channels per AVX2 register.
 const LANES: usize = 8;
@@ -51,35 +53,6 @@ const G: [[f64; 3]; 4] = [
     [0.0, 0.0, 1.0],
 ];
 
-thread_local! {
-    static ENABLED: std::cell::Cell<bool> = const { std::cell::Cell::new(true) };
-}
-
-/// Runs `f` with this module's kernels allowed (`on`) or not on this thread, restoring the
-/// previous setting afterwards. A TorchScript trace records libtorch operations only, so the
-/// network turns them off while it is traced ([`super::VisMvsNet::set_fused_kernels`]).
-pub fn with_enabled<T>(on: bool, f: impl FnOnce() -> T) -> T {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            ENABLED.with(|e| e.set(self.0));
-        }
-    }
-    let _restore = Restore(ENABLED.with(|e| e.replace(on)));
-    f()
-}
-
-/// What follows a convolution in the same pass over its output.
-#[derive(Clone, Copy, Debug)]
-pub enum Epilogue<'a> {
-    /// Nothing.
-    Nothing,
-    /// `relu(out)`.
-    Relu,
-    /// `relu(out + residual)`, `residual` of the output's shape (a BasicBlock's end).
-    AddRelu(&'a Tensor),
-}
-
 /// Whether autograd records operations on this thread (libtorch's grad mode).
 fn grad_mode() -> bool {
     // SAFETY: torch-sys's C API: sets the thread's grad mode and returns the previous one (or -1
@@ -94,13 +67,12 @@ fn grad_mode() -> bool {
     }
 }
 
-/// Whether [`conv3d`] takes these operands: allowed on this thread ([`with_enabled`]), a CPU
-/// with AVX2 and FMA, float32 CPU tensors, `x` a dense channels-last `[N, C_in, D, H, W]`,
+/// Whether [`conv3d`] takes these operands: a CPU with AVX2 and FMA, float32 CPU tensors, `x` a dense channels-last `[N, C_in, D, H, W]`,
 /// `weight` `[C_out, C_in, 3, 3, 3]` with (C_in, C_out) 8 -> 8, 16 -> 8 or 16 -> 16, `bias`
 /// `[C_out]`, and no gradient to record; an [`Epilogue::AddRelu`] residual a dense
 /// channels-last float32 CPU tensor of the output's shape.
 pub fn applies(x: &Tensor, weight: &Tensor, bias: Option<&Tensor>, then: Epilogue) -> bool {
-    if !ENABLED.with(|e| e.get()) || !crate::runtime::cpu_has_avx2_fma() {
+    if !crate::runtime::cpu_has_avx2_fma() {
         return false;
     }
     let float_cpu = |t: &Tensor| t.device() == Device::Cpu && t.kind() == Kind::Float;
@@ -320,6 +292,7 @@ fn transform_weights(weight: &Tensor, cin: usize, cout: usize) -> Vec<f32> {
 struct OutPtr(*mut f32);
 // SAFETY: the items write disjoint pixels (see `run_item`).
 unsafe impl Send for OutPtr {}
+// SAFETY: as for Send: no two threads write the same pixel, and none reads the output.
 unsafe impl Sync for OutPtr {}
 
 /// One worker's buffers: the ring of three transformed input slices `[3, block / GROUP, 16,
@@ -399,6 +372,10 @@ unsafe fn run_item<const CIN: usize, const COUT: usize>(
 /// (rows 2ty - 1 .. 2ty + 2, zeros outside the volume) into one slice of the ring,
 /// `slot` `[block / GROUP, 16, GROUP, C_in]`. Neighbouring patches share two columns, so
 /// `Bᵀ d` is computed once per input column and the patches combine the columns' results.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA. The slice bounds are asserted at the top; the loads inside them
+/// are unchecked.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
@@ -499,6 +476,10 @@ fn check_operands(
 /// point, so that a point's kernel slice (`C_in` x 8 floats per output block) stays in the L1
 /// cache over the groups. The channel counts are constants, so every offset inside a group is
 /// one too.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA. The operands' lengths are asserted (`check_operands`); the loads
+/// and stores inside them are unchecked.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn multiply_block<const CIN: usize, const COUT: usize>(
@@ -549,6 +530,9 @@ unsafe fn multiply_block<const CIN: usize, const COUT: usize>(
 /// [`multiply_block`] for a multiple of 16 output channels: two registers of output channels
 /// by half a group of tiles, so that each broadcast input feeds two multiply-adds (the same
 /// twelve accumulators; the same sums in the same order).
+///
+/// # Safety
+/// As [`multiply_block`], which has checked the operands.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn multiply_block_wide<const CIN: usize, const COUT: usize>(
@@ -607,6 +591,11 @@ struct Finish<'a> {
 
 /// `Aᵀ m A` of one tile's products `m` `[16, C_out]`, plus the bias, the residual and the ReLU
 /// of `finish`: the 2x2 output pixels of tile (ty, tx) at depth z (those inside the volume).
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; `out` points to a channels-last output of `shape` that nothing
+/// else reads or writes at these pixels while the call runs (each work item writes its own
+/// tiles). The lengths of `m`, the bias and the residual are asserted.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn output_tile(
@@ -660,8 +649,8 @@ unsafe fn output_tile(
 
 #[cfg(test)]
 mod tests {
+    use super::super::layout::{channels_last, is_channels_last};
     use super::*;
-    use crate::model::blocks::channels_last;
 
     /// The largest |a - b| relative to the largest |b|.
     fn relative_error(a: &Tensor, b: &Tensor) -> f64 {
@@ -697,7 +686,7 @@ mod tests {
                 let got = conv3d(&x, &weight, b, Epilogue::Nothing, threads);
                 let want = x.conv3d(&weight, b, [1, 1, 1], [1, 1, 1], [1, 1, 1], 1);
                 assert_eq!(got.size(), want.size());
-                assert!(crate::model::blocks::is_channels_last(&got));
+                assert!(is_channels_last(&got));
                 let err = relative_error(&got, &want);
                 assert!(
                     err < 2e-6,
@@ -737,8 +726,8 @@ mod tests {
         }
     }
 
-    /// Declined: contiguous (NCDHW) input, channel pairs not compiled, other
-    /// kernels, float64, gradients to record, and anywhere inside `with_enabled(false)`.
+    /// Declined: contiguous (NCDHW) input, channel pairs not compiled, other kernels, float64
+    /// and gradients to record.
     #[test]
     fn declines_what_it_does_not_compute() {
         let opts = (Kind::Float, Device::Cpu);
@@ -774,7 +763,6 @@ mod tests {
         // A 2D block's operands with its residual (the residual's shape is read only for 5D).
         let w2 = randn(&[8, 8, 3, 3]);
         assert!(!applies(&map, &w2, None, Epilogue::AddRelu(&map)));
-        assert!(!with_enabled(false, || takes(&x, &w)));
         assert!(takes(&x, &w));
         drop(_guard);
         let trained = w.set_requires_grad(true);

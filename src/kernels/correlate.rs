@@ -171,6 +171,9 @@ impl Sampler {
     /// [`Sampler::row`] compiled for AVX2 and FMA: the same operations, so the same bits (the
     /// portable variant's `mul_add` is a correctly rounded library call instead of one
     /// instruction; Rust contracts nothing else).
+    ///
+    /// # Safety
+    /// The CPU has AVX2 and FMA.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn row_avx2(&self, image: &[f32], ref_row: &[f32], grid_row: &[f32], out: &mut [f32]) {
@@ -245,8 +248,8 @@ impl Sampler {
 
 #[cfg(test)]
 mod tests {
+    use super::super::layout::{channels_last, is_channels_last};
     use super::*;
-    use crate::model::blocks::channels_last;
 
     /// Whether libtorch dispatches to its AVX2 kernels here: it takes the best the CPU has.
     fn libtorch_runs_avx2_kernels() -> bool {
@@ -304,7 +307,7 @@ mod tests {
         for threads in 1..=3 {
             let got = correlate(&reference, &src, &grid, threads);
             assert_eq!(got.size(), [b, 8, d, h, w]);
-            assert!(crate::model::blocks::is_channels_last(&got));
+            assert!(is_channels_last(&got));
             // NaN where libtorch has NaN, equal bits elsewhere.
             let close = if libtorch_runs_avx2_kernels() {
                 got.eq_tensor(&want)
