@@ -51,8 +51,8 @@ struct Args {
     /// file as `output`.
     #[arg(long, conflicts_with = "train")]
     write_output: Option<PathBuf>,
-    /// Where the network runs, as vismvs-infer's `--device`.
-    #[arg(long, default_value = "cpu")]
+    /// Where the network runs, as vismvs-infer's `--device`: cpu, cuda, cuda:N or auto.
+    #[arg(long, default_value = "cpu", value_parser = <vismvsnet::runtime::DeviceKind as std::str::FromStr>::from_str)]
     device: vismvsnet::runtime::DeviceKind,
 }
 
