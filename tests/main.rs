@@ -11,6 +11,7 @@ mod eval_tnt;
 mod export;
 mod fusion;
 mod fusion_official;
+mod gpu_check;
 mod inference;
 mod io;
 mod mat;
