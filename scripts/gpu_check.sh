@@ -112,7 +112,7 @@ infer() { # name device [env...]
     shift 2
     env "$@" "$BIN/vismvs-infer" --data "$W/synth/scene_000" --layout blended --checkpoint "$CKPT" \
         --out "$W/infer_$name" --num-src "$INFER_SRC" --views 0 --device "$dev" --threads "$THREADS" \
-        --previews=false --write-uncertainty=false
+        --no-previews --no-write-uncertainty
 }
 export -f infer
 step infer_device infer dev "$DEV"

@@ -108,7 +108,16 @@ fn dtu_training_config_is_the_official_dtu_training() {
     let cfg = TrainConfig::load(&crate::common::root().join("configs/train/dtu.yaml")).unwrap();
     let preset = |mode, scenes: &[String]| DatasetConfig {
         scenes: scenes.to_vec(),
-        ..DatasetConfig::preset(Layout::Dtu, mode, "data/dtu")
+        // Relative to the config's folder, as the loader resolves it.
+        ..DatasetConfig::preset(
+            Layout::Dtu,
+            mode,
+            crate::common::root()
+                .join("configs/train")
+                .join("../../data/dtu")
+                .to_str()
+                .unwrap(),
+        )
     };
     assert_eq!(cfg.data, preset(Mode::Train, &cfg.data.scenes));
     let val = cfg.val.as_ref().expect("a validation section");

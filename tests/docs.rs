@@ -134,25 +134,40 @@ fn the_documented_typo_message_is_the_real_one() {
 }
 
 /// Every shipped training config (`configs/train/*.yaml`, `configs/ablation/*.yaml`) loads and
-/// validates as `vismvs-train` reads it.
+/// validates as `vismvs-train` reads it, and the weights each starts from are shipped or are a
+/// checkpoint of another shipped config's run (an earlier leg of a recipe).
 #[test]
 fn every_shipped_training_config_loads_and_validates() {
-    let mut n = 0;
+    let mut configs = Vec::new();
     for dir in ["configs/train", "configs/ablation"] {
         for e in std::fs::read_dir(root().join(dir)).unwrap() {
             let p = e.unwrap().path();
             if p.extension().is_some_and(|e| e == "yaml") {
                 // `load` validates too.
                 let cfg = TrainConfig::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-                // Relative paths are the config folder's: the weights to start from are there.
-                if let Some(init) = &cfg.train.init {
-                    assert!(init.is_file(), "{}: no {}", p.display(), init.display());
-                }
-                n += 1;
+                configs.push((p, cfg));
             }
         }
     }
-    assert!(n >= 9, "only {n} configs found");
+    // Relative paths are the config folder's (both sides resolved from configs/train here).
+    let run_dirs: Vec<_> = configs
+        .iter()
+        .map(|(_, c)| c.train.run_dir.clone())
+        .collect();
+    for (p, cfg) in &configs {
+        if let Some(init) = &cfg.train.init {
+            let of_a_run = init
+                .parent()
+                .is_some_and(|d| run_dirs.iter().any(|r| r == d));
+            assert!(
+                init.is_file() || of_a_run,
+                "{}: no {}, and no shipped config runs in its folder",
+                p.display(),
+                init.display()
+            );
+        }
+    }
+    assert!(configs.len() >= 9, "only {} configs found", configs.len());
 }
 
 /// Every shipped ablation checkpoint (`checkpoints/ablation/V.safetensors`) loads strictly into
