@@ -31,7 +31,7 @@ impl Join {
         Join::Deferred(skip)
     }
 
-    /// [`Join::Early`] for a skip of at least [`EARLY_CONCAT_BYTES`] in a layout a convolution
+    /// [`Join::Early`] for a skip of at least `EARLY_CONCAT_BYTES` (16 MiB) in a layout a convolution
     /// makes (contiguous or channels-last), [`Join::Deferred`] otherwise.
     pub fn early_if_large(skip: Tensor) -> Self {
         let bytes = skip.numel() as i64 * skip.kind().elt_size_in_bytes() as i64;

@@ -1,6 +1,6 @@
 //! The group-wise correlation volume of one source view on the CPU in one pass (eval, float32).
 //!
-//! [`super::stage`] builds a pair cost volume with three libtorch kernels: `grid_sampler` warps
+//! [`crate::model::cost_volume`] builds a pair cost volume with three libtorch kernels: `grid_sampler` warps
 //! the 32-channel source features to every depth hypothesis, the product with the reference
 //! follows, then the sums over each group of 4 channels. The warped features are 4x the volume
 //! and go through memory three times. Here one loop does all three per sampled point, on

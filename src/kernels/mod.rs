@@ -19,7 +19,7 @@
 //!   - row split: a small batch-1 3D convolution cut into two halves along H and run as a batch of
 //!     2, which libtorch's CPU dispatch sends to oneDNN instead of its slow native kernel;
 //!   - libtorch's fused `_add_relu_` for the BasicBlock's end (a CPU-only operator);
-//!   - the early concatenation of the first UNet decoder level ([`concat`]);
+//!   - the early concatenation of the first UNet decoder level ([`mod@concat`]);
 //!   - [`consistency`]: the AVX2 loops of the point-cloud fusion's geometric test.
 //!
 //! Each kernel is tested against the libtorch operation it replaces, in its own module.
@@ -81,7 +81,7 @@ impl Kernels {
         }
     }
 
-    /// `relu(a + b)`: in one pass over `a` ([`add_relu_in_place`]) where it applies and the
+    /// `relu(a + b)`: in one pass over `a` (libtorch's `_add_relu_`) where it applies and the
     /// kernels are [`Kernels::FastCpu`], as [`add`] then [`relu`] otherwise.
     pub fn add_relu(self, a: Tensor, b: &Tensor) -> Tensor {
         match self {

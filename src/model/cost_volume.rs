@@ -30,7 +30,7 @@ fn reference_groups(reference: &Tensor) -> Tensor {
 }
 
 /// A stage's reference features as the two ways of correlating read them: as given
-/// (`[B, 32, h, w]`, for the kernels' one-pass correlation) and as [`reference_groups`], made on
+/// (`[B, 32, h, w]`, for the kernels' one-pass correlation) and as `reference_groups`, made on
 /// first use (for libtorch's operations).
 pub struct ReferenceFeatures<'a> {
     features: &'a Tensor,
