@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::colmap::align::umeyama;
+use crate::colmap::align::{centroid, umeyama};
 use crate::io::log::{read_log, LogEntry};
 use crate::io::read_text;
 use crate::linalg::{Mat4, Vec3};
@@ -518,17 +518,7 @@ fn similarity_of(src: &[Vec3], dst: &[Vec3], with_scaling: bool) -> Option<Mat4>
     let mut s = umeyama(src, dst).ok()?;
     if !with_scaling {
         // Eigen's umeyama without scaling: c = 1 and t = mean(dst) - R mean(src).
-        let n = src.len() as f64;
-        let mean = |p: &[Vec3]| {
-            let mut m = [0.0; 3];
-            for q in p {
-                for k in 0..3 {
-                    m[k] += q[k] / n;
-                }
-            }
-            m
-        };
-        let (ms, md) = (mean(src), mean(dst));
+        let (ms, md) = (centroid(src), centroid(dst));
         s.scale = 1.0;
         s.translation = [0.0; 3];
         let r = s.apply(ms);

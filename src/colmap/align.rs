@@ -30,6 +30,18 @@ impl Similarity {
     }
 }
 
+/// The mean of the points `p` (each coordinate summed as `q / n`, in order).
+pub fn centroid(p: &[Vec3]) -> Vec3 {
+    let n = p.len() as f64;
+    let mut m = [0.0; 3];
+    for q in p {
+        for k in 0..3 {
+            m[k] += q[k] / n;
+        }
+    }
+    m
+}
+
 /// The similarity minimizing `Σ |dst_i − (s R src_i + t)|²` (Umeyama's closed form with the
 /// reflection fix). Needs at least 3 non-collinear pairs.
 pub fn umeyama(src: &[Vec3], dst: &[Vec3]) -> Result<Similarity> {
@@ -41,16 +53,7 @@ pub fn umeyama(src: &[Vec3], dst: &[Vec3]) -> Result<Similarity> {
         )));
     }
     let n = src.len() as f64;
-    let mean = |p: &[Vec3]| {
-        let mut m = [0.0; 3];
-        for q in p {
-            for k in 0..3 {
-                m[k] += q[k] / n;
-            }
-        }
-        m
-    };
-    let (ms, md) = (mean(src), mean(dst));
+    let (ms, md) = (centroid(src), centroid(dst));
     let mut cov = [0.0f64; 9];
     let mut var_src = 0.0;
     for (s, d) in src.iter().zip(dst) {

@@ -455,17 +455,19 @@ fn load_views(
         }
     }
     if views.is_empty() {
-        let why = summary
-            .skipped
-            .first()
-            .map(|(id, e)| format!(" (view {id}: {e})"))
-            .unwrap_or_default();
-        return Err(Error::invalid(
-            data,
-            format!("no view could be loaded for fusion{why}"),
-        ));
+        return Err(no_view_loaded(data, summary));
     }
     Ok(views)
+}
+
+/// The error of a fusion that loaded no view: the folder, and the first view's reason.
+pub(super) fn no_view_loaded(data: &Path, summary: &FusionSummary) -> Error {
+    let why = summary
+        .skipped
+        .first()
+        .map(|(id, e)| format!(" (view {id}: {e})"))
+        .unwrap_or_default();
+    Error::invalid(data, format!("no view could be loaded for fusion{why}"))
 }
 
 /// The sources each view is checked against (indices into `views`): the best `cfg.sources` of

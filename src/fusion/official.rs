@@ -350,15 +350,7 @@ pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Resul
         }
     }
     if views.is_empty() {
-        let why = summary
-            .skipped
-            .first()
-            .map(|(id, e)| format!(" (view {id}: {e})"))
-            .unwrap_or_default();
-        return Err(Error::invalid(
-            data,
-            format!("no view could be loaded for fusion{why}"),
-        ));
+        return Err(super::no_view_loaded(data, &summary));
     }
     let sources = source_lists(&views, pairs, cfg, &mut summary);
     let thresholds = Thresholds {
