@@ -8,7 +8,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use serde::de::DeserializeOwned;
+use serde::de::{DeserializeOwned, DeserializeSeed, IgnoredAny, MapAccess, Visitor};
 use serde::Serialize;
 
 use crate::io::{atomic_write, read_text};
@@ -50,6 +50,98 @@ pub fn from_str<T: DeserializeOwned>(text: &str, origin: &Path) -> Result<T> {
             Ok(serde_yaml_ng::Value::Null) => serde_yaml_ng::from_str("{}").map_err(config_error),
             _ => Err(config_error(e)),
         },
+    }
+}
+
+/// Reads the section `name` of the YAML file `path` into `T`, leaving the other sections (of
+/// other tools) unread, so errors in this one keep their line numbers in the file. A file
+/// without that section is an error naming the keys it has.
+pub fn load_section<T: DeserializeOwned>(path: &Path, name: &'static str) -> Result<T> {
+    let text = read_text(path)?;
+    let config_error = |msg: String| Error::Config {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let empty = matches!(
+        serde_yaml_ng::from_str::<serde_yaml_ng::Value>(&text),
+        Ok(serde_yaml_ng::Value::Null)
+    );
+    let (section, others) = if empty {
+        (None, Vec::new())
+    } else {
+        Section::<T> {
+            name,
+            _t: std::marker::PhantomData,
+        }
+        .deserialize(serde_yaml_ng::Deserializer::from_str(&text))
+        .map_err(|e| config_error(e.to_string()))?
+    };
+    section.ok_or_else(|| {
+        config_error(if others.is_empty() {
+            format!("no `{name}:` section (the file is empty)")
+        } else {
+            format!(
+                "no `{name}:` section (the file has {})",
+                others
+                    .iter()
+                    .map(|k| format!("`{k}:`"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })
+    })
+}
+
+/// Reads one section of a mapping and skips the others, noting their keys.
+struct Section<T> {
+    name: &'static str,
+    _t: std::marker::PhantomData<T>,
+}
+
+impl<'de, T: DeserializeOwned> DeserializeSeed<'de> for Section<T> {
+    type Value = (Option<T>, Vec<String>);
+
+    fn deserialize<D: serde::Deserializer<'de>>(
+        self,
+        d: D,
+    ) -> std::result::Result<Self::Value, D::Error> {
+        d.deserialize_map(self)
+    }
+}
+
+impl<'de, T: DeserializeOwned> Visitor<'de> for Section<T> {
+    type Value = (Option<T>, Vec<String>);
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "a mapping of sections, one of them `{}`", self.name)
+    }
+
+    fn visit_map<A: MapAccess<'de>>(
+        self,
+        mut map: A,
+    ) -> std::result::Result<Self::Value, A::Error> {
+        let (mut section, mut others) = (None, Vec::new());
+        while let Some(key) = map.next_key::<String>()? {
+            if key == self.name {
+                // An empty section (`fusion:` alone) means its defaults.
+                let value: Option<T> = map.next_value()?;
+                section = Some(match value {
+                    Some(v) => v,
+                    None => serde_yaml_ng::from_str("{}").map_err(serde::de::Error::custom)?,
+                });
+            } else {
+                map.next_value::<IgnoredAny>()?;
+                others.push(key);
+            }
+        }
+        Ok((section, others))
+    }
+}
+
+/// `p` joined to `base` (a config file's folder) when it is relative and not empty.
+pub fn relative_to(base: &Path, p: &mut std::path::PathBuf) {
+    if p.is_relative() && !p.as_os_str().is_empty() {
+        *p = base.join(&*p);
     }
 }
 

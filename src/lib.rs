@@ -10,7 +10,7 @@
 //! 3. [`model`] estimates depth, per-source pair depth and uncertainty, coarse to fine, and [`training`] fits it;
 //! 4. [`inference`] writes depth and probability maps per reference view;
 //! 5. [`fusion`] filters and merges them into a point cloud and [`metrics`] scores depth maps and clouds
-//!    ([`benchmark`]: the benchmarks' own evaluations, e.g. DTU's).
+//!    ([`benchmark`]: the benchmarks' own evaluations, e.g. DTU's; [`evaluation`]: their config section).
 
 pub mod benchmark;
 pub mod camera;
@@ -20,6 +20,7 @@ pub mod colmap;
 pub mod config;
 pub mod data;
 pub mod error;
+pub mod evaluation;
 pub mod export;
 pub mod fusion;
 pub mod geometry;

@@ -455,6 +455,38 @@ pub struct DepthReport {
 /// those cam files is scored with the scene's cam files and the flags. A folder whose run
 /// fingerprints differ is an error ([`crate::inference::folder_fingerprint`]).
 pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<DepthReport> {
+    evaluate_depth_reporting(pred, gt, cfg, &|_| {})
+}
+
+/// What [`evaluate_depth_reporting`] reports while it runs: [`DepthEvent::Started`] once, then
+/// a [`DepthEvent::ViewScored`] or [`DepthEvent::ViewSkipped`] per view as each finishes (in no
+/// fixed order: views are scored in parallel).
+#[derive(Debug, Clone, Copy)]
+pub enum DepthEvent<'a> {
+    /// The depth maps were found.
+    Started {
+        /// Views to score.
+        views: usize,
+    },
+    /// A view was scored.
+    ViewScored(&'a ViewDepthReport),
+    /// A view could not be scored (also in [`DepthReport::skipped`]).
+    ViewSkipped {
+        /// View id.
+        view: usize,
+        /// Why, naming the file.
+        reason: &'a str,
+    },
+}
+
+/// [`evaluate_depth`], telling `progress` about each view as it finishes; `progress` is called
+/// from the worker threads.
+pub fn evaluate_depth_reporting(
+    pred: &Path,
+    gt: &Path,
+    cfg: &DepthEvalConfig,
+    progress: &(dyn Fn(DepthEvent<'_>) + Sync),
+) -> Result<DepthReport> {
     // Maps of runs with different settings are not one prediction.
     let fingerprint = crate::inference::folder_fingerprint(pred)?;
     let layout = cfg
@@ -478,9 +510,20 @@ pub fn evaluate_depth(pred: &Path, gt: &Path, cfg: &DepthEvalConfig) -> Result<D
     let mut notes = Vec::new();
     let mut skipped = Vec::new();
     let mut warnings = Vec::new();
+    progress(DepthEvent::Started { views: ids.len() });
     let views: Vec<ViewResult> = ids
         .par_iter()
-        .map(|&id| evaluate_view(&names, &scene, id, pairs.as_ref(), cfg))
+        .map(|&id| {
+            let r = evaluate_view(&names, &scene, id, pairs.as_ref(), cfg);
+            match &r {
+                Ok((v, _)) => progress(DepthEvent::ViewScored(v)),
+                Err((view, e)) => progress(DepthEvent::ViewSkipped {
+                    view: *view,
+                    reason: &e.to_string(),
+                }),
+            }
+            r
+        })
         .collect();
     let mut reports = Vec::new();
     for v in views {

@@ -226,8 +226,9 @@ fn noisy_views_are_filtered() {
     assert!(m_raw.precision < m.precision);
 }
 
-/// A prob map of the wrong size and a missing view are skipped with their reason; an all-zero
-/// probability gives an empty, valid cloud; a folder with nothing usable is an error.
+/// A prob map of the wrong size and a missing view fail with their reason, the others are fused;
+/// an all-zero probability gives an empty, valid cloud; a folder with nothing usable is an error.
+/// The binary says so on stderr, one plain line per view when stderr is not a terminal.
 #[test]
 fn bad_input_is_reported() {
     let dir = tmpdir();
@@ -241,20 +242,59 @@ fn bad_input_is_reported() {
     std::fs::remove_file(ViewFiles::new(&OutputNames::new(&data, 3), 4).depth).unwrap();
     std::fs::remove_file(ViewFiles::new(&OutputNames::new(&data, 3), 6).image).unwrap();
     let fused = fuse(&data, &pairs, &FusionConfig::default()).unwrap();
-    let skipped: Vec<usize> = fused.summary.skipped.iter().map(|s| s.0).collect();
-    assert_eq!(skipped, vec![2, 4]);
-    let why2 = &fused.summary.skipped[0].1;
+    let failed: Vec<usize> = fused.summary.failed.iter().map(|s| s.0).collect();
+    assert_eq!(failed, vec![2, 4]);
+    assert!(fused.summary.skipped.is_empty());
+    let why2 = &fused.summary.failed[0].1;
     assert!(
         why2.contains("00000002_flow2_prob.pfm") && why2.contains("80x64"),
         "{why2}"
     );
-    assert!(fused.summary.skipped[1].1.contains("00000004_flow3.pfm"));
+    assert!(fused.summary.failed[1].1.contains("00000004_flow3.pfm"));
     assert!(fused
         .summary
         .warnings
         .iter()
         .any(|w| w.contains("view 6") && w.contains("grey")));
     assert!(!fused.cloud.points.is_empty());
+
+    // The binary, stderr a pipe: a line per view (done or FAILED with the file), a line per
+    // pass, the cloud of the readable views written, exit status 1 (some views failed).
+    let out = dir.path().join("partial.ply");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
+        .args(["--depth", data.to_str().unwrap(), "--pair"])
+        .arg(scene.join("cams/pair.txt"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    assert_eq!(
+        ply::read_ply(&out).unwrap().points.len(),
+        fused.cloud.points.len()
+    );
+    let done: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("view ") && l.contains(" done: "))
+        .collect();
+    assert_eq!(done.len(), pairs.entries.len() - 2, "{stderr}");
+    assert!(
+        done[0].contains("points")
+            && done[0].ends_with(&format!("[1/{}]", pairs.entries.len() - 2))
+    );
+    for (id, file) in [(2, "00000002_flow2_prob.pfm"), (4, "00000004_flow3.pfm")] {
+        assert!(
+            stderr
+                .lines()
+                .any(|l| l.starts_with(&format!("view {id:08} FAILED:")) && l.contains(file)),
+            "{stderr}"
+        );
+    }
+    for pass in vismvsnet::fusion::PASS_STEPS {
+        assert!(stderr.contains(&format!("{pass} done in")), "{stderr}");
+    }
+    assert!(stderr.contains("2 view(s) could not be read"), "{stderr}");
 
     // Nothing passes the photometric filter: an empty cloud, reported, written as a valid PLY.
     for e in &pairs.entries {
@@ -270,26 +310,17 @@ fn bad_input_is_reported() {
     ply::write_ply(&out, &empty.cloud).unwrap();
     assert!(ply::read_ply(&out).unwrap().points.is_empty());
 
-    // The binary reports it and succeeds.
+    // The binary reports it; the two broken views still fail.
     let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
-        .args(["--data", data.to_str().unwrap(), "--pair"])
+        .args(["--depth", data.to_str().unwrap(), "--pair"])
         .arg(scene.join("cams/pair.txt"))
         .arg("--out")
         .arg(&out)
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
-    assert!(run.status.success(), "{stderr}");
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("empty"), "{stderr}");
-    // Each skipped view and its reason reach the terminal.
-    assert!(
-        stderr.contains("view 2 skipped") && stderr.contains("00000002_flow2_prob.pfm"),
-        "{stderr}"
-    );
-    assert!(
-        stderr.contains("view 4 skipped") && stderr.contains("00000004_flow3.pfm"),
-        "{stderr}"
-    );
 
     // No view at all: an error naming the folder, no panic.
     let nothing = dir.path().join("nothing");
@@ -330,7 +361,7 @@ fn streamed_fusion_writes_the_in_memory_cloud() {
         let memory = dir.path().join("memory.ply");
         ply::write_ply(&memory, &fused.cloud).unwrap();
         let streamed = dir.path().join("streamed.ply");
-        let summary = fuse_to_ply(&data, &pairs, &cfg, &streamed).unwrap();
+        let summary = fuse_to_ply(&data, &pairs, &cfg, &streamed, &mut |_| {}).unwrap();
         assert!(
             std::fs::read(&memory).unwrap() == std::fs::read(&streamed).unwrap(),
             "{voxel:?}: the streamed PLY differs"

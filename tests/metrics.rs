@@ -184,6 +184,73 @@ fn depth_evaluation_of_a_synthetic_scene() {
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(j["skipped"][0][0], 2, "{j}");
+    // stderr is a pipe, not a terminal: one plain line per view as it is scored.
+    let done: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.starts_with("view ") && l.contains(" done: stage 3 l1 "))
+        .collect();
+    assert_eq!(done.len(), 3, "{stderr}");
+    assert!(done
+        .iter()
+        .any(|l| l.starts_with("view 00000001 done: stage 3 l1 2.0000")));
+    assert!(done.iter().any(|l| l.ends_with("[3/4]")), "{stderr}");
+
+    // The same evaluation from the `eval.depth` section of a config file, its paths relative to
+    // the file's folder: the same report.
+    let yaml = dir.path().join("run.yaml");
+    std::fs::write(
+        &yaml,
+        "eval:\n  depth: {depth: pred, data: scene, json: from_config.json}\n",
+    )
+    .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+        .args(["depth", "--config"])
+        .arg(&yaml)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let from_config = std::fs::read_to_string(dir.path().join("from_config.json")).unwrap();
+    assert_eq!(from_config, std::fs::read_to_string(&json).unwrap());
+    // A flag replaces the field; a misspelt field names the file and line, exit status 2.
+    std::fs::write(&yaml, "eval:\n  depth:\n    depht: pred\n").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+        .args(["depth", "--config"])
+        .arg(&yaml)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("run.yaml") && stderr.contains("depht") && stderr.contains("line 3"),
+        "{stderr}"
+    );
+    std::fs::write(&yaml, "eval:\n  depth: {data: scene}\n").unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+        .args(["depth", "--config"])
+        .arg(&yaml)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("eval.depth: `depth` is not set (--depth)"),
+        "{stderr}"
+    );
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+        .args(["depth", "--config"])
+        .arg(&yaml)
+        .arg("--depth")
+        .arg(&pred)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 /// The points binary writes a table, the JSON and the error-coloured PLY.
@@ -225,4 +292,29 @@ fn points_binary_writes_its_outputs() {
     assert!((m["accuracy"].as_f64().unwrap() - 0.01).abs() < 1e-4);
     let coloured = ply::read_ply(&dir.path().join("pred_error.ply")).unwrap();
     assert!(coloured.colors.is_some() && !coloured.points.is_empty());
+
+    // From `eval.points` of a config file (tau 0.005: below the offset, F-score 0), with
+    // --tau 0.05 replacing the file's tau: the first run's metrics again.
+    let yaml = dir.path().join("eval.yaml");
+    std::fs::write(
+        &yaml,
+        "eval:\n  points: {pred: pred.ply, gt: gt.ply, tau: 0.005, json: c.json}\n",
+    )
+    .unwrap();
+    let metrics = |extra: &[&str]| -> serde_json::Value {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
+            .args(["points", "--config"])
+            .arg(&yaml)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("c.json")).unwrap()).unwrap()
+    };
+    assert_eq!(metrics(&[])["f_score"], 0.0);
+    assert_eq!(metrics(&["--tau", "0.05"]), m);
 }

@@ -1,13 +1,16 @@
 //! Scores depth maps (per view and stage, AUROC of the pair uncertainty) or point clouds (ours,
 //! and the DTU and Tanks and Temples benchmarks' evaluations, as their official code computes them).
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use clap::{Parser, Subcommand};
-use vismvsnet::benchmark::dtu::{self, DtuEvalConfig};
-use vismvsnet::benchmark::tnt::{self, RansacConfig, TntConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+use vismvsnet::benchmark::{dtu, tnt};
 use vismvsnet::cli::Legacy;
 use vismvsnet::data::Layout;
-use vismvsnet::metrics::{self, DepthEvalConfig, PointMetricsConfig};
+use vismvsnet::evaluation::{DepthJob, DtuJob, EvalSection, PointsJob, ScanList, TntJob};
+use vismvsnet::metrics::{self, DepthEvent};
 
 /// Evaluate predictions against ground truth.
 #[derive(Parser)]
@@ -20,129 +23,17 @@ struct Args {
 #[derive(Subcommand)]
 enum What {
     /// Depth maps: L1, <1 and <3 in depth intervals (val.py), and the AUROC of the pair uncertainty.
-    Depth {
-        /// The inference output folder.
-        #[arg(long)]
-        depth: PathBuf,
-        /// The scene, read as vismvs-infer reads it: its folder, or the DTU root (with --scan).
-        #[arg(long)]
-        data: PathBuf,
-        /// The scene's layout: general, blended, dtu or tnt [default: the one the prediction
-        /// folder's fingerprint.json names, else blended].
-        #[arg(long)]
-        layout: Option<Layout>,
-        /// DTU scan number [default: the fingerprint's].
-        #[arg(long)]
-        scan: Option<u32>,
-        /// Hypotheses when the scene's cam file gives none [default: the number in the
-        /// cam_%08d_flowN.txt inference wrote beside each map, else 128]. Overrides it, with a
-        /// warning where they disagree.
-        #[arg(long)]
-        max_d: Option<f64>,
-        /// Multiplies the scene's cam file interval [default: the interval of the cam file
-        /// inference wrote beside each map, else 1]. Overrides it, with a warning where they
-        /// disagree.
-        #[arg(long)]
-        interval_scale: Option<f64>,
-        /// Pair uncertainty file names ({ref}, {src} become 8-digit ids) [default: the folder's
-        /// own, {ref:08}_flowN_uncert_{src:08}.pfm for an N-stage network].
-        #[arg(long)]
-        uncert_pattern: Option<String>,
-        /// Write the report as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    Depth(DepthArgs),
     /// Point clouds: accuracy, completeness (DTU) and precision, recall, F-score at tau (TnT).
-    Points {
-        /// The predicted cloud (PLY), e.g. vismvs-fuse's.
-        #[arg(long)]
-        pred: PathBuf,
-        /// The ground-truth cloud (PLY).
-        #[arg(long)]
-        gt: PathBuf,
-        /// Distance threshold of precision and recall (units of the clouds).
-        #[arg(long)]
-        tau: f64,
-        /// Thinning spacing for accuracy and completeness [default: tau / 2].
-        #[arg(long)]
-        thin: Option<f64>,
-        /// Outlier cutoff of accuracy and completeness [default: 10 tau].
-        #[arg(long)]
-        max_dist: Option<f64>,
-        /// The prediction coloured by error [default: STEM_error.ply next to --pred STEM.ply].
-        #[arg(long)]
-        error_ply: Option<PathBuf>,
-        /// Write the metrics as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    Points(PointsArgs),
     /// The DTU benchmark's point-cloud evaluation as its Python port (DTUeval-python) computes
     /// it: accuracy, completeness and overall in mm per scan and their means over the scans
     /// (docs/evaluation_dtu.md).
-    Dtu {
-        /// The prediction's PLY (mm, DTU's frame); with several scans a pattern in which `{scan}`
-        /// (or `{scan:03}`, zero-padded) becomes the scan number.
-        #[arg(long)]
-        pred: String,
-        /// The DTU evaluation folder (Points/stl/stlNNN_total.ply, ObsMask/ObsMaskN_10.mat,
-        /// ObsMask/PlaneN.mat).
-        #[arg(long)]
-        dataset_dir: PathBuf,
-        /// Scan number, a comma-separated list (1,4,9) or `eval` (the 22 evaluation scans).
-        #[arg(long)]
-        scan: String,
-        /// Down-sampling radius of the prediction (mm).
-        #[arg(long, default_value_t = 0.2)]
-        downsample_density: f64,
-        /// Bounding-box margin (mm): this much below BB's minimum, twice it above its maximum.
-        #[arg(long, default_value_t = 60.0)]
-        patch_size: f64,
-        /// Outlier distance (mm): distances at or above it are left out of the means.
-        #[arg(long, default_value_t = 20.0)]
-        max_dist: f64,
-        /// Down-sample in a random order drawn from this seed (as the port's shuffle, but
-        /// repeatable) [default: file order].
-        #[arg(long)]
-        shuffle_seed: Option<u64>,
-        /// Write the report as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    Dtu(DtuArgs),
     /// Tanks and Temples: precision, recall and F-score as the benchmark's toolbox computes them
     /// (crop, trajectory alignment, ICP at three scales, voxel down-sampling at tau / 2), with the
     /// curves as a PNG (docs/benchmarks.md).
-    Tnt {
-        /// The reconstruction (PLY).
-        #[arg(long)]
-        pred: PathBuf,
-        /// The folder holding SCENE.ply, SCENE.json, SCENE_trans.txt and SCENE_COLMAP_SfM.log.
-        #[arg(long)]
-        dataset_dir: PathBuf,
-        /// The scene name as the toolbox spells it (Barn, Caterpillar, Church, Courthouse,
-        /// Ignatius, Meetingroom, Truck).
-        #[arg(long)]
-        scene: String,
-        /// The threshold (metres) [default: the scene's official one; required for other scenes].
-        #[arg(long)]
-        tau: Option<f64>,
-        /// The reconstruction's camera trajectory (`vismvs-eval tnt-log` writes one); without it
-        /// the reconstruction is taken as already in the GT frame.
-        #[arg(long)]
-        log: Option<PathBuf>,
-        /// Score the initial alignment as it is, without the ICP refinement.
-        #[arg(long)]
-        no_refine: bool,
-        /// Seed of the trajectory alignment's RANSAC.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// The curves' PNG; by default beside --pred, named as the toolbox names it
-        /// (PR_SCENE_@d_th_0_TAU.png).
-        #[arg(long)]
-        plot: Option<PathBuf>,
-        /// Write the report as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    Tnt(TntArgs),
     /// Writes the Tanks and Temples `.log` trajectory of a folder's cameras (an inference output's
     /// cam_%08d_flowN.txt, or a scene's %08d_cam.txt in it or in cams/): entry k is view k.
     TntLog {
@@ -192,6 +83,238 @@ enum What {
     },
 }
 
+/// `vismvs-eval depth`: overrides of the config's `eval.depth` section.
+#[derive(clap::Args)]
+struct DepthArgs {
+    /// YAML file with an `eval:` section; its `depth:` part gives the defaults of these flags.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The inference output folder.
+    #[arg(long, required_unless_present = "config")]
+    depth: Option<PathBuf>,
+    /// The scene, read as vismvs-infer reads it: its folder, or the DTU root (with --scan).
+    #[arg(long, required_unless_present = "config")]
+    data: Option<PathBuf>,
+    /// The scene's layout: general, blended, dtu or tnt [default: the one the prediction
+    /// folder's fingerprint.json names, else blended].
+    #[arg(long)]
+    layout: Option<Layout>,
+    /// DTU scan number [default: the fingerprint's].
+    #[arg(long)]
+    scan: Option<u32>,
+    /// Hypotheses when the scene's cam file gives none [default: the number in the
+    /// cam_%08d_flowN.txt inference wrote beside each map, else 128]. Overrides it, with a
+    /// warning where they disagree.
+    #[arg(long)]
+    max_d: Option<f64>,
+    /// Multiplies the scene's cam file interval [default: the interval of the cam file
+    /// inference wrote beside each map, else 1]. Overrides it, with a warning where they
+    /// disagree.
+    #[arg(long)]
+    interval_scale: Option<f64>,
+    /// Pair uncertainty file names ({ref}, {src} become 8-digit ids) [default: the folder's
+    /// own, {ref:08}_flowN_uncert_{src:08}.pfm for an N-stage network].
+    #[arg(long)]
+    uncert_pattern: Option<String>,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+impl DepthArgs {
+    /// The config's `eval.depth` (or the defaults) with the given flags applied.
+    fn resolve(self) -> anyhow::Result<DepthJob> {
+        let mut j = section(&self.config)?.depth;
+        set(&mut j.depth, self.depth);
+        set(&mut j.data, self.data);
+        set_opt(&mut j.layout, self.layout);
+        set_opt(&mut j.scan, self.scan);
+        set_opt(&mut j.max_d, self.max_d);
+        set_opt(&mut j.interval_scale, self.interval_scale);
+        set_opt(&mut j.uncert_pattern, self.uncert_pattern);
+        set_opt(&mut j.json, self.json);
+        Ok(j)
+    }
+}
+
+/// `vismvs-eval points`: overrides of the config's `eval.points` section.
+#[derive(clap::Args)]
+struct PointsArgs {
+    /// YAML file with an `eval:` section; its `points:` part gives the defaults of these flags.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The predicted cloud (PLY), e.g. vismvs-fuse's.
+    #[arg(long, required_unless_present = "config")]
+    pred: Option<PathBuf>,
+    /// The ground-truth cloud (PLY).
+    #[arg(long, required_unless_present = "config")]
+    gt: Option<PathBuf>,
+    /// Distance threshold of precision and recall (units of the clouds).
+    #[arg(long, required_unless_present = "config")]
+    tau: Option<f64>,
+    /// Thinning spacing for accuracy and completeness [default: tau / 2].
+    #[arg(long)]
+    thin: Option<f64>,
+    /// Outlier cutoff of accuracy and completeness [default: 10 tau].
+    #[arg(long)]
+    max_dist: Option<f64>,
+    /// The prediction coloured by error [default: STEM_error.ply next to --pred STEM.ply].
+    #[arg(long)]
+    error_ply: Option<PathBuf>,
+    /// Write the metrics as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+impl PointsArgs {
+    /// The config's `eval.points` (or the defaults) with the given flags applied.
+    fn resolve(self) -> anyhow::Result<PointsJob> {
+        let mut j = section(&self.config)?.points;
+        set(&mut j.pred, self.pred);
+        set(&mut j.gt, self.gt);
+        set_opt(&mut j.tau, self.tau);
+        set_opt(&mut j.thin, self.thin);
+        set_opt(&mut j.max_dist, self.max_dist);
+        set_opt(&mut j.error_ply, self.error_ply);
+        set_opt(&mut j.json, self.json);
+        Ok(j)
+    }
+}
+
+/// `vismvs-eval dtu`: overrides of the config's `eval.dtu` section.
+#[derive(clap::Args)]
+struct DtuArgs {
+    /// YAML file with an `eval:` section; its `dtu:` part gives the defaults of these flags.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The prediction's PLY (mm, DTU's frame); with several scans a pattern in which `{scan}`
+    /// (or `{scan:03}`, zero-padded) becomes the scan number.
+    #[arg(long, required_unless_present = "config")]
+    pred: Option<String>,
+    /// The DTU evaluation folder (Points/stl/stlNNN_total.ply, ObsMask/ObsMaskN_10.mat,
+    /// ObsMask/PlaneN.mat).
+    #[arg(long, required_unless_present = "config")]
+    dataset_dir: Option<PathBuf>,
+    /// Scan number, a comma-separated list (1,4,9) or `eval` (the 22 evaluation scans).
+    #[arg(long, required_unless_present = "config")]
+    scan: Option<String>,
+    /// Down-sampling radius of the prediction (mm) [default: 0.2].
+    #[arg(long)]
+    downsample_density: Option<f64>,
+    /// Bounding-box margin (mm): this much below BB's minimum, twice it above its maximum
+    /// [default: 60].
+    #[arg(long)]
+    patch_size: Option<f64>,
+    /// Outlier distance (mm): distances at or above it are left out of the means [default: 20].
+    #[arg(long)]
+    max_dist: Option<f64>,
+    /// Down-sample in a random order drawn from this seed (as the port's shuffle, but
+    /// repeatable) [default: file order].
+    #[arg(long)]
+    shuffle_seed: Option<u64>,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+impl DtuArgs {
+    /// The config's `eval.dtu` (or the defaults) with the given flags applied.
+    fn resolve(self) -> anyhow::Result<DtuJob> {
+        let mut j = section(&self.config)?.dtu;
+        set(&mut j.pred, self.pred);
+        set(&mut j.dataset_dir, self.dataset_dir);
+        set(&mut j.scan, self.scan.map(ScanList::Text));
+        set(&mut j.downsample_density, self.downsample_density);
+        set(&mut j.patch_size, self.patch_size);
+        set(&mut j.max_dist, self.max_dist);
+        set_opt(&mut j.shuffle_seed, self.shuffle_seed);
+        set_opt(&mut j.json, self.json);
+        Ok(j)
+    }
+}
+
+/// `vismvs-eval tnt`: overrides of the config's `eval.tnt` section.
+#[derive(clap::Args)]
+struct TntArgs {
+    /// YAML file with an `eval:` section; its `tnt:` part gives the defaults of these flags.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The reconstruction (PLY).
+    #[arg(long, required_unless_present = "config")]
+    pred: Option<PathBuf>,
+    /// The folder holding SCENE.ply, SCENE.json, SCENE_trans.txt and SCENE_COLMAP_SfM.log.
+    #[arg(long, required_unless_present = "config")]
+    dataset_dir: Option<PathBuf>,
+    /// The scene name as the toolbox spells it (Barn, Caterpillar, Church, Courthouse,
+    /// Ignatius, Meetingroom, Truck).
+    #[arg(long, required_unless_present = "config")]
+    scene: Option<String>,
+    /// The threshold (metres) [default: the scene's official one; required for other scenes].
+    #[arg(long)]
+    tau: Option<f64>,
+    /// The reconstruction's camera trajectory (`vismvs-eval tnt-log` writes one); without it
+    /// the reconstruction is taken as already in the GT frame.
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Score the initial alignment as it is, without the ICP refinement [default: refine].
+    #[arg(long, overrides_with = "refine")]
+    no_refine: bool,
+    /// Refine the alignment by ICP (the default; undoes a config's `refine: false`).
+    #[arg(long, hide = true, overrides_with = "no_refine")]
+    refine: bool,
+    /// Seed of the trajectory alignment's RANSAC [default: 0].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// The curves' PNG [default: beside --pred, named as the toolbox names it,
+    /// PR_SCENE_@d_th_0_TAU.png].
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+impl TntArgs {
+    /// The config's `eval.tnt` (or the defaults) with the given flags applied.
+    fn resolve(self) -> anyhow::Result<TntJob> {
+        let mut j = section(&self.config)?.tnt;
+        set(&mut j.pred, self.pred);
+        set(&mut j.dataset_dir, self.dataset_dir);
+        set(&mut j.scene, self.scene);
+        set_opt(&mut j.tau, self.tau);
+        set_opt(&mut j.log, self.log);
+        if self.refine || self.no_refine {
+            j.refine = self.refine;
+        }
+        set(&mut j.seed, self.seed);
+        set_opt(&mut j.plot, self.plot);
+        set_opt(&mut j.json, self.json);
+        Ok(j)
+    }
+}
+
+/// The `eval:` section of `config`, or the defaults without one.
+fn section(config: &Option<PathBuf>) -> anyhow::Result<EvalSection> {
+    Ok(match config {
+        Some(p) => EvalSection::load(p)?,
+        None => EvalSection::default(),
+    })
+}
+
+/// A flag given replaces the field.
+fn set<T>(field: &mut T, flag: Option<T>) {
+    if let Some(v) = flag {
+        *field = v;
+    }
+}
+
+/// A flag given replaces the optional field.
+fn set_opt<T>(field: &mut Option<T>, flag: Option<T>) {
+    if flag.is_some() {
+        *field = flag;
+    }
+}
+
 fn read_json(path: &std::path::Path) -> anyhow::Result<serde_json::Value> {
     let text = vismvsnet::io::read_text(path)?;
     serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
@@ -204,9 +327,13 @@ fn main() {
         Legacy::renamed(Some("overview"), "--pred", "--depth"),
         Legacy::renamed(Some("overview"), "--gt", "--data"),
     ];
-    if let Err(e) = run(Args::parse_from(vismvsnet::cli::args(&legacy))) {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
+    match run(Args::parse_from(vismvsnet::cli::args(&legacy))) {
+        Ok(true) => {}
+        Ok(false) => std::process::exit(1),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
     }
 }
 
@@ -218,83 +345,13 @@ fn write_json(path: &Option<PathBuf>, value: &impl serde::Serialize) -> anyhow::
     Ok(())
 }
 
-fn run(a: Args) -> anyhow::Result<()> {
+/// Ok(false) when some items (scans) could not be scored; the others are reported.
+fn run(a: Args) -> anyhow::Result<bool> {
     match a.what {
-        What::Depth {
-            depth: pred,
-            data: gt,
-            layout,
-            scan,
-            max_d,
-            interval_scale,
-            uncert_pattern,
-            json,
-        } => {
-            let cfg = DepthEvalConfig {
-                layout,
-                scan,
-                max_d,
-                interval_scale,
-                uncert_pattern,
-            };
-            depth(&pred, &gt, &cfg, &json)
-        }
-        What::Points {
-            pred,
-            gt,
-            tau,
-            thin,
-            max_dist,
-            error_ply,
-            json,
-        } => {
-            let cfg = PointMetricsConfig {
-                tau,
-                thin: Some(thin.unwrap_or(tau / 2.0)),
-                max_dist: Some(max_dist.unwrap_or(10.0 * tau)),
-            };
-            points(&pred, &gt, &cfg, error_ply, &json)
-        }
-        What::Dtu {
-            pred,
-            dataset_dir,
-            scan,
-            downsample_density,
-            patch_size,
-            max_dist,
-            shuffle_seed,
-            json,
-        } => {
-            let cfg = DtuEvalConfig {
-                downsample_density,
-                patch_size,
-                max_dist,
-                shuffle_seed,
-            };
-            dtu_eval(&pred, &dataset_dir, &scan, &cfg, &json)
-        }
-        What::Tnt {
-            pred,
-            dataset_dir,
-            scene,
-            tau,
-            log,
-            no_refine,
-            seed,
-            plot,
-            json,
-        } => {
-            let cfg = TntConfig {
-                tau,
-                log,
-                no_refine,
-                ransac: RansacConfig {
-                    seed,
-                    ..RansacConfig::default()
-                },
-            };
-            tnt(&pred, &dataset_dir, &scene, &cfg, plot, &json)
-        }
+        What::Depth(d) => depth(&d.resolve()?).map(|()| true),
+        What::Points(p) => points(&p.resolve()?).map(|()| true),
+        What::Dtu(d) => dtu_eval(&d.resolve()?),
+        What::Tnt(t) => tnt(&t.resolve()?).map(|()| true),
         What::TntLog { data, out, images } => {
             let entries = tnt::trajectory_of_folder(&data, images)?;
             vismvsnet::io::log::write_log(&out, &entries)?;
@@ -304,7 +361,7 @@ fn run(a: Args) -> anyhow::Result<()> {
                 entries.len(),
                 out.display()
             );
-            Ok(())
+            Ok(true)
         }
         What::Overview {
             depth: pred,
@@ -320,25 +377,58 @@ fn run(a: Args) -> anyhow::Result<()> {
             };
             vismvsnet::viz::demo_overview(&inputs, &out, &heading)?;
             println!("overview -> {}", out.display());
-            Ok(())
+            Ok(true)
         }
         What::Report {
             depth,
             cloud,
             infer_summary,
             total_seconds,
-        } => report(&depth, &cloud, &infer_summary, total_seconds),
+        } => report(&depth, &cloud, &infer_summary, total_seconds).map(|()| true),
     }
 }
 
-/// `depth`: the per-view and mean table, warnings, the JSON.
-fn depth(
-    pred: &Path,
-    gt: &Path,
-    cfg: &DepthEvalConfig,
-    json: &Option<PathBuf>,
-) -> anyhow::Result<()> {
-    let r = metrics::evaluate_depth(pred, gt, cfg)?;
+/// `depth`: a line per view as it is scored (stderr: a bar on a terminal, plain lines in a
+/// batch job's log), then the per-view and mean table, warnings, the JSON.
+fn depth(job: &DepthJob) -> anyhow::Result<()> {
+    let cfg = job.config()?;
+    let plain = !std::io::stderr().is_terminal();
+    let bar = if plain {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(0).with_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} views  ETA {eta}")
+                .expect("valid template"),
+        )
+    };
+    let (done, total) = (AtomicUsize::new(0), AtomicUsize::new(0));
+    let progress = |e: DepthEvent| match e {
+        DepthEvent::Started { views } => {
+            total.store(views, Ordering::Relaxed);
+            bar.set_length(views as u64);
+        }
+        DepthEvent::ViewScored(v) => {
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            bar.inc(1);
+            if let (true, Some((stage, m))) = (plain, v.stages.last()) {
+                eprintln!(
+                    "view {:08} done: stage {stage} l1 {:.4}, <1 {:.4}, <3 {:.4} [{n}/{}]",
+                    v.view,
+                    m.l1,
+                    m.less1,
+                    m.less3,
+                    total.load(Ordering::Relaxed)
+                );
+            }
+        }
+        DepthEvent::ViewSkipped { view, reason } => {
+            done.fetch_add(1, Ordering::Relaxed);
+            bar.inc(1);
+            bar.suspend(|| eprintln!("view {view:08} skipped: {reason}"));
+        }
+    };
+    let r = metrics::evaluate_depth_reporting(&job.depth, &job.data, &cfg, &progress)?;
+    bar.finish_and_clear();
     println!(
         "{:>8} {:>5} {:>9} {:>7} {:>7} {:>9} {:>7}",
         "view", "stage", "l1", "<1", "<3", "valid", "auroc"
@@ -365,8 +455,12 @@ fn depth(
     if let Some(au) = r.mean_auroc {
         println!("mean AUROC of the pair uncertainty for occlusion: {au:.4}");
     }
-    for (id, why) in &r.skipped {
-        eprintln!("warning: view {id:08} skipped: {why}");
+    if !r.skipped.is_empty() {
+        eprintln!(
+            "warning: {} of {} views could not be scored (listed above)",
+            r.skipped.len(),
+            r.skipped.len() + r.views.len()
+        );
     }
     for n in &r.notes {
         eprintln!("note: {n}");
@@ -380,19 +474,18 @@ fn depth(
             );
         }
     }
-    write_json(json, &r)
+    write_json(&job.json, &r)
 }
 
 /// `points`: the cloud metrics, the error-coloured cloud, the JSON.
-fn points(
-    pred: &Path,
-    gt: &Path,
-    cfg: &PointMetricsConfig,
-    error_ply: Option<PathBuf>,
-    json: &Option<PathBuf>,
-) -> anyhow::Result<()> {
-    let (m, coloured) = metrics::evaluate_points(pred, gt, cfg)?;
-    let err_path = error_ply.unwrap_or_else(|| metrics::default_error_ply(pred));
+fn points(job: &PointsJob) -> anyhow::Result<()> {
+    let cfg = job.config()?;
+    let pred = &job.pred;
+    let (m, coloured) = metrics::evaluate_points(pred, &job.gt, &cfg)?;
+    let err_path = job
+        .error_ply
+        .clone()
+        .unwrap_or_else(|| metrics::default_error_ply(pred));
     vismvsnet::io::ply::write_ply(&err_path, &coloured)?;
     println!(
         "{:>10} {:>12} {:>8} {:>9} {:>9} {:>9} {:>8}",
@@ -410,29 +503,18 @@ fn points(
         m.gt_thinned,
         err_path.display()
     );
-    write_json(json, &m)
+    write_json(&job.json, &m)
 }
 
-/// `dtu`: the per-scan table, the means, the JSON; an error (after the JSON) when a scan failed.
-fn dtu_eval(
-    pred: &str,
-    dataset_dir: &Path,
-    scan: &str,
-    cfg: &DtuEvalConfig,
-    json: &Option<PathBuf>,
-) -> anyhow::Result<()> {
-    let scans = dtu::parse_scans(scan)?;
-    if scans.len() > 1 && !pred.contains("{scan") {
-        anyhow::bail!(
-            "--pred {pred:?}: with {} scans it must name each scan's cloud with {{scan}} or {{scan:03}}",
-            scans.len()
-        );
-    }
+/// `dtu`: the per-scan table, the means, the JSON; Ok(false) (after the JSON) when a scan
+/// failed.
+fn dtu_eval(job: &DtuJob) -> anyhow::Result<bool> {
+    let (scans, cfg) = job.config()?;
     println!(
         "{:>6} {:>10} {:>12} {:>9} {:>10} {:>11} {:>10} {:>10}",
         "scan", "accuracy", "completeness", "overall", "acc_med", "comp_med", "masked", "gt_above"
     );
-    let report = dtu::evaluate_scans(pred, dataset_dir, &scans, cfg, |r| match r {
+    let report = dtu::evaluate_scans(&job.pred, &job.dataset_dir, &scans, &cfg, |r| match r {
         Ok(r) => {
             let s = &r.scores;
             println!(
@@ -462,27 +544,22 @@ fn dtu_eval(
             scans.len()
         );
     }
-    write_json(json, &report)?;
+    write_json(&job.json, &report)?;
     if !report.failed.is_empty() {
-        anyhow::bail!(
-            "{} of {} scans could not be scored",
+        eprintln!(
+            "error: {} of {} scans could not be scored",
             report.failed.len(),
             scans.len()
         );
     }
-    Ok(())
+    Ok(report.failed.is_empty())
 }
 
 /// `tnt`: the scores, the alignment's steps, the curves' PNG, the JSON.
-fn tnt(
-    pred: &Path,
-    dataset_dir: &Path,
-    scene: &str,
-    cfg: &TntConfig,
-    plot: Option<PathBuf>,
-    json: &Option<PathBuf>,
-) -> anyhow::Result<()> {
-    let r = tnt::evaluate_scene(pred, dataset_dir, scene, cfg)?;
+fn tnt(job: &TntJob) -> anyhow::Result<()> {
+    let cfg = job.config()?;
+    let (pred, scene) = (&job.pred, job.scene.as_str());
+    let r = tnt::evaluate_scene(pred, &job.dataset_dir, scene, &cfg)?;
     if let Some(a) = &r.trajectory {
         println!(
             "trajectory alignment: {} of {} cameras within 0.2 (rmse {:.4}) after {} hypotheses",
@@ -515,10 +592,13 @@ fn tnt(
         "points: pred {} (scored {}), gt {} (scored {})",
         r.pred_points, r.pred_evaluated, r.gt_points, r.gt_evaluated
     );
-    let png = plot.unwrap_or_else(|| pred.with_file_name(tnt::plot_name(scene, r.tau)));
+    let png = job
+        .plot
+        .clone()
+        .unwrap_or_else(|| pred.with_file_name(tnt::plot_name(scene, r.tau)));
     tnt::plot_curves(&png, &r)?;
     println!("curves -> {}", png.display());
-    write_json(json, &r)
+    write_json(&job.json, &r)
 }
 
 /// `report`: the demo's summary table from the depth, cloud and inference JSON files.

@@ -16,6 +16,7 @@
 //! [`official`] is the official script itself, reproduced (`vismvs-fuse --mode official`).
 pub mod cloud;
 pub mod consistency;
+pub mod job;
 pub mod official;
 pub mod store;
 
@@ -31,7 +32,78 @@ use crate::io::ply::PointCloud;
 use crate::io::{Map, OutputNames};
 use crate::{Error, Result};
 pub use consistency::{geometric_pass, ConsistencyThresholds, PassKind, SourceView};
+pub use job::{FuseJob, FusionMode};
 pub use official::{fuse_official, fuse_official_to_ply};
+
+/// What a fusion reports while it runs, in order: the views that failed or were left out,
+/// [`FusionEvent::Read`], a [`FusionEvent::Step`] per geometric pass (and, in the official mode,
+/// for the normals), a [`FusionEvent::ViewFused`] per view in pair-list order. `vismvs-fuse`
+/// prints a line for each when stderr is not a terminal.
+#[derive(Debug, Clone, Copy)]
+pub enum FusionEvent<'a> {
+    /// A view could not be read (a missing or broken file, another size): it is left out and
+    /// serves as nobody's source. Also in [`FusionSummary::failed`].
+    ViewFailed {
+        /// View id.
+        view: usize,
+        /// What is wrong, naming the file.
+        reason: &'a str,
+    },
+    /// A view is left out by a rule of the fusion (the official `min_views`). Also in
+    /// [`FusionSummary::skipped`].
+    ViewSkipped {
+        /// View id.
+        view: usize,
+        /// The rule.
+        reason: &'a str,
+    },
+    /// Every view was read and photometrically filtered.
+    Read {
+        /// Views that go on to the geometric passes.
+        views: usize,
+        /// Seconds it took.
+        seconds: f64,
+    },
+    /// One step over all views finished (e.g. `geometric pass 1 of 3 (median)`).
+    Step {
+        /// What it was.
+        name: &'static str,
+        /// Seconds it took.
+        seconds: f64,
+    },
+    /// A view's points joined the cloud.
+    ViewFused(&'a ViewSummary),
+}
+
+/// Receives the [`FusionEvent`]s, from one thread at a time.
+pub type Progress<'a> = &'a mut (dyn FnMut(FusionEvent<'_>) + Send);
+
+/// The names of the three geometric passes, as [`FusionEvent::Step`] reports them.
+pub const PASS_STEPS: [&str; 3] = [
+    "geometric pass 1 of 3 (median)",
+    "geometric pass 2 of 3 (average)",
+    "geometric pass 3 of 3 (check)",
+];
+
+/// Reports the views of `summary` that failed or were left out, then [`FusionEvent::Read`].
+fn report_read(summary: &FusionSummary, views: usize, t0: std::time::Instant, progress: Progress) {
+    for (view, reason) in &summary.failed {
+        progress(FusionEvent::ViewFailed {
+            view: *view,
+            reason,
+        });
+    }
+    for (view, reason) in &summary.skipped {
+        progress(FusionEvent::ViewSkipped {
+            view: *view,
+            reason,
+        });
+    }
+    progress(FusionEvent::Read {
+        views,
+        seconds: t0.elapsed().as_secs_f64(),
+    });
+}
 
 /// Fusion settings. `Default` holds the official values (the official `fusion.py`).
 #[derive(Debug, Clone, PartialEq)]
@@ -131,7 +203,9 @@ impl ViewSummary {
 pub struct FusionSummary {
     /// Fused views in pair-list order.
     pub views: Vec<ViewSummary>,
-    /// Views left out, with the reason.
+    /// Views that could not be read (a missing or broken file), with the reason.
+    pub failed: Vec<(usize, String)>,
+    /// Views left out by a rule of the fusion (the official `min_views`), with the reason.
     pub skipped: Vec<(usize, String)>,
     /// Things the user should know (missing images, too few sources, ...).
     pub warnings: Vec<String>,
@@ -178,11 +252,21 @@ const FINAL_PASS: usize = 3;
 /// Fuses the inference output in `data` with the views and sources of `pairs`, in memory.
 ///
 /// A view whose files are missing or inconsistent (a probability map of another size than the
-/// depth map, a broken PFM) is skipped with its reason in [`FusionSummary::skipped`]; it then
+/// depth map, a broken PFM) is left out with its reason in [`FusionSummary::failed`]; it then
 /// serves as a source for no one. Fails only when no view at all can be loaded or the scratch
 /// folder cannot be written. [`fuse_to_ply`] writes the same cloud without holding it.
 pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<FusedCloud> {
-    let f = filter(data, pairs, cfg)?;
+    fuse_reporting(data, pairs, cfg, &mut |_| {})
+}
+
+/// [`fuse`], reporting to `progress` as it goes.
+fn fuse_reporting(
+    data: &Path,
+    pairs: &PairList,
+    cfg: &FusionConfig,
+    progress: Progress,
+) -> Result<FusedCloud> {
+    let f = filter(data, pairs, cfg, progress)?;
     let per_view: Vec<Result<(PointCloud, Vec<String>)>> = (0..f.views.len())
         .into_par_iter()
         .map(|k| view_cloud(&f, k))
@@ -197,6 +281,9 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<FusedCl
         let (c, w) = r?;
         summary.warnings.extend(w);
         summary.views.push(f.view_summary(k));
+        progress(FusionEvent::ViewFused(
+            summary.views.last().expect("pushed"),
+        ));
         cloud::append(&mut merged, c);
     }
     drop(f);
@@ -220,18 +307,20 @@ pub fn fuse(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<FusedCl
 /// [`crate::io::ply::write_ply`] of [`fuse`]'s cloud): the views are back-projected a few at a
 /// time and appended in pair-list order, so memory holds the points of those views only, never
 /// the whole cloud. With `cfg.voxel` the cloud is needed whole and is built in memory.
+/// `progress` hears what happens as it happens ([`FusionEvent`]).
 pub fn fuse_to_ply(
     data: &Path,
     pairs: &PairList,
     cfg: &FusionConfig,
     out: &Path,
+    progress: Progress,
 ) -> Result<FusionSummary> {
     if cfg.voxel.is_some() {
-        let fused = fuse(data, pairs, cfg)?;
+        let fused = fuse_reporting(data, pairs, cfg, progress)?;
         crate::io::ply::write_ply(out, &fused.cloud)?;
         return Ok(fused.summary);
     }
-    let f = filter(data, pairs, cfg)?;
+    let f = filter(data, pairs, cfg, progress)?;
     let total: usize = f.points.iter().sum();
     let mut summary = f.summary.clone();
     // Enough views in flight to keep every worker busy, few enough to bound the memory.
@@ -262,6 +351,9 @@ pub fn fuse_to_ply(
                                 w.write_all(&bytes)?;
                                 summary.warnings.extend(warnings);
                                 summary.views.push(f.view_summary(k));
+                                progress(FusionEvent::ViewFused(
+                                    summary.views.last().expect("pushed"),
+                                ));
                             }
                             Err(e) => {
                                 failed = Some(e);
@@ -332,7 +424,13 @@ fn view_cloud(f: &Filtered, k: usize) -> Result<(PointCloud, Vec<String>)> {
 
 /// Loads and photometrically filters every view, then runs the three geometric passes; the
 /// final depths end in `store` pass [`FINAL_PASS`].
-fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered> {
+fn filter(
+    data: &Path,
+    pairs: &PairList,
+    cfg: &FusionConfig,
+    progress: Progress,
+) -> Result<Filtered> {
+    let t0 = std::time::Instant::now();
     if let Some(size) = cfg.voxel {
         if !(size > 0.0 && size.is_finite()) {
             return Err(Error::Msg(format!(
@@ -365,6 +463,7 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
     let mut summary = FusionSummary::default();
     // Pass 0: load, check and photometrically filter every view.
     let views = load_views(data, pairs, &names, cfg, &store, &mut summary)?;
+    report_read(&summary, views.len(), t0, progress);
     let source_lists = source_lists(&views, pairs, cfg, &mut summary);
     let thresholds = ConsistencyThresholds {
         pixel_threshold: cfg.pixel_threshold,
@@ -383,8 +482,9 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
         )
     };
     // Passes 1 and 2 (median, average) write the next depth of every view.
-    let geometric = refine_passes(&views, cfg, &store, &run)?;
+    let geometric = refine_passes(&views, cfg, &store, &run, progress)?;
     // Pass 3 only checks: the surviving depths are the cloud.
+    let t_check = std::time::Instant::now();
     let points: Vec<Result<usize>> = (0..views.len())
         .into_par_iter()
         .map(|k| {
@@ -398,6 +498,10 @@ fn filter(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<Filtered>
         .collect();
     let points = points.into_iter().collect::<Result<Vec<_>>>()?;
     store.drop_pass(2, views.iter().map(|v| v.id));
+    progress(FusionEvent::Step {
+        name: PASS_STEPS[2],
+        seconds: t_check.elapsed().as_secs_f64(),
+    });
     Ok(Filtered {
         names,
         views,
@@ -433,7 +537,7 @@ fn scratch_dir(cfg: &FusionConfig) -> Result<(PathBuf, Option<tempfile::TempDir>
 }
 
 /// Loads every view of `pairs` in parallel ([`load_view`]); the ones that fail are listed in
-/// `summary.skipped`. An error when none loads.
+/// `summary.failed`. An error when none loads.
 fn load_views(
     data: &Path,
     pairs: &PairList,
@@ -451,7 +555,7 @@ fn load_views(
     for (id, r) in loaded {
         match r {
             Ok(v) => views.push(v),
-            Err(e) => summary.skipped.push((id, format!("{e}"))),
+            Err(e) => summary.failed.push((id, format!("{e}"))),
         }
     }
     if views.is_empty() {
@@ -463,8 +567,10 @@ fn load_views(
 /// The error of a fusion that loaded no view: the folder, and the first view's reason.
 pub(super) fn no_view_loaded(data: &Path, summary: &FusionSummary) -> Error {
     let why = summary
-        .skipped
-        .first()
+        .failed
+        .iter()
+        .chain(&summary.skipped)
+        .next()
         .map(|(id, e)| format!(" (view {id}: {e})"))
         .unwrap_or_default();
     Error::invalid(data, format!("no view could be loaded for fusion{why}"))
@@ -517,9 +623,11 @@ fn refine_passes(
     cfg: &FusionConfig,
     store: &store::DepthStore,
     run: &(dyn Fn(usize, usize, PassKind) -> Result<consistency::PassOutput> + Sync),
+    progress: Progress,
 ) -> Result<Vec<usize>> {
     let mut geometric = vec![0usize; views.len()];
     for (pass, kind) in [(1, PassKind::Median), (2, PassKind::Average)] {
+        let t0 = std::time::Instant::now();
         let counts: Vec<Result<usize>> = (0..views.len())
             .into_par_iter()
             .map(|k| {
@@ -541,6 +649,10 @@ fn refine_passes(
             }
         }
         store.drop_pass(pass - 1, views.iter().map(|v| v.id));
+        progress(FusionEvent::Step {
+            name: PASS_STEPS[pass - 1],
+            seconds: t0.elapsed().as_secs_f64(),
+        });
     }
 
     Ok(geometric)

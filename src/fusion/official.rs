@@ -23,7 +23,10 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use tch::{Device, IndexOp, Kind, Tensor};
 
-use super::{write_mask, FusedCloud, FusionConfig, FusionSummary, ViewFiles, ViewSummary};
+use super::{
+    report_read, write_mask, FusedCloud, FusionConfig, FusionEvent, FusionSummary, Progress,
+    ViewFiles, ViewSummary, PASS_STEPS,
+};
 use crate::io::pair::PairList;
 use crate::io::ply::PointCloud;
 use crate::io::{Map, OutputNames};
@@ -265,10 +268,21 @@ struct Thresholds {
 /// `pixel_threshold` and `depth_threshold` (1 and 0.01 in its code), and `masks_dir`.
 /// `cfg.voxel` is refused (Open3D's voxel grid is not reproduced); the cache and scratch
 /// settings do not apply (all views stay in memory, as in the official script).
-/// Views listed with fewer than `cfg.sources` sources, views whose files fail to load and views
-/// of another size than the first are left out with their reason in
-/// [`FusionSummary::skipped`].
+/// Views listed with fewer than `cfg.sources` sources are left out with their reason in
+/// [`FusionSummary::skipped`], views whose files fail to load and views of another size than
+/// the first in [`FusionSummary::failed`].
 pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Result<FusedCloud> {
+    fuse_official_reporting(data, pairs, cfg, &mut |_| {})
+}
+
+/// [`fuse_official`], reporting to `progress` as it goes.
+fn fuse_official_reporting(
+    data: &Path,
+    pairs: &PairList,
+    cfg: &FusionConfig,
+    progress: Progress,
+) -> Result<FusedCloud> {
+    let t0 = std::time::Instant::now();
     if cfg.voxel.is_some() {
         return Err(Error::Msg(
             "--voxel is not reproduced by --mode official (Open3D's voxel_down_sample anchors its \
@@ -328,7 +342,7 @@ pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Resul
                 let s = v.depth.size();
                 let hw = (s[2], s[3]);
                 match size {
-                    Some(first) if first != hw => summary.skipped.push((
+                    Some(first) if first != hw => summary.failed.push((
                         id,
                         format!(
                             "{}: the depth map is {}x{} but the first view's is {}x{} (the \
@@ -346,12 +360,13 @@ pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Resul
                     }
                 }
             }
-            Err(e) => summary.skipped.push((id, format!("{e}"))),
+            Err(e) => summary.failed.push((id, format!("{e}"))),
         }
     }
     if views.is_empty() {
         return Err(super::no_view_loaded(data, &summary));
     }
+    report_read(&summary, views.len(), t0, progress);
     let sources = source_lists(&views, pairs, cfg, &mut summary);
     let thresholds = Thresholds {
         img_dist: cfg.pixel_threshold,
@@ -361,7 +376,11 @@ pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Resul
 
     // The three passes, each computed for every view from the current depths, then applied.
     let mut geometric = vec![0usize; views.len()];
-    for pass in [Pass::Median, Pass::Average, Pass::Check] {
+    for (step, pass) in [Pass::Median, Pass::Average, Pass::Check]
+        .into_iter()
+        .enumerate()
+    {
+        let t_pass = std::time::Instant::now();
         let updates: Vec<(Option<Tensor>, Tensor)> = (0..views.len())
             .map(|k| run_pass(&views, k, &sources[k], &thresholds, pass))
             .collect();
@@ -379,6 +398,10 @@ pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Resul
                 }
             }
         }
+        progress(FusionEvent::Step {
+            name: PASS_STEPS[step],
+            seconds: t_pass.elapsed().as_secs_f64(),
+        });
     }
 
     // Back-projection of the masked pixels, in pair-list order.
@@ -402,11 +425,19 @@ pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Resul
             points: points.len(),
             sources_used: sources[k].len(),
         });
+        progress(FusionEvent::ViewFused(
+            summary.views.last().expect("pushed"),
+        ));
         cloud.points.extend(points);
         cloud.colors.as_mut().expect("colours").extend(colors);
         dirs.extend(view_dirs);
     }
+    let t_normals = std::time::Instant::now();
     cloud.normals = Some(estimate_normals(&cloud.points, &dirs));
+    progress(FusionEvent::Step {
+        name: "normals (30-neighbour PCA of the merged cloud)",
+        seconds: t_normals.elapsed().as_secs_f64(),
+    });
     summary.points_before_voxel = cloud.points.len();
     summary.points = cloud.points.len();
     if summary.points == 0 {
@@ -417,14 +448,16 @@ pub fn fuse_official(data: &Path, pairs: &PairList, cfg: &FusionConfig) -> Resul
     Ok(FusedCloud { cloud, summary })
 }
 
-/// [`fuse_official`] written to the binary PLY `out` (atomically).
+/// [`fuse_official`] written to the binary PLY `out` (atomically); `progress` hears what
+/// happens as it happens ([`FusionEvent`]).
 pub fn fuse_official_to_ply(
     data: &Path,
     pairs: &PairList,
     cfg: &FusionConfig,
     out: &Path,
+    progress: Progress,
 ) -> Result<FusionSummary> {
-    let fused = fuse_official(data, pairs, cfg)?;
+    let fused = fuse_official_reporting(data, pairs, cfg, progress)?;
     crate::io::ply::write_ply(out, &fused.cloud)?;
     Ok(fused.summary)
 }
