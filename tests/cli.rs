@@ -48,13 +48,13 @@ fn every_binary_uses_the_shared_flag_names() {
         (
             "vismvs-fuse",
             &[],
-            &["--depth", "--json", "--out"],
+            &["--depth", "--json", "--out", "--config"],
             &["--data", "--summary"],
         ),
         (
             "vismvs-eval",
             &["depth"],
-            &["--depth", "--data", "--layout", "--json"],
+            &["--depth", "--data", "--layout", "--json", "--config"],
             &["--pred", "--gt"],
         ),
         (
@@ -66,13 +66,13 @@ fn every_binary_uses_the_shared_flag_names() {
         (
             "vismvs-eval",
             &["points"],
-            &["--pred", "--gt", "--json"],
+            &["--pred", "--gt", "--json", "--config"],
             &[],
         ),
         (
             "vismvs-eval",
             &["dtu"],
-            &["--pred", "--dataset-dir", "--scan", "--json"],
+            &["--pred", "--dataset-dir", "--scan", "--json", "--config"],
             &[],
         ),
         (
@@ -85,6 +85,8 @@ fn every_binary_uses_the_shared_flag_names() {
                 "--tau",
                 "--log",
                 "--json",
+                "--config",
+                "--no-refine",
             ],
             &[],
         ),
@@ -96,7 +98,7 @@ fn every_binary_uses_the_shared_flag_names() {
             &["--config"],
         ),
         ("vismvs-synth", &[], &["--out", "--overwrite"], &[]),
-        ("vismvs-train", &[], &["--config", "--json"], &[]),
+        ("vismvs-train", &[], &["--config", "--json", "--set"], &[]),
         ("vismvs-colmap", &["export"], &["--depth", "--out"], &[]),
     ];
     let crate_description = env!("CARGO_PKG_DESCRIPTION");
@@ -143,7 +145,13 @@ fn every_binary_uses_the_shared_flag_names() {
         }
     }
     let fuse = help(env!("CARGO_BIN_EXE_vismvs-fuse"), &[]);
-    assert!(fuse.contains("[default: 0.8,0.7,0.8]"), "{fuse}");
+    for d in ["[default: 0.8,0.7,0.8]", "[default: 3]", "[default: ours]"] {
+        assert!(fuse.contains(d), "vismvs-fuse --help lacks {d}:\n{fuse}");
+    }
+    let dtu = help(env!("CARGO_BIN_EXE_vismvs-eval"), &["dtu"]);
+    for d in ["[default: 0.2]", "[default: 60]", "[default: 20]"] {
+        assert!(dtu.contains(d), "vismvs-eval dtu --help lacks {d}:\n{dtu}");
+    }
     let infer = help(env!("CARGO_BIN_EXE_vismvs-infer"), &[]);
     for d in [
         "[default: general]",

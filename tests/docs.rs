@@ -2,6 +2,8 @@
 //! types the tools read (and validates), and the error message shown for a typo is the real one.
 use std::path::{Path, PathBuf};
 
+use vismvsnet::evaluation::EvalSection;
+use vismvsnet::fusion::FuseJob;
 use vismvsnet::inference::InferConfig;
 use vismvsnet::training::TrainConfig;
 
@@ -52,25 +54,50 @@ fn fenced_blocks(text: &str, lang: &str) -> Vec<(usize, String)> {
     blocks
 }
 
-/// Parses one YAML document as the tools do: `inference:` as `vismvs-infer` reads it, the rest
-/// (`model:`, `data:`, `val:`, `train:`) as a training config, validated.
+/// Parses one YAML document as the tools do: `inference:` as `vismvs-infer` reads it,
+/// `fusion:` as `vismvs-fuse` and `eval:` as `vismvs-eval` (each subsection given checked as
+/// its subcommand checks it), the rest (`model:`, `data:`, `val:`, `train:`) as a training
+/// config, validated.
 fn check_yaml(text: &str, origin: &Path) -> Result<(), String> {
     let value: serde_yaml_ng::Value =
         vismvsnet::config::from_str(text, origin).map_err(|e| e.to_string())?;
     let serde_yaml_ng::Value::Mapping(mut m) = value else {
         return Err("not a mapping of sections".into());
     };
-    if let Some(inf) = m.remove("inference") {
-        let doc = serde_yaml_ng::to_string(&serde_yaml_ng::Mapping::from_iter([(
-            "inference".into(),
-            inf,
-        )]))
-        .unwrap();
-        let dir = crate::common::tmpdir();
+    let dir = crate::common::tmpdir();
+    // The section alone in a file, as its tool reads it.
+    let alone = |name: &str, section: serde_yaml_ng::Value| {
+        let doc =
+            serde_yaml_ng::to_string(&serde_yaml_ng::Mapping::from_iter([(name.into(), section)]))
+                .unwrap();
         let p = dir.path().join("block.yaml");
         std::fs::write(&p, doc).unwrap();
-        let cfg = InferConfig::load(&p).map_err(|e| e.to_string())?;
+        p
+    };
+    if let Some(inf) = m.remove("inference") {
+        let cfg = InferConfig::load(&alone("inference", inf)).map_err(|e| e.to_string())?;
         cfg.validate().map_err(|e| e.to_string())?;
+    }
+    if let Some(f) = m.remove("fusion") {
+        let job = FuseJob::load(&alone("fusion", f)).map_err(|e| e.to_string())?;
+        job.validate().map_err(|e| e.to_string())?;
+    }
+    if let Some(e) = m.remove("eval") {
+        let given = |sub: &str| e.get(sub).is_some();
+        let s = EvalSection::load(&alone("eval", e.clone())).map_err(|e| e.to_string())?;
+        let err = |e: vismvsnet::Error| e.to_string();
+        if given("depth") {
+            s.depth.config().map_err(err)?;
+        }
+        if given("points") {
+            s.points.config().map_err(err)?;
+        }
+        if given("dtu") {
+            s.dtu.config().map_err(err)?;
+        }
+        if given("tnt") {
+            s.tnt.config().map_err(err)?;
+        }
     }
     let rest = serde_yaml_ng::to_string(&m).unwrap();
     let cfg: TrainConfig = vismvsnet::config::from_str(&rest, origin).map_err(|e| e.to_string())?;

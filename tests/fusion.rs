@@ -379,3 +379,72 @@ fn streamed_fusion_writes_the_in_memory_cloud() {
         assert!(left.is_empty(), "{voxel:?}: scratch files left: {left:?}");
     }
 }
+
+/// `vismvs-fuse --config` reads the `fusion:` section (paths relative to the file): the same
+/// cloud as the flags; a flag replaces a field; a file without the section is refused.
+#[test]
+fn the_fusion_section_of_a_config_is_the_flags() {
+    let dir = tmpdir();
+    let scene = dir.path().join("scene");
+    small_scene(&scene, 6);
+    let data = dir.path().join("infer");
+    infer_layout(&scene, &data, &[3], 0.03);
+    let fuse_bin = |args: &[&std::ffi::OsStr]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let by_flags = dir.path().join("flags.ply");
+    let pair = scene.join("cams/pair.txt");
+    let (code, err) = fuse_bin(&[
+        "--depth".as_ref(),
+        data.as_os_str(),
+        "--pair".as_ref(),
+        pair.as_os_str(),
+        "--out".as_ref(),
+        by_flags.as_os_str(),
+        "--min-consistent".as_ref(),
+        "2".as_ref(),
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    let cfg_dir = dir.path().join("configs");
+    std::fs::create_dir_all(&cfg_dir).unwrap();
+    let yaml = cfg_dir.join("run.yaml");
+    std::fs::write(
+        &yaml,
+        "inference: {out: ../infer}\nfusion:\n  depth: ../infer\n  pair: ../scene/cams/pair.txt\n  \
+         out: ../config.ply\n  min_consistent: 2\n  json: ../fuse.json\n",
+    )
+    .unwrap();
+    let (code, err) = fuse_bin(&["--config".as_ref(), yaml.as_os_str()]);
+    assert_eq!(code, Some(0), "{err}");
+    let by_config = dir.path().join("config.ply");
+    assert!(std::fs::read(&by_flags).unwrap() == std::fs::read(&by_config).unwrap());
+    assert!(dir.path().join("fuse.json").is_file());
+    // --min-consistent 9 replaces the file's 2: no pixel has 9 consistent sources of 9.
+    let (code, err) = fuse_bin(&[
+        "--config".as_ref(),
+        yaml.as_os_str(),
+        "--min-consistent".as_ref(),
+        "9".as_ref(),
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(
+        ply::read_ply(&by_config).unwrap().points.len()
+            < ply::read_ply(&by_flags).unwrap().points.len()
+    );
+    std::fs::write(&yaml, "fusoin:\n  depth: ../infer\n").unwrap();
+    let (code, err) = fuse_bin(&["--config".as_ref(), yaml.as_os_str()]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("run.yaml")
+            && err.contains("no `fusion:` section")
+            && err.contains("`fusoin:`"),
+        "{err}"
+    );
+}

@@ -674,4 +674,40 @@ fn config_paths_are_relative_to_the_config_and_data_root_reaches_val() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+
+    // Any field, for the training and the validation set alike: `--set data+val.FIELD=VALUE`.
+    // With the root set so and 9 sources asked of scenes that list 5, validation skips its
+    // samples for too few sources (the setting reached `val:`); with 2 it scores them.
+    let evaluate = |sets: &[String]| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_vismvs-train"));
+        cmd.arg("--config")
+            .arg(&val_cfg)
+            .args(["--evaluate", "init"]);
+        for s in sets {
+            cmd.arg("--set").arg(s);
+        }
+        let out = cmd.output().unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let root = format!("data+val.root={}", data.display());
+    let (_, err) = evaluate(&[root.clone(), "data+val.num_src=9".into()]);
+    assert!(
+        err.contains("validation: skipping sample") && err.contains("num_src is 9"),
+        "{err}"
+    );
+    let (ok, err) = evaluate(&[root.clone(), "data+val.num_src=2".into()]);
+    assert!(ok && !err.contains("skipping sample"), "{err}");
+    // Only the validation set's field: the same skips.
+    let (_, err) = evaluate(&[root.clone(), "val.num_src=9".into()]);
+    assert!(err.contains("num_src is 9"), "{err}");
+    // A misspelt field names the override and the fields there are.
+    let (ok, err) = evaluate(&[root, "val.num_scr=2".into()]);
+    assert!(
+        !ok && err.contains("--set val.num_scr=2: unknown field `num_scr` in `val`")
+            && err.contains("`num_src`"),
+        "{err}"
+    );
 }

@@ -81,7 +81,7 @@ struct ExportArgs {
 fn main() {
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
-        std::process::exit(1);
+        std::process::exit(2);
     }
 }
 

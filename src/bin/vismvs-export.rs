@@ -45,7 +45,7 @@ fn main() {
     }
     if let Err(e) = run(Args::parse()) {
         eprintln!("error: {e:#}");
-        std::process::exit(1);
+        std::process::exit(2);
     }
 }
 

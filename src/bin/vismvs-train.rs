@@ -2,10 +2,12 @@
 //! `--evaluate WEIGHTS|init` only validates (the weights, or the seeded initialisation).
 use std::io::Write;
 use std::path::PathBuf;
+use std::str::FromStr;
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
+use vismvsnet::config::Override;
 use vismvsnet::training::{self, Event, TrainConfig};
 
 #[derive(Parser)]
@@ -38,6 +40,12 @@ struct Args {
     /// Overrides data.root and val.root (the training and validation sets' dataset folder).
     #[arg(long)]
     data_root: Option<PathBuf>,
+    /// Overrides any field: KEY is its dotted path in the config (train.lr_factor,
+    /// data.num_src, val.crop.width, model.fusion), VALUE is YAML (5, [0.5,1,2], null,
+    /// {kind: keep}); `data+val.FIELD` sets it in the training and the validation set alike.
+    /// Repeatable, applied in order, before the flags above.
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = Override::from_str)]
+    set: Vec<Override>,
     /// With --resume: continue even though train.steps or the learning-rate settings differ from
     /// the run's (the milestones move with train.steps).
     #[arg(long, requires = "resume")]
@@ -70,12 +78,12 @@ fn main() {
     }
     if let Err(e) = run(Args::parse()) {
         eprintln!("error: {e:#}");
-        std::process::exit(1);
+        std::process::exit(2);
     }
 }
 
 fn run(args: Args) -> Result<()> {
-    let mut cfg = TrainConfig::load(&args.config)?;
+    let mut cfg = vismvsnet::config::apply_overrides(TrainConfig::load(&args.config)?, &args.set)?;
     let t = &mut cfg.train;
     t.run_dir = args.run_dir.unwrap_or(t.run_dir.clone());
     t.steps = args.steps.unwrap_or(t.steps);
@@ -93,6 +101,8 @@ fn run(args: Args) -> Result<()> {
         }
         cfg.data.root = root;
     }
+    cfg.validate()
+        .context("the config with the command line's overrides")?;
     if args.plot {
         let png = training::plot_log(&cfg.train.run_dir, cfg.model.stages.len())?;
         println!("wrote {}", png.display());
