@@ -97,7 +97,12 @@ fn every_binary_uses_the_shared_flag_names() {
             &["--checkpoint", "--out", "--device"],
             &["--config"],
         ),
-        ("vismvs-synth", &[], &["--out", "--overwrite"], &[]),
+        (
+            "vismvs-synth",
+            &[],
+            &["--out", "--overwrite", "--config"],
+            &[],
+        ),
         ("vismvs-train", &[], &["--config", "--json", "--set"], &[]),
         ("vismvs-colmap", &["export"], &["--depth", "--out"], &[]),
     ];

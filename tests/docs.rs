@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use vismvsnet::evaluation::EvalSection;
 use vismvsnet::fusion::FuseJob;
 use vismvsnet::inference::InferConfig;
+use vismvsnet::synth::SynthJob;
 use vismvsnet::training::TrainConfig;
 
 use crate::common::root;
@@ -54,10 +55,10 @@ fn fenced_blocks(text: &str, lang: &str) -> Vec<(usize, String)> {
     blocks
 }
 
-/// Parses one YAML document as the tools do: `inference:` as `vismvs-infer` reads it,
-/// `fusion:` as `vismvs-fuse` and `eval:` as `vismvs-eval` (each subsection given checked as
-/// its subcommand checks it), the rest (`model:`, `data:`, `val:`, `train:`) as a training
-/// config, validated.
+/// Parses one YAML document as the tools do: `synth:` as `vismvs-synth` reads it,
+/// `inference:` as `vismvs-infer`, `fusion:` as `vismvs-fuse` and `eval:` as `vismvs-eval`
+/// (each subsection given checked as its subcommand checks it), the rest (`model:`, `data:`,
+/// `val:`, `train:`) as a training config, validated.
 fn check_yaml(text: &str, origin: &Path) -> Result<(), String> {
     let value: serde_yaml_ng::Value =
         vismvsnet::config::from_str(text, origin).map_err(|e| e.to_string())?;
@@ -77,6 +78,13 @@ fn check_yaml(text: &str, origin: &Path) -> Result<(), String> {
     if let Some(inf) = m.remove("inference") {
         let cfg = InferConfig::load(&alone("inference", inf)).map_err(|e| e.to_string())?;
         cfg.validate().map_err(|e| e.to_string())?;
+    }
+    if let Some(f) = m.remove("synth") {
+        let job = SynthJob::load(&alone("synth", f)).map_err(|e| e.to_string())?;
+        job.validate().map_err(|e| e.to_string())?;
+        job.scene_config()
+            .validate(origin)
+            .map_err(|e| e.to_string())?;
     }
     if let Some(f) = m.remove("fusion") {
         let job = FuseJob::load(&alone("fusion", f)).map_err(|e| e.to_string())?;

@@ -581,3 +581,51 @@ fn the_binary_refuses_a_non_empty_folder_unless_overwrite() {
         "mine"
     );
 }
+
+/// `vismvs-synth --config` reads the `synth:` section (paths relative to the file): the same
+/// dataset, byte for byte, as the same settings given as flags; a flag replaces a field.
+#[test]
+fn the_synth_section_of_a_config_is_the_flags() {
+    let tmp = tmpdir();
+    let synth = |args: &[&std::ffi::OsStr]| {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-synth"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    };
+    let by_flags = tmp.path().join("flags");
+    let flags = "--views 3 --width 64 --height 48 --supersampling 1 --seed 9 --layout cap,stereo --image-format png";
+    let mut args: Vec<&std::ffi::OsStr> = vec!["--out".as_ref(), by_flags.as_os_str()];
+    args.extend(flags.split(' ').map(std::ffi::OsStr::new));
+    synth(&args);
+    let yaml = tmp.path().join("cfg/synth.yaml");
+    std::fs::create_dir_all(yaml.parent().unwrap()).unwrap();
+    std::fs::write(
+        &yaml,
+        "synth:\n  out: ../config\n  views: 3\n  width: 64\n  height: 48\n  supersampling: 1\n  \
+         seed: 9\n  layout: [cap, stereo]\n  image_format: png\n  noise: 7\n",
+    )
+    .unwrap();
+    // --noise 2 (the default) replaces the file's 7.
+    synth(&[
+        "--config".as_ref(),
+        yaml.as_os_str(),
+        "--noise".as_ref(),
+        "2".as_ref(),
+    ]);
+    let by_config = tmp.path().join("config");
+    // Every file but synth.json (it records the seconds each step took).
+    let files = |d: &std::path::Path| {
+        let mut f = crate::common::files_under(d);
+        assert!(f.remove(std::path::Path::new("synth.json")).is_some());
+        f
+    };
+    let a = files(&by_flags);
+    assert!(a.len() > 10, "{:?}", a.keys());
+    assert!(a == files(&by_config), "the datasets differ");
+}

@@ -5,45 +5,52 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use vismvsnet::synth::{render_dataset, CameraLayout, ImageFormat, SceneConfig};
+use vismvsnet::synth::{render_dataset, CameraLayout, ImageFormat, SynthJob};
 
 #[derive(Parser)]
-#[command(about = "Render synthetic MVS scenes with exact depth, occlusion masks and GT points")]
+#[command(
+    version,
+    about = "Render synthetic MVS scenes with exact depth, occlusion masks and GT points"
+)]
 struct Args {
-    /// Output dataset directory (scene_%03d folders, training/validation lists, synth.json).
+    /// YAML file with a `synth:` section (flags override its fields).
     #[arg(long)]
-    out: PathBuf,
-    /// Number of scenes.
-    #[arg(long, default_value_t = 1)]
-    scenes: usize,
-    /// Views per scene.
-    #[arg(long, default_value_t = 20)]
-    views: usize,
-    /// Image width (the network wants multiples of 16).
-    #[arg(long, default_value_t = 640)]
-    width: usize,
-    /// Image height.
-    #[arg(long, default_value_t = 512)]
-    height: usize,
-    /// Base seed; scene k uses seed + k.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Image format of blended_images/.
-    #[arg(long, value_enum, default_value = "jpg")]
-    image_format: Format,
-    /// Depth hypotheses written in the cam files.
-    #[arg(long, default_value_t = 128)]
-    depth_num: usize,
+    config: Option<PathBuf>,
+    /// Output dataset directory (scene_%03d folders, training/validation lists, synth.json).
+    #[arg(long, required_unless_present = "config")]
+    out: Option<PathBuf>,
+    /// Number of scenes [default: 1].
+    #[arg(long)]
+    scenes: Option<usize>,
+    /// Views per scene [default: 20].
+    #[arg(long)]
+    views: Option<usize>,
+    /// Image width (the network wants multiples of 16) [default: 640].
+    #[arg(long)]
+    width: Option<usize>,
+    /// Image height [default: 512].
+    #[arg(long)]
+    height: Option<usize>,
+    /// Base seed; scene k uses seed + k [default: 0].
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Image format of blended_images/ [default: jpg].
+    #[arg(long, value_enum)]
+    image_format: Option<Format>,
+    /// Depth hypotheses written in the cam files [default: 128].
+    #[arg(long)]
+    depth_num: Option<usize>,
     /// Camera arrangement; several, comma-separated, are used in turn (scene k takes the
-    /// (k mod n)-th), e.g. `cap,orbit,forward,stereo` for one scene of each.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "mixed")]
-    layout: Vec<Layout>,
-    /// Colour rays per pixel along each axis (n x n jittered grid).
-    #[arg(long, default_value_t = 2)]
-    supersampling: usize,
-    /// Sensor noise standard deviation in 8-bit levels (each view draws 0.5-1.5x this).
-    #[arg(long, default_value_t = 2.0)]
-    noise: f64,
+    /// (k mod n)-th), e.g. `cap,orbit,forward,stereo` for one scene of each [default: mixed].
+    #[arg(long, value_enum, value_delimiter = ',')]
+    layout: Option<Vec<Layout>>,
+    /// Colour rays per pixel along each axis (n x n jittered grid) [default: 2].
+    #[arg(long)]
+    supersampling: Option<usize>,
+    /// Sensor noise standard deviation in 8-bit levels (each view draws 0.5-1.5x this)
+    /// [default: 2].
+    #[arg(long)]
+    noise: Option<f64>,
     /// Folder of photographs used as textures beside the procedural ones (every .png/.jpg in it;
     /// `scripts/fetch_photos.sh` fills data/photos). Without it, procedural textures only.
     #[arg(long)]
@@ -60,6 +67,57 @@ struct Args {
     /// folders, the lists, synth.json).
     #[arg(long)]
     overwrite: bool,
+}
+
+impl Args {
+    /// The config file's `synth:` section (or the defaults) with the given flags applied.
+    fn resolve(self) -> anyhow::Result<SynthJob> {
+        let mut j = match &self.config {
+            Some(p) => SynthJob::load(p)?,
+            None => SynthJob::default(),
+        };
+        macro_rules! set {
+            ($($f:ident),*) => { $( if let Some(v) = self.$f { j.$f = v; } )* };
+        }
+        set!(
+            out,
+            scenes,
+            views,
+            width,
+            height,
+            seed,
+            depth_num,
+            supersampling,
+            noise
+        );
+        if self.photos.is_some() {
+            j.photos = self.photos;
+        }
+        if self.preview.is_some() {
+            j.preview = self.preview;
+        }
+        j.plain |= self.plain;
+        if let Some(f) = self.image_format {
+            j.image_format = match f {
+                Format::Jpg => ImageFormat::Jpg,
+                Format::Png => ImageFormat::Png,
+            };
+        }
+        if let Some(l) = self.layout {
+            j.layout = l
+                .iter()
+                .map(|l| match l {
+                    Layout::Cap => CameraLayout::Cap,
+                    Layout::Orbit => CameraLayout::Orbit,
+                    Layout::Forward => CameraLayout::Forward,
+                    Layout::Stereo => CameraLayout::Stereo,
+                    Layout::Mixed => CameraLayout::Mixed,
+                })
+                .collect();
+        }
+        j.validate()?;
+        Ok(j)
+    }
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -85,47 +143,11 @@ fn main() {
 }
 
 fn run(a: Args) -> anyhow::Result<()> {
-    let layouts: Vec<CameraLayout> = a
-        .layout
-        .iter()
-        .map(|l| match l {
-            Layout::Cap => CameraLayout::Cap,
-            Layout::Orbit => CameraLayout::Orbit,
-            Layout::Forward => CameraLayout::Forward,
-            Layout::Stereo => CameraLayout::Stereo,
-            Layout::Mixed => CameraLayout::Mixed,
-        })
-        .collect();
-    if layouts.is_empty() {
-        anyhow::bail!("--layout needs at least one layout");
-    }
-    vismvsnet::synth::prepare_output(&a.out, a.overwrite)?;
-    let base = if a.plain {
-        SceneConfig::plain()
-    } else {
-        SceneConfig::default()
-    };
-    let cfg = SceneConfig {
-        views: a.views,
-        width: a.width,
-        height: a.height,
-        depth_num: a.depth_num,
-        supersampling: a.supersampling,
-        noise_sigma: a.noise,
-        image_format: match a.image_format {
-            Format::Jpg => ImageFormat::Jpg,
-            Format::Png => ImageFormat::Png,
-        },
-        layout: layouts[0],
-        layout_cycle: if layouts.len() > 1 {
-            layouts.clone()
-        } else {
-            Vec::new()
-        },
-        photo_dir: a.photos,
-        ..base
-    };
-    let bar = ProgressBar::new(a.scenes as u64 * cfg.progress_units());
+    let overwrite = a.overwrite;
+    let job = a.resolve()?;
+    vismvsnet::synth::prepare_output(&job.out, overwrite)?;
+    let cfg = job.scene_config();
+    let bar = ProgressBar::new(job.scenes as u64 * cfg.progress_units());
     bar.set_style(ProgressStyle::with_template(
         "{elapsed_precise} [{bar:40}] {pos}/{len} {msg}",
     )?);
@@ -139,12 +161,12 @@ fn run(a: Args) -> anyhow::Result<()> {
         if plain && scenes_done.fetch_max(done, Ordering::Relaxed) < done {
             eprintln!(
                 "scene {done}/{} rendered ({:.1} s)",
-                a.scenes,
+                job.scenes,
                 t0.elapsed().as_secs_f64()
             );
         }
     };
-    let summary = render_dataset(&cfg, a.scenes, a.seed, &a.out, &tick)?;
+    let summary = render_dataset(&cfg, job.scenes, job.seed, &job.out, &tick)?;
     bar.finish_and_clear();
     for s in &summary.scenes {
         println!(
@@ -163,20 +185,23 @@ fn run(a: Args) -> anyhow::Result<()> {
             t.render, t.pairs, t.masks, t.points
         );
     }
-    if let Some(png) = &a.preview {
+    if let Some(png) = &job.preview {
         let rows = summary
             .scenes
             .iter()
-            .map(|s| vismvsnet::viz::synth_scene_row(&a.out.join(&s.name), s))
+            .map(|s| vismvsnet::viz::synth_scene_row(&job.out.join(&s.name), s))
             .collect::<vismvsnet::Result<Vec<_>>>()?;
-        let heading = format!("vismvs-synth, seed {}, {}x{}", a.seed, a.width, a.height);
+        let heading = format!(
+            "vismvs-synth, seed {}, {}x{}",
+            job.seed, job.width, job.height
+        );
         vismvsnet::viz::save_panel_grid(png, &rows, 240, &heading)?;
         println!("preview: {}", png.display());
     }
     println!(
         "wrote {} scenes to {} in {:.1} s",
-        a.scenes,
-        a.out.display(),
+        job.scenes,
+        job.out.display(),
         t0.elapsed().as_secs_f64()
     );
     Ok(())

@@ -34,6 +34,7 @@
 //! transcendental functions come from the portable `libm` crate. Rayon splits rows, views and
 //! pairs, but no result depends on the split, so the files are byte-identical on every machine.
 mod cameras;
+pub mod job;
 mod math;
 mod raycast;
 mod scene;
@@ -50,6 +51,7 @@ use serde::{Deserialize, Serialize};
 pub use cameras::{
     depth_range, look_at, pair_scores, place_cameras, select_sources, CameraLayout, Rig,
 };
+pub use job::SynthJob;
 pub use raycast::{render_view, CameraCull, Hit, ViewRender, CULL_TILE, NO_SURFACE};
 pub use scene::{Lighting, Primitive, Room, Scene, Shape};
 pub use textures::{Gloss, MaterialMix, Pattern, Photo, Texture};
