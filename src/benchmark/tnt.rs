@@ -1094,6 +1094,23 @@ pub fn evaluate_scene(
     scene: &str,
     cfg: &TntConfig,
 ) -> Result<TntReport> {
+    evaluate_scene_reporting(pred, dataset_dir, scene, cfg, &mut |_, _| {})
+}
+
+/// [`evaluate_scene`], telling `progress` each step's name and seconds as it finishes (the
+/// trajectory alignment, reading the clouds, each ICP scale, the scores).
+pub fn evaluate_scene_reporting(
+    pred: &Path,
+    dataset_dir: &Path,
+    scene: &str,
+    cfg: &TntConfig,
+    progress: &mut dyn FnMut(&str, f64),
+) -> Result<TntReport> {
+    let mut t0 = std::time::Instant::now();
+    let mut step = |name: &str| {
+        progress(name, t0.elapsed().as_secs_f64());
+        t0 = std::time::Instant::now();
+    };
     let official_tau = scene_tau(scene);
     let tau = cfg.tau.or(official_tau).ok_or_else(|| {
         let known: Vec<&str> = SCENE_TAU.iter().map(|s| s.0).collect();
@@ -1110,6 +1127,7 @@ pub fn evaluate_scene(
     let (trajectory, init) = match &cfg.log {
         Some(log) => {
             let a = initial_alignment(log, &files, &cfg.ransac)?;
+            step("trajectory alignment");
             (Some(a), a.transformation)
         }
         None => (None, identity4()),
@@ -1125,10 +1143,13 @@ pub fn evaluate_scene(
     let (n_pred, n_gt) = (pred_points.len(), gt_points.len());
     let gt_cropped = volume.crop(&gt_points);
     drop(gt_points);
+    step("reading and cropping the clouds");
     let refinement = if cfg.no_refine {
         Vec::new()
     } else {
-        refine(&pred_points, &gt_cropped, &init, &volume, tau)?
+        let r = refine(&pred_points, &gt_cropped, &init, &volume, tau)?;
+        step("ICP refinement at three scales");
+        r
     };
     let transformation = refinement
         .last()
@@ -1141,6 +1162,7 @@ pub fn evaluate_scene(
         tau / 2.0,
         tau,
     )?;
+    step("precision and recall");
     Ok(TntReport {
         scene: scene.to_string(),
         tau,

@@ -265,8 +265,8 @@ struct TntArgs {
     /// Seed of the trajectory alignment's RANSAC [default: 0].
     #[arg(long)]
     seed: Option<u64>,
-    /// The curves' PNG [default: beside --pred, named as the toolbox names it,
-    /// PR_SCENE_@d_th_0_TAU.png].
+    /// The curves' PNG; by default beside --pred, named as the toolbox names it
+    /// (PR_SCENE_@d_th_0_TAU.png).
     #[arg(long)]
     plot: Option<PathBuf>,
     /// Write the report as JSON here.
@@ -559,7 +559,10 @@ fn dtu_eval(job: &DtuJob) -> anyhow::Result<bool> {
 fn tnt(job: &TntJob) -> anyhow::Result<()> {
     let cfg = job.config()?;
     let (pred, scene) = (&job.pred, job.scene.as_str());
-    let r = tnt::evaluate_scene(pred, &job.dataset_dir, scene, &cfg)?;
+    // Each step on stderr as it ends (a large scene takes minutes).
+    let r = tnt::evaluate_scene_reporting(pred, &job.dataset_dir, scene, &cfg, &mut |s, t| {
+        eprintln!("{scene}: {s} done in {t:.1} s")
+    })?;
     if let Some(a) = &r.trajectory {
         println!(
             "trajectory alignment: {} of {} cameras within 0.2 (rmse {:.4}) after {} hypotheses",

@@ -7,7 +7,9 @@ use anyhow::Context;
 use clap::{Parser, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use vismvsnet::cli::Legacy;
-use vismvsnet::fusion::{fuse_official_to_ply, fuse_to_ply, FuseJob, FusionEvent, FusionMode};
+use vismvsnet::fusion::{
+    fuse_official_to_ply, fuse_to_ply, FuseJob, FusionEvent, FusionMode, PASS_STEPS,
+};
 
 /// Which fusion runs (docs/fusion.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -161,7 +163,7 @@ fn run(a: Args) -> anyhow::Result<bool> {
             job.mode
         );
     }
-    let (mut fused, mut to_fuse) = (0usize, 0usize);
+    let (mut fused, mut to_fuse, mut steps) = (0usize, 0usize, 0usize);
     let mut progress = |e: FusionEvent| match e {
         FusionEvent::ViewFailed { view, reason } => {
             bar.suspend(|| eprintln!("view {view:08} FAILED: {reason}"))
@@ -172,14 +174,19 @@ fn run(a: Args) -> anyhow::Result<bool> {
         FusionEvent::Read { views, seconds } => {
             to_fuse = views;
             bar.set_length(views as u64);
-            bar.set_message("geometric passes");
+            bar.set_message("geometric pass 1 of 3");
             line(
                 &bar,
                 format!("read and photometrically filtered {views} views in {seconds:.1} s"),
             );
         }
         FusionEvent::Step { name, seconds } => {
-            bar.set_message("back-projection");
+            steps += 1;
+            bar.set_message(if steps < PASS_STEPS.len() {
+                format!("geometric pass {} of 3", steps + 1)
+            } else {
+                "back-projection".to_string()
+            });
             line(&bar, format!("{name} done in {seconds:.1} s"));
         }
         FusionEvent::ViewFused(v) => {
