@@ -105,6 +105,7 @@ fn every_binary_uses_the_shared_flag_names() {
         ),
         ("vismvs-train", &[], &["--config", "--json", "--set"], &[]),
         ("vismvs-colmap", &["export"], &["--depth", "--out"], &[]),
+        ("vismvs-colmap", &[], &["--config", "--out"], &[]),
     ];
     let crate_description = env!("CARGO_PKG_DESCRIPTION");
     for (bin, sub) in &bins {

@@ -393,6 +393,29 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
         )),
         "{log}"
     );
+    // The same import from the `colmap:` section of a config file (paths relative to it, a
+    // flag replacing a field): the same scene, byte for byte.
+    let cfg_dir = dir.path().join("configs");
+    std::fs::create_dir_all(&cfg_dir).unwrap();
+    let yaml = cfg_dir.join("import.yaml");
+    std::fs::write(
+        &yaml,
+        format!(
+            "colmap:\n  sparse: {}\n  images: {}\n  out: ../mvs_config\n  top: 3\n",
+            model_dir.display(),
+            images.display()
+        ),
+    )
+    .unwrap();
+    run(
+        env!("CARGO_BIN_EXE_vismvs-colmap"),
+        &["--config", p(&yaml), "--top", "10"],
+    );
+    assert!(
+        crate::common::files_under(&out)
+            == crate::common::files_under(&dir.path().join("mvs_config")),
+        "the config's import differs from the flags'"
+    );
 
     // view index -> ground-truth view id, from image_ids.txt.
     let ids: Vec<(usize, usize)> = std::fs::read_to_string(out.join("image_ids.txt"))

@@ -2,6 +2,7 @@
 //! types the tools read (and validates), and the error message shown for a typo is the real one.
 use std::path::{Path, PathBuf};
 
+use vismvsnet::colmap::ImportJob;
 use vismvsnet::evaluation::EvalSection;
 use vismvsnet::fusion::FuseJob;
 use vismvsnet::inference::InferConfig;
@@ -55,10 +56,10 @@ fn fenced_blocks(text: &str, lang: &str) -> Vec<(usize, String)> {
     blocks
 }
 
-/// Parses one YAML document as the tools do: `synth:` as `vismvs-synth` reads it,
-/// `inference:` as `vismvs-infer`, `fusion:` as `vismvs-fuse` and `eval:` as `vismvs-eval`
-/// (each subsection given checked as its subcommand checks it), the rest (`model:`, `data:`,
-/// `val:`, `train:`) as a training config, validated.
+/// Parses one YAML document as the tools do: `synth:` as `vismvs-synth` reads it, `colmap:`
+/// as `vismvs-colmap`, `inference:` as `vismvs-infer`, `fusion:` as `vismvs-fuse` and `eval:`
+/// as `vismvs-eval` (each subsection given checked as its subcommand checks it), the rest
+/// (`model:`, `data:`, `val:`, `train:`) as a training config, validated.
 fn check_yaml(text: &str, origin: &Path) -> Result<(), String> {
     let value: serde_yaml_ng::Value =
         vismvsnet::config::from_str(text, origin).map_err(|e| e.to_string())?;
@@ -85,6 +86,10 @@ fn check_yaml(text: &str, origin: &Path) -> Result<(), String> {
         job.scene_config()
             .validate(origin)
             .map_err(|e| e.to_string())?;
+    }
+    if let Some(c) = m.remove("colmap") {
+        let job = ImportJob::load(&alone("colmap", c)).map_err(|e| e.to_string())?;
+        job.options().map_err(|e| e.to_string())?;
     }
     if let Some(f) = m.remove("fusion") {
         let job = FuseJob::load(&alone("fusion", f)).map_err(|e| e.to_string())?;

@@ -5,13 +5,14 @@
 //!
 //! ```text
 //! vismvs-colmap --sparse DENSE/sparse --images DENSE/images --out SCENE [--max-d 256] ...
+//! vismvs-colmap --config run.yaml          # its colmap: section
 //! vismvs-colmap export --depth DIR --out WORKSPACE
 //! ```
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use vismvsnet::colmap::{self, ExportOptions, ImportOptions, MvsLayout};
+use vismvsnet::colmap::{self, ExportOptions, ImportJob, MvsLayout};
 
 #[derive(Parser)]
 #[command(
@@ -34,34 +35,62 @@ enum Command {
 
 #[derive(Args)]
 struct ImportArgs {
+    /// YAML file with a `colmap:` section (flags override its fields).
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// The sparse model folder (cameras, images, points3D as .bin or .txt), e.g. DENSE/sparse
     /// after `colmap image_undistorter`.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "config")]
     sparse: Option<PathBuf>,
     /// The folder the model's image names are relative to.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "config")]
     images: Option<PathBuf>,
     /// Output folder: images/, cams/, pair.txt, image_ids.txt.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "config")]
     out: Option<PathBuf>,
-    /// Depth hypotheses per view; 0 = one per pixel of inverse-depth change.
-    #[arg(long, default_value_t = 256)]
-    max_d: usize,
-    /// The depth interval is divided by this.
-    #[arg(long, default_value_t = 1.0)]
-    interval_scale: f64,
-    /// View selection: preferred triangulation angle (degrees).
-    #[arg(long, default_value_t = 5.0)]
-    theta0: f64,
-    /// View selection: σ below θ0 (degrees).
-    #[arg(long, default_value_t = 1.0)]
-    sigma1: f64,
-    /// View selection: σ above θ0 (degrees).
-    #[arg(long, default_value_t = 10.0)]
-    sigma2: f64,
-    /// Source views kept per view.
-    #[arg(long, default_value_t = 10)]
-    top: usize,
+    /// Depth hypotheses per view; 0 = one per pixel of inverse-depth change [default: 256].
+    #[arg(long)]
+    max_d: Option<usize>,
+    /// The depth interval is divided by this [default: 1].
+    #[arg(long)]
+    interval_scale: Option<f64>,
+    /// View selection: preferred triangulation angle (degrees) [default: 5].
+    #[arg(long)]
+    theta0: Option<f64>,
+    /// View selection: σ below θ0 (degrees) [default: 1].
+    #[arg(long)]
+    sigma1: Option<f64>,
+    /// View selection: σ above θ0 (degrees) [default: 10].
+    #[arg(long)]
+    sigma2: Option<f64>,
+    /// Source views kept per view [default: 10].
+    #[arg(long)]
+    top: Option<usize>,
+}
+
+impl ImportArgs {
+    /// The config file's `colmap:` section (or the defaults) with the given flags applied.
+    fn resolve(self) -> anyhow::Result<ImportJob> {
+        let mut j = match &self.config {
+            Some(p) => ImportJob::load(p)?,
+            None => ImportJob::default(),
+        };
+        macro_rules! set {
+            ($($f:ident),*) => { $( if let Some(v) = self.$f { j.$f = v; } )* };
+        }
+        set!(
+            sparse,
+            images,
+            out,
+            max_d,
+            interval_scale,
+            theta0,
+            sigma1,
+            sigma2,
+            top
+        );
+        Ok(j)
+    }
 }
 
 #[derive(Args)]
@@ -105,21 +134,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         println!("fuse with: colmap stereo_fusion --workspace_path {} --input_type geometric --output_path fused.ply", a.out.display());
         return Ok(());
     }
-    let a = cli.import;
-    let (sparse, images, out) = (
-        a.sparse.expect("required"),
-        a.images.expect("required"),
-        a.out.expect("required"),
-    );
-    let opts = ImportOptions {
-        max_d: a.max_d,
-        interval_scale: a.interval_scale,
-        theta0: a.theta0,
-        sigma1: a.sigma1,
-        sigma2: a.sigma2,
-        top: a.top,
-    };
-    let r = colmap::import_sparse(&sparse, &images, &out, &opts)?;
+    let job = cli.import.resolve()?;
+    let opts = job.options()?;
+    let (sparse, images, out) = (&job.sparse, &job.images, &job.out);
+    let r = colmap::import_sparse(sparse, images, out, &opts)?;
     for s in &r.skipped {
         eprintln!(
             "warning: left out image {} ({}): {}",

@@ -49,6 +49,96 @@ impl Default for ImportOptions {
     }
 }
 
+/// The `colmap:` section of a config file: what `vismvs-colmap` imports, where it writes, and
+/// the [`ImportOptions`]. Every field has a flag of the same name; a flag replaces the field.
+/// Unknown fields are errors; missing ones take colmap2mvsnet.py's defaults.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImportJob {
+    /// The sparse model folder (`cameras`, `images`, `points3D` as `.bin` or `.txt`).
+    pub sparse: PathBuf,
+    /// The folder the model's image names are relative to.
+    pub images: PathBuf,
+    /// The MVSNet general-layout scene to write.
+    pub out: PathBuf,
+    /// [`ImportOptions::max_d`].
+    pub max_d: usize,
+    /// [`ImportOptions::interval_scale`].
+    pub interval_scale: f64,
+    /// [`ImportOptions::theta0`].
+    pub theta0: f64,
+    /// [`ImportOptions::sigma1`].
+    pub sigma1: f64,
+    /// [`ImportOptions::sigma2`].
+    pub sigma2: f64,
+    /// [`ImportOptions::top`].
+    pub top: usize,
+}
+
+impl Default for ImportJob {
+    fn default() -> Self {
+        let o = ImportOptions::default();
+        ImportJob {
+            sparse: PathBuf::new(),
+            images: PathBuf::new(),
+            out: PathBuf::new(),
+            max_d: o.max_d,
+            interval_scale: o.interval_scale,
+            theta0: o.theta0,
+            sigma1: o.sigma1,
+            sigma2: o.sigma2,
+            top: o.top,
+        }
+    }
+}
+
+impl ImportJob {
+    /// Reads the `colmap:` section of the YAML file `path` (other sections are not read); its
+    /// relative paths are relative to the file's folder. A file without a `colmap:` section is
+    /// an error naming its top-level keys.
+    pub fn load(path: &Path) -> Result<Self> {
+        let mut job: ImportJob = crate::config::load_section(path, "colmap")?;
+        let base = path.parent().unwrap_or(Path::new(""));
+        for p in [&mut job.sparse, &mut job.images, &mut job.out] {
+            crate::config::relative_to(base, p);
+        }
+        Ok(job)
+    }
+
+    /// The importer's settings; an error naming the field when a path is not set or a number
+    /// is out of range.
+    pub fn options(&self) -> Result<ImportOptions> {
+        for (name, p) in [
+            ("sparse", &self.sparse),
+            ("images", &self.images),
+            ("out", &self.out),
+        ] {
+            if p.as_os_str().is_empty() {
+                return Err(Error::Msg(format!(
+                    "colmap: `{name}` is not set (--{name})"
+                )));
+            }
+        }
+        for (name, x) in [
+            ("interval_scale", self.interval_scale),
+            ("sigma1", self.sigma1),
+            ("sigma2", self.sigma2),
+        ] {
+            if !(x.is_finite() && x > 0.0) {
+                return Err(Error::Msg(format!("colmap: {name} {x} must be > 0")));
+            }
+        }
+        Ok(ImportOptions {
+            max_d: self.max_d,
+            interval_scale: self.interval_scale,
+            theta0: self.theta0,
+            sigma1: self.sigma1,
+            sigma2: self.sigma2,
+            top: self.top,
+        })
+    }
+}
+
 /// One imported image.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImportedView {

@@ -17,7 +17,7 @@ pub mod model;
 pub mod text;
 
 pub use export::{export_workspace, ExportOptions, ExportReport, MvsLayout};
-pub use import::{import_sparse, ImportOptions, ImportReport};
+pub use import::{import_sparse, ImportJob, ImportOptions, ImportReport};
 pub use model::{
     CameraModel, ColmapCamera, ColmapImage, ModelFormat, Point2D, Point3D, SparseModel,
 };
