@@ -121,6 +121,20 @@ pub fn rewrite(
     out
 }
 
+/// Ends the process with the exit status of docs/cli.md: 0 when `outcome` is `Ok(true)`, 1 when
+/// it is `Ok(false)` (some items failed; the binary reported them), 2 with the error on stderr
+/// when the run failed as a whole.
+pub fn finish(outcome: anyhow::Result<bool>) -> ! {
+    match outcome {
+        Ok(true) => std::process::exit(0),
+        Ok(false) => std::process::exit(1),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
+
 /// The process's arguments with the old spellings of `legacy` rewritten, each deprecation line
 /// printed on stderr.
 pub fn args(legacy: &[Legacy]) -> Vec<OsString> {

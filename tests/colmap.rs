@@ -394,7 +394,8 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
         "{log}"
     );
     // The same import from the `colmap:` section of a config file (paths relative to it, a
-    // flag replacing a field): the same scene, byte for byte.
+    // flag replacing a field), in another process: the same scene, byte for byte, pair scores
+    // included.
     let cfg_dir = dir.path().join("configs");
     std::fs::create_dir_all(&cfg_dir).unwrap();
     let yaml = cfg_dir.join("import.yaml");
@@ -411,10 +412,20 @@ fn sfm_on_a_rendered_scene_imports_with_the_true_geometry() {
         env!("CARGO_BIN_EXE_vismvs-colmap"),
         &["--config", p(&yaml), "--top", "10"],
     );
+    let (by_flags, by_config) = (
+        crate::common::files_under(&out),
+        crate::common::files_under(&dir.path().join("mvs_config")),
+    );
+    let differ: Vec<_> = by_flags
+        .iter()
+        .filter(|(f, bytes)| by_config.get(*f) != Some(bytes))
+        .map(|(f, _)| f)
+        .collect();
     assert!(
-        crate::common::files_under(&out)
-            == crate::common::files_under(&dir.path().join("mvs_config")),
-        "the config's import differs from the flags'"
+        differ.is_empty() && by_flags.len() == by_config.len(),
+        "the config's import differs from the flags': {differ:?}, {} / {} files",
+        by_flags.len(),
+        by_config.len()
     );
 
     // view index -> ground-truth view id, from image_ids.txt.

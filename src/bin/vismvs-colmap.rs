@@ -108,10 +108,7 @@ struct ExportArgs {
 }
 
 fn main() {
-    if let Err(e) = run(Cli::parse()) {
-        eprintln!("error: {e:#}");
-        std::process::exit(2);
-    }
+    vismvsnet::cli::finish(run(Cli::parse()).map(|()| true))
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {

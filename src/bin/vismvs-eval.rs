@@ -327,14 +327,7 @@ fn main() {
         Legacy::renamed(Some("overview"), "--pred", "--depth"),
         Legacy::renamed(Some("overview"), "--gt", "--data"),
     ];
-    match run(Args::parse_from(vismvsnet::cli::args(&legacy))) {
-        Ok(true) => {}
-        Ok(false) => std::process::exit(1),
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::exit(2);
-        }
-    }
+    vismvsnet::cli::finish(run(Args::parse_from(vismvsnet::cli::args(&legacy))))
 }
 
 fn write_json(path: &Option<PathBuf>, value: &impl serde::Serialize) -> anyhow::Result<()> {

@@ -43,10 +43,7 @@ fn main() {
     for w in vismvsnet::runtime::keep_freed_memory() {
         eprintln!("warning: {w}");
     }
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("error: {e:#}");
-        std::process::exit(2);
-    }
+    vismvsnet::cli::finish(run(Args::parse()).map(|()| true))
 }
 
 fn run(args: Args) -> Result<()> {

@@ -119,14 +119,7 @@ fn main() {
         Legacy::renamed(None, "--data", "--depth"),
         Legacy::renamed(None, "--summary", "--json"),
     ];
-    match run(Args::parse_from(vismvsnet::cli::args(&legacy))) {
-        Ok(true) => {}
-        Ok(false) => std::process::exit(1),
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::exit(2);
-        }
-    }
+    vismvsnet::cli::finish(run(Args::parse_from(vismvsnet::cli::args(&legacy))))
 }
 
 /// Ok(false) when some view could not be read (the cloud holds the others).

@@ -136,10 +136,7 @@ enum Layout {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("error: {e:#}");
-        std::process::exit(2);
-    }
+    vismvsnet::cli::finish(run(Args::parse()).map(|()| true))
 }
 
 fn run(a: Args) -> anyhow::Result<()> {

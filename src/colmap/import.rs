@@ -275,9 +275,16 @@ pub fn select_views(
                     } else {
                         (&observed[j], &observed[i])
                     };
-                    let shared: Vec<Vec3> = small
+                    // In id order: a set's own order changes from run to run (its hasher is
+                    // seeded per set), and with it the float sum's last digits.
+                    let mut ids: Vec<u64> = small
                         .iter()
                         .filter(|id| large.contains(id))
+                        .copied()
+                        .collect();
+                    ids.sort_unstable();
+                    let shared: Vec<Vec3> = ids
+                        .iter()
                         .filter_map(|id| points.get(id).copied())
                         .collect();
                     view_score(&shared, centers[i], centers[j], opts)
@@ -588,6 +595,27 @@ mod tests {
             .iter()
             .enumerate()
             .all(|(i, s)| s.iter().all(|(j, _)| *j != i)));
+
+        // The scores do not depend on the sets' iteration order: sets built afresh (each with
+        // its own hasher seed) give the same bits.
+        let many: BTreeMap<u64, Vec3> = (0..500u64)
+            .map(|k| {
+                (
+                    k,
+                    [
+                        (k % 17) as f64 * 0.37,
+                        (k % 11) as f64 * 0.19,
+                        8.0 + (k % 7) as f64,
+                    ],
+                )
+            })
+            .collect();
+        let fresh =
+            || -> Vec<HashSet<u64>> { (0..3).map(|_| many.keys().copied().collect()).collect() };
+        let first = select_views(&fresh(), &centers[..3], &many, &opts);
+        for _ in 0..8 {
+            assert_eq!(select_views(&fresh(), &centers[..3], &many, &opts), first);
+        }
     }
 
     /// A model with ids 5, 9, 20, 21 (image 20 sees no point, image 21 is not on disk), two

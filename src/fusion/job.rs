@@ -119,9 +119,9 @@ impl FuseJob {
             }
             if self.mode == FusionMode::Official {
                 return bad(
-                    "voxel is not reproduced by the official mode (Open3D's voxel grid is \
-                     anchored at the cloud's minimum bound, ours at the origin): drop it or use \
-                     mode ours"
+                    "voxel (--voxel) is not reproduced by the official mode (Open3D's voxel \
+                     grid is anchored at the cloud's minimum bound, ours at the origin): drop it \
+                     or use mode ours"
                         .into(),
                 );
             }

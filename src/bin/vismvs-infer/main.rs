@@ -34,14 +34,7 @@ fn main() {
         eprintln!("error: --block-pool-mib: {e}");
         std::process::exit(2);
     }
-    match main_inner(args) {
-        Ok(true) => {}
-        Ok(false) => std::process::exit(1),
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            std::process::exit(2);
-        }
-    }
+    vismvsnet::cli::finish(main_inner(args))
 }
 
 /// Ok(false) when some view failed.
