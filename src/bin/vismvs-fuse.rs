@@ -150,10 +150,10 @@ fn run(a: Args) -> anyhow::Result<bool> {
     };
     if plain {
         eprintln!(
-            "fusing {} views of {} ({:?} fusion)",
+            "fusing {} views of {} (--mode {})",
             pairs.entries.len(),
             job.depth.display(),
-            job.mode
+            job.mode.name()
         );
     }
     let (mut fused, mut to_fuse, mut steps) = (0usize, 0usize, 0usize);

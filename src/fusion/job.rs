@@ -21,6 +21,16 @@ pub enum FusionMode {
     Official,
 }
 
+impl FusionMode {
+    /// The name configs and flags use (`ours`, `official`).
+    pub fn name(self) -> &'static str {
+        match self {
+            FusionMode::Ours => "ours",
+            FusionMode::Official => "official",
+        }
+    }
+}
+
 impl std::str::FromStr for FusionMode {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
