@@ -37,3 +37,17 @@ pub fn files_under(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     }
     out
 }
+
+/// Runs the binary `bin` with `args` (strings and paths alike: `&[&"--config", &path]`); its exit
+/// code and its stderr (stdout is discarded).
+pub fn run_bin(bin: &str, args: &[&dyn AsRef<std::ffi::OsStr>]) -> (Option<i32>, String) {
+    let out = std::process::Command::new(bin)
+        .args(args.iter().map(|a| a.as_ref()))
+        .stdout(std::process::Stdio::null())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot start {bin}: {e}"));
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}

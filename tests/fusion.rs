@@ -7,7 +7,7 @@ use vismvsnet::io::{cam, pair, pfm, ply, Map, OutputNames};
 use vismvsnet::metrics::{point_metrics, PointMetricsConfig};
 use vismvsnet::synth::{render_scene, SceneConfig};
 
-use crate::common::tmpdir;
+use crate::common::{run_bin, tmpdir};
 
 /// A small scene: 10 views of 160x128 on a spherical cap (DTU-like), all sources listed.
 fn small_scene(dir: &Path, seed: u64) -> vismvsnet::synth::SceneSummary {
@@ -389,28 +389,22 @@ fn the_fusion_section_of_a_config_is_the_flags() {
     small_scene(&scene, 6);
     let data = dir.path().join("infer");
     infer_layout(&scene, &data, &[3], 0.03);
-    let fuse_bin = |args: &[&std::ffi::OsStr]| {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
-            .args(args)
-            .output()
-            .unwrap();
-        (
-            out.status.code(),
-            String::from_utf8_lossy(&out.stderr).into_owned(),
-        )
-    };
+    let fuse = env!("CARGO_BIN_EXE_vismvs-fuse");
     let by_flags = dir.path().join("flags.ply");
     let pair = scene.join("cams/pair.txt");
-    let (code, err) = fuse_bin(&[
-        "--depth".as_ref(),
-        data.as_os_str(),
-        "--pair".as_ref(),
-        pair.as_os_str(),
-        "--out".as_ref(),
-        by_flags.as_os_str(),
-        "--min-consistent".as_ref(),
-        "2".as_ref(),
-    ]);
+    let (code, err) = run_bin(
+        fuse,
+        &[
+            &"--depth",
+            &data,
+            &"--pair",
+            &pair,
+            &"--out",
+            &by_flags,
+            &"--min-consistent",
+            &"2",
+        ],
+    );
     assert_eq!(code, Some(0), "{err}");
     let cfg_dir = dir.path().join("configs");
     std::fs::create_dir_all(&cfg_dir).unwrap();
@@ -421,25 +415,20 @@ fn the_fusion_section_of_a_config_is_the_flags() {
          out: ../config.ply\n  min_consistent: 2\n  json: ../fuse.json\n",
     )
     .unwrap();
-    let (code, err) = fuse_bin(&["--config".as_ref(), yaml.as_os_str()]);
+    let (code, err) = run_bin(fuse, &[&"--config", &yaml]);
     assert_eq!(code, Some(0), "{err}");
     let by_config = dir.path().join("config.ply");
     assert!(std::fs::read(&by_flags).unwrap() == std::fs::read(&by_config).unwrap());
     assert!(dir.path().join("fuse.json").is_file());
-    // --min-consistent 9 replaces the file's 2: no pixel has 9 consistent sources of 9.
-    let (code, err) = fuse_bin(&[
-        "--config".as_ref(),
-        yaml.as_os_str(),
-        "--min-consistent".as_ref(),
-        "9".as_ref(),
-    ]);
+    // --min-consistent 9 replaces the file's 2: fewer pixels have 9 agreeing sources.
+    let (code, err) = run_bin(fuse, &[&"--config", &yaml, &"--min-consistent", &"9"]);
     assert_eq!(code, Some(0), "{err}");
     assert!(
         ply::read_ply(&by_config).unwrap().points.len()
             < ply::read_ply(&by_flags).unwrap().points.len()
     );
     std::fs::write(&yaml, "fusoin:\n  depth: ../infer\n").unwrap();
-    let (code, err) = fuse_bin(&["--config".as_ref(), yaml.as_os_str()]);
+    let (code, err) = run_bin(fuse, &[&"--config", &yaml]);
     assert_eq!(code, Some(2), "{err}");
     assert!(
         err.contains("run.yaml")

@@ -8,7 +8,7 @@ use vismvsnet::metrics::{
 };
 use vismvsnet::synth::{render_scene, SceneConfig};
 
-use crate::common::tmpdir;
+use crate::common::{run_bin, tmpdir};
 
 /// A 100 x 100 grid of spacing 0.1 on the plane z = 0, plus a gentle bump so it is not flat.
 fn grid() -> Vec<[f32; 3]> {
@@ -203,54 +203,29 @@ fn depth_evaluation_of_a_synthetic_scene() {
         "eval:\n  depth: {depth: pred, data: scene, json: from_config.json}\n",
     )
     .unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
-        .args(["depth", "--config"])
-        .arg(&yaml)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let eval = env!("CARGO_BIN_EXE_vismvs-eval");
+    let (code, err) = run_bin(eval, &[&"depth", &"--config", &yaml]);
+    assert_eq!(code, Some(0), "{err}");
     let from_config = std::fs::read_to_string(dir.path().join("from_config.json")).unwrap();
     assert_eq!(from_config, std::fs::read_to_string(&json).unwrap());
-    // A flag replaces the field; a misspelt field names the file and line, exit status 2.
+    // A misspelt field names the file and line, exit status 2; a field left out names its flag,
+    // and the flag fills it in.
     std::fs::write(&yaml, "eval:\n  depth:\n    depht: pred\n").unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
-        .args(["depth", "--config"])
-        .arg(&yaml)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    let (code, err) = run_bin(eval, &[&"depth", &"--config", &yaml]);
+    assert_eq!(code, Some(2), "{err}");
     assert!(
-        stderr.contains("run.yaml") && stderr.contains("depht") && stderr.contains("line 3"),
-        "{stderr}"
+        err.contains("run.yaml") && err.contains("depht") && err.contains("line 3"),
+        "{err}"
     );
     std::fs::write(&yaml, "eval:\n  depth: {data: scene}\n").unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
-        .args(["depth", "--config"])
-        .arg(&yaml)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let (code, err) = run_bin(eval, &[&"depth", &"--config", &yaml]);
+    assert_eq!(code, Some(2), "{err}");
     assert!(
-        stderr.contains("eval.depth: `depth` is not set (--depth)"),
-        "{stderr}"
+        err.contains("eval.depth: `depth` is not set (--depth)"),
+        "{err}"
     );
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
-        .args(["depth", "--config"])
-        .arg(&yaml)
-        .arg("--depth")
-        .arg(&pred)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (code, err) = run_bin(eval, &[&"depth", &"--config", &yaml, &"--depth", &pred]);
+    assert_eq!(code, Some(0), "{err}");
 }
 
 /// The points binary writes a table, the JSON and the error-coloured PLY.
@@ -301,20 +276,13 @@ fn points_binary_writes_its_outputs() {
         "eval:\n  points: {pred: pred.ply, gt: gt.ply, tau: 0.005, json: c.json}\n",
     )
     .unwrap();
-    let metrics = |extra: &[&str]| -> serde_json::Value {
-        let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-eval"))
-            .args(["points", "--config"])
-            .arg(&yaml)
-            .args(extra)
-            .output()
-            .unwrap();
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
-        );
+    let metrics = |extra: &[&dyn AsRef<std::ffi::OsStr>]| -> serde_json::Value {
+        let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"points", &"--config", &yaml];
+        args.extend_from_slice(extra);
+        let (code, err) = run_bin(env!("CARGO_BIN_EXE_vismvs-eval"), &args);
+        assert_eq!(code, Some(0), "{err}");
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("c.json")).unwrap()).unwrap()
     };
     assert_eq!(metrics(&[])["f_score"], 0.0);
-    assert_eq!(metrics(&["--tau", "0.05"]), m);
+    assert_eq!(metrics(&[&"--tau", &"0.05"]), m);
 }

@@ -11,7 +11,7 @@ use vismvsnet::linalg::angle_deg;
 use vismvsnet::synth::{render_dataset, render_scene, CameraLayout, ImageFormat, SceneConfig};
 use vismvsnet::{Camera, DepthRange};
 
-use crate::common::{files_under, tmpdir};
+use crate::common::{files_under, run_bin, tmpdir};
 
 fn tiny(views: usize, layout: CameraLayout) -> SceneConfig {
     SceneConfig {
@@ -587,21 +587,15 @@ fn the_binary_refuses_a_non_empty_folder_unless_overwrite() {
 #[test]
 fn the_synth_section_of_a_config_is_the_flags() {
     let tmp = tmpdir();
-    let synth = |args: &[&std::ffi::OsStr]| {
-        let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-synth"))
-            .args(args)
-            .output()
-            .unwrap();
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
-        );
+    let synth = |args: &[&dyn AsRef<std::ffi::OsStr>]| {
+        let (code, err) = run_bin(env!("CARGO_BIN_EXE_vismvs-synth"), args);
+        assert_eq!(code, Some(0), "{err}");
     };
     let by_flags = tmp.path().join("flags");
     let flags = "--views 3 --width 64 --height 48 --supersampling 1 --seed 9 --layout cap,stereo --image-format png";
-    let mut args: Vec<&std::ffi::OsStr> = vec!["--out".as_ref(), by_flags.as_os_str()];
-    args.extend(flags.split(' ').map(std::ffi::OsStr::new));
+    let mut args: Vec<&dyn AsRef<std::ffi::OsStr>> = vec![&"--out", &by_flags];
+    let words: Vec<&str> = flags.split(' ').collect();
+    args.extend(words.iter().map(|w| w as &dyn AsRef<std::ffi::OsStr>));
     synth(&args);
     let yaml = tmp.path().join("cfg/synth.yaml");
     std::fs::create_dir_all(yaml.parent().unwrap()).unwrap();
@@ -612,16 +606,11 @@ fn the_synth_section_of_a_config_is_the_flags() {
     )
     .unwrap();
     // --noise 2 (the default) replaces the file's 7.
-    synth(&[
-        "--config".as_ref(),
-        yaml.as_os_str(),
-        "--noise".as_ref(),
-        "2".as_ref(),
-    ]);
+    synth(&[&"--config", &yaml, &"--noise", &"2"]);
     let by_config = tmp.path().join("config");
     // Every file but synth.json (it records the seconds each step took).
     let files = |d: &std::path::Path| {
-        let mut f = crate::common::files_under(d);
+        let mut f = files_under(d);
         assert!(f.remove(std::path::Path::new("synth.json")).is_some());
         f
     };
