@@ -261,15 +261,15 @@ fn bad_input_is_reported() {
     // The binary, stderr a pipe: a line per view (done or FAILED with the file), a line per
     // pass, the cloud of the readable views written, exit status 1 (some views failed).
     let out = dir.path().join("partial.ply");
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
-        .args(["--depth", data.to_str().unwrap(), "--pair"])
-        .arg(scene.join("cams/pair.txt"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    let pair = scene.join("cams/pair.txt");
+    let fuse_into = |out: &Path| {
+        run_bin(
+            env!("CARGO_BIN_EXE_vismvs-fuse"),
+            &[&"--depth", &data, &"--pair", &pair, &"--out", &out],
+        )
+    };
+    let (code, stderr) = fuse_into(&out);
+    assert_eq!(code, Some(1), "{stderr}");
     assert_eq!(
         ply::read_ply(&out).unwrap().points.len(),
         fused.cloud.points.len()
@@ -311,15 +311,8 @@ fn bad_input_is_reported() {
     assert!(ply::read_ply(&out).unwrap().points.is_empty());
 
     // The binary reports it; the two broken views still fail.
-    let run = std::process::Command::new(env!("CARGO_BIN_EXE_vismvs-fuse"))
-        .args(["--depth", data.to_str().unwrap(), "--pair"])
-        .arg(scene.join("cams/pair.txt"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&run.stderr);
-    assert_eq!(run.status.code(), Some(1), "{stderr}");
+    let (code, stderr) = fuse_into(&out);
+    assert_eq!(code, Some(1), "{stderr}");
     assert!(stderr.contains("empty"), "{stderr}");
 
     // No view at all: an error naming the folder, no panic.
