@@ -798,42 +798,84 @@ pub fn nearest_distances(from: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f32> {
 }
 
 /// Greedy thinning as DTU's evaluation: points in input order, each kept unless a point kept
-/// before it lies within `spacing`. A hash grid of cell `spacing` finds the kept neighbours.
+/// before it lies within `spacing`. A grid of cell `spacing` ([`CellGrid`]) finds the kept
+/// neighbours.
 pub fn thin(points: &[[f32; 3]], spacing: f64) -> Vec<[f32; 3]> {
     if spacing.is_nan() || spacing <= 0.0 {
         return points.to_vec();
     }
-    let mut grid: std::collections::HashMap<[i64; 3], Vec<u32>> = std::collections::HashMap::new();
+    let mut grid = CellGrid::new(spacing);
     let mut kept: Vec<[f32; 3]> = Vec::new();
     let s2 = spacing * spacing;
     for p in points {
         if !p.iter().all(|v| v.is_finite()) {
             continue;
         }
-        let c = p.map(|v| (v as f64 / spacing).floor() as i64);
-        let mut near = false;
-        'search: for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        for &k in list {
-                            let q = kept[k as usize];
-                            let d2: f64 = (0..3).map(|i| (p[i] as f64 - q[i] as f64).powi(2)).sum();
-                            if d2 < s2 {
-                                near = true;
-                                break 'search;
-                            }
-                        }
-                    }
-                }
-            }
-        }
+        let c = grid.cell(p.map(f64::from));
+        let near = grid.any_near(c, |k| {
+            let q = kept[k as usize];
+            let d2: f64 = (0..3).map(|i| (p[i] as f64 - q[i] as f64).powi(2)).sum();
+            d2 < s2
+        });
         if !near {
-            grid.entry(c).or_default().push(kept.len() as u32);
+            grid.insert(c, kept.len() as u32);
             kept.push(*p);
         }
     }
     kept
+}
+
+/// Point ids by grid cell `floor(p / size)`, for greedy thinning: with `size` at least the
+/// thinning distance, a point's neighbours within it lie in its cell or the 26 around it.
+pub(crate) struct CellGrid {
+    size: f64,
+    cells: rustc_hash::FxHashMap<[i64; 3], Vec<u32>>,
+}
+
+/// The offsets of a grid cell and its 26 neighbours, the cell itself first.
+const NEIGHBOUR_CELLS: [[i64; 3]; 27] = {
+    let mut cells = [[0i64; 3]; 27];
+    let mut n = 1;
+    let mut k = 0;
+    while k < 27 {
+        let d = [k / 9 - 1, (k / 3) % 3 - 1, k % 3 - 1];
+        if d[0] != 0 || d[1] != 0 || d[2] != 0 {
+            cells[n] = d;
+            n += 1;
+        }
+        k += 1;
+    }
+    cells
+};
+
+impl CellGrid {
+    /// An empty grid of cubes of side `size`.
+    pub(crate) fn new(size: f64) -> Self {
+        CellGrid {
+            size,
+            cells: rustc_hash::FxHashMap::default(),
+        }
+    }
+
+    /// The cell of `p`.
+    pub(crate) fn cell(&self, p: [f64; 3]) -> [i64; 3] {
+        p.map(|v| (v / self.size).floor() as i64)
+    }
+
+    /// Whether `near` holds for an id in cell `c` or the 26 around it; the cell itself is
+    /// searched first (in a dense cloud most thinned points find their neighbour there).
+    pub(crate) fn any_near(&self, c: [i64; 3], mut near: impl FnMut(u32) -> bool) -> bool {
+        NEIGHBOUR_CELLS.iter().any(|d| {
+            self.cells
+                .get(&[c[0] + d[0], c[1] + d[1], c[2] + d[2]])
+                .is_some_and(|ids| ids.iter().any(|&k| near(k)))
+        })
+    }
+
+    /// Adds `id` to cell `c`.
+    pub(crate) fn insert(&mut self, c: [i64; 3], id: u32) {
+        self.cells.entry(c).or_default().push(id);
+    }
 }
 
 /// A blue-green-yellow-red ramp of `dist / max` (red at and above `max`), for a look in MeshLab.

@@ -241,11 +241,19 @@ fn dtu_eval_matches_the_python_reference_of_the_port() {
         "--json",
         json.to_str().unwrap(),
     ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    // Each scan's steps on stderr as they end.
+    for scan in [1, 4] {
+        for step in ["reading", "down-sampling", "accuracy", "completeness"] {
+            assert!(
+                stderr
+                    .lines()
+                    .any(|l| l.starts_with(&format!("scan {scan}: {step}")) && l.ends_with(" s")),
+                "{stderr}"
+            );
+        }
+    }
     let ours: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let mut max_diff = 0f64;

@@ -182,37 +182,20 @@ pub fn downsample(points: &[[f64; 3]], radius: f64, order: Option<&[usize]>) -> 
     if radius.is_nan() || radius <= 0.0 {
         return order.to_vec();
     }
-    // A hash grid over the kept points, its cell a hair above the radius: a point's kept
-    // neighbours within the radius lie in its cell or the 26 around it, rounding included.
-    let size = radius * (1.0 + 1e-6);
-    let cell = |p: &[f64; 3]| p.map(|v| (v / size).floor() as i64);
+    // A grid over the kept points, its cell a hair above the radius: a point's kept neighbours
+    // within the radius lie in its cell or the 26 around it, rounding included.
+    let mut grid = crate::metrics::CellGrid::new(radius * (1.0 + 1e-6));
     let r2 = radius * radius;
-    let mut grid: std::collections::HashMap<[i64; 3], Vec<u32>> = std::collections::HashMap::new();
     let mut kept = Vec::new();
     for &i in order {
         let p = &points[i];
-        let c = cell(p);
-        let mut near = false;
-        'search: for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        for &k in list {
-                            let q = &points[k as usize];
-                            let d2 = (p[0] - q[0]).powi(2)
-                                + (p[1] - q[1]).powi(2)
-                                + (p[2] - q[2]).powi(2);
-                            if d2 <= r2 {
-                                near = true;
-                                break 'search;
-                            }
-                        }
-                    }
-                }
-            }
-        }
+        let c = grid.cell(*p);
+        let near = grid.any_near(c, |k| {
+            let q = &points[k as usize];
+            (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= r2
+        });
         if !near {
-            grid.entry(c).or_default().push(i as u32);
+            grid.insert(c, i as u32);
             kept.push(i);
         }
     }
@@ -261,6 +244,22 @@ fn inlier_stats(dist: &[f64], max_dist: f64) -> (f64, f64, usize) {
 
 /// Scores `pred` (mm, in file order; non-finite points are left out and counted) against `gt`.
 pub fn evaluate(pred: &[[f64; 3]], gt: &DtuGroundTruth, cfg: &DtuEvalConfig) -> DtuScores {
+    evaluate_reporting(pred, gt, cfg, &mut |_, _| {})
+}
+
+/// [`evaluate`], telling `step` each step's name and seconds as it finishes (down-sampling, the
+/// masks, accuracy, completeness).
+pub fn evaluate_reporting(
+    pred: &[[f64; 3]],
+    gt: &DtuGroundTruth,
+    cfg: &DtuEvalConfig,
+    step: &mut dyn FnMut(&str, f64),
+) -> DtuScores {
+    let mut t0 = std::time::Instant::now();
+    let mut done = |name: &str| {
+        step(name, t0.elapsed().as_secs_f64());
+        t0 = std::time::Instant::now();
+    };
     let finite: Vec<[f64; 3]> = pred
         .iter()
         .copied()
@@ -276,6 +275,7 @@ pub fn evaluate(pred: &[[f64; 3]], gt: &DtuGroundTruth, cfg: &DtuEvalConfig) -> 
     let order = cfg.shuffle_seed.map(|s| shuffled_order(finite.len(), s));
     let kept = downsample(&finite, cfg.downsample_density, order.as_deref());
     counts.pred_downsampled = kept.len();
+    done("down-sampling");
     // Step 2: the bounding box. The port casts BB to float32 and adds the margin in float32.
     let bb32 = gt.bb.map(|r| r.map(|v| v as f32));
     let patch = cfg.patch_size as f32;
@@ -302,8 +302,10 @@ pub fn evaluate(pred: &[[f64; 3]], gt: &DtuGroundTruth, cfg: &DtuEvalConfig) -> 
         })
         .collect();
     counts.pred_in_mask = in_obs.len();
+    done("bounding box and observability mask");
     // Step 4: accuracy from the masked prediction to the GT.
     let d2s = nearest_distances_f64(&in_obs, &gt.stl);
+    done("accuracy (prediction to GT)");
     // Completeness from the GT above the plane to the in-bounds prediction; the plane test sums
     // P_k x_k left to right, as NumPy's row sum of four terms does.
     let pl = gt.plane;
@@ -315,6 +317,7 @@ pub fn evaluate(pred: &[[f64; 3]], gt: &DtuGroundTruth, cfg: &DtuEvalConfig) -> 
         .collect();
     counts.stl_above_plane = stl_above.len();
     let s2d = nearest_distances_f64(&stl_above, &data_in);
+    done("completeness (GT to prediction)");
     // Step 5: means (and medians) of the inliers.
     let (accuracy, accuracy_median, na) = inlier_stats(&d2s, cfg.max_dist);
     let (completeness, completeness_median, nc) = inlier_stats(&s2d, cfg.max_dist);
@@ -349,13 +352,46 @@ pub fn evaluate_scan(
     scan: u32,
     cfg: &DtuEvalConfig,
 ) -> Result<DtuScanReport> {
+    evaluate_scan_reporting(pred, dataset_dir, scan, cfg, &mut |_, _| {})
+}
+
+/// [`evaluate_scan`], telling `step` each step's name and seconds as it finishes (reading, then
+/// [`evaluate_reporting`]'s steps).
+pub fn evaluate_scan_reporting(
+    pred: &Path,
+    dataset_dir: &Path,
+    scan: u32,
+    cfg: &DtuEvalConfig,
+    step: &mut dyn FnMut(&str, f64),
+) -> Result<DtuScanReport> {
+    let t0 = std::time::Instant::now();
     let gt = DtuGroundTruth::load(dataset_dir, scan)?;
     let points = read_ply_xyz_f64(pred)?;
+    step("reading", t0.elapsed().as_secs_f64());
     Ok(DtuScanReport {
         scan,
         pred: pred.to_path_buf(),
-        scores: evaluate(&points, &gt, cfg),
+        scores: evaluate_reporting(&points, &gt, cfg, step),
     })
+}
+
+/// What [`evaluate_scans`] reports as it goes, per scan: its steps, then its scores or its
+/// failure.
+#[derive(Debug, Clone, Copy)]
+pub enum DtuEvent<'a> {
+    /// A step of one scan finished.
+    Step {
+        /// The scan.
+        scan: u32,
+        /// The step (`reading`, `down-sampling`, ...).
+        name: &'a str,
+        /// Seconds it took.
+        seconds: f64,
+    },
+    /// A scan was scored.
+    Scored(&'a DtuScanReport),
+    /// A scan could not be scored.
+    Failed(&'a DtuFailure),
 }
 
 /// The evaluation of a list of scans: per scan, and the means over the scans that were scored
@@ -399,15 +435,22 @@ pub fn evaluate_scans(
     dataset_dir: &Path,
     scans: &[u32],
     cfg: &DtuEvalConfig,
-    mut progress: impl FnMut(std::result::Result<&DtuScanReport, &DtuFailure>),
+    mut progress: impl FnMut(DtuEvent<'_>),
 ) -> Result<DtuReport> {
     let mut reports = Vec::new();
     let mut failed = Vec::new();
     for &scan in scans {
         let pred = PathBuf::from(expand_scan(pred_pattern, scan)?);
-        match evaluate_scan(&pred, dataset_dir, scan, cfg) {
+        let mut step = |name: &str, seconds: f64| {
+            progress(DtuEvent::Step {
+                scan,
+                name,
+                seconds,
+            })
+        };
+        match evaluate_scan_reporting(&pred, dataset_dir, scan, cfg, &mut step) {
             Ok(r) => {
-                progress(Ok(&r));
+                progress(DtuEvent::Scored(&r));
                 reports.push(r);
             }
             Err(e) => {
@@ -415,7 +458,7 @@ pub fn evaluate_scans(
                     scan,
                     error: e.to_string(),
                 };
-                progress(Err(&f));
+                progress(DtuEvent::Failed(&f));
                 failed.push(f);
             }
         }

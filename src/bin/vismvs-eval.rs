@@ -507,8 +507,14 @@ fn dtu_eval(job: &DtuJob) -> anyhow::Result<bool> {
         "{:>6} {:>10} {:>12} {:>9} {:>10} {:>11} {:>10} {:>10}",
         "scan", "accuracy", "completeness", "overall", "acc_med", "comp_med", "masked", "gt_above"
     );
-    let report = dtu::evaluate_scans(&job.pred, &job.dataset_dir, &scans, &cfg, |r| match r {
-        Ok(r) => {
+    let report = dtu::evaluate_scans(&job.pred, &job.dataset_dir, &scans, &cfg, |e| match e {
+        // On stderr, so that a long evaluation shows where it is.
+        dtu::DtuEvent::Step {
+            scan,
+            name,
+            seconds,
+        } => eprintln!("scan {scan}: {name} done in {seconds:.1} s"),
+        dtu::DtuEvent::Scored(r) => {
             let s = &r.scores;
             println!(
                 "{:>6} {:>10.4} {:>12.4} {:>9.4} {:>10.4} {:>11.4} {:>10} {:>10}",
@@ -522,7 +528,7 @@ fn dtu_eval(job: &DtuJob) -> anyhow::Result<bool> {
                 s.counts.stl_above_plane
             );
         }
-        Err(f) => eprintln!("error: scan {}: {}", f.scan, f.error),
+        dtu::DtuEvent::Failed(f) => eprintln!("error: scan {}: {}", f.scan, f.error),
     })?;
     if scans.len() > 1 {
         println!(

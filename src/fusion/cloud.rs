@@ -1,5 +1,4 @@
 //! From a filtered depth map to coloured, oriented points, and voxel down-sampling.
-use std::collections::HashMap;
 
 use image::RgbImage;
 use ndarray::Zip;
@@ -74,7 +73,7 @@ pub fn voxel_down_sample(cloud: &PointCloud, size: f64) -> PointCloud {
         c: [f64; 3],
         count: f64,
     }
-    let mut slots: HashMap<[i64; 3], usize> = HashMap::new();
+    let mut slots: rustc_hash::FxHashMap<[i64; 3], usize> = rustc_hash::FxHashMap::default();
     let mut accs: Vec<Acc> = Vec::new();
     for (i, p) in cloud.points.iter().enumerate() {
         let key = p.map(|v| (v as f64 / size).floor() as i64);

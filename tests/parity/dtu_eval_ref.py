@@ -2,9 +2,11 @@
 in NumPy and SciPy (cKDTree in place of scikit-learn's NearestNeighbors, both exact), for the parity
 test of `vismvs-eval dtu` (tests/eval_dtu.rs), and a writer of synthetic DTU-format folders.
 
-  dtu_eval_ref.py make --out DIR --scans 1,4 [--seed S]
+  dtu_eval_ref.py make --out DIR --scans 1,4 [--seed S] [--scale K]
       writes DIR/Points/stl/stlNNN_total.ply, DIR/ObsMask/ObsMaskN_10.mat (compressed),
-      DIR/ObsMask/PlaneN.mat (uncompressed) and a noisy prediction DIR/pred/scanN.ply per scan.
+      DIR/ObsMask/PlaneN.mat (uncompressed) and a noisy prediction DIR/pred/scanN.ply per scan;
+      --scale K multiplies every point count (K = 100: 3M GT points and a 6.2M-point prediction,
+      the size of a real DTU scan, for scripts/bench_dtu_eval.sh).
   dtu_eval_ref.py eval --pred P.ply --dataset-dir DIR --scan N --json OUT.json
       the scores (means as eval.py; medians of the same distances, which eval.py does not print).
 
@@ -149,9 +151,10 @@ def write_ply(path, xyz, normals=None, colors=None):
         f.write(rec.tobytes())
 
 
-def make_scan(out, scan, rng):
+def make_scan(out, scan, rng, scale=1):
     """One synthetic scan: a wavy surface partly below a tilted ground plane, a blocky
-    observability mask on a non-integer grid, and a noisy, dense prediction with outliers."""
+    observability mask on a non-integer grid, and a noisy, dense prediction with outliers; every
+    point count times `scale`."""
     bb = np.array([[-40.3, -30.7, 500.2], [40.1, 30.4, 559.9]]) + rng.uniform(-1, 1, (1, 3))
     res = 0.8
     dims = np.floor((bb[1] - bb[0]) / res).astype(int) + 1
@@ -165,18 +168,18 @@ def make_scan(out, scan, rng):
         z = 530 + 8 * np.sin(x / 9) * np.cos(y / 7)
         return np.stack([x, y, z], -1)
 
-    stl = surface(30000).astype(np.float32)
+    stl = surface(30000 * scale).astype(np.float32)
     normals = rng.normal(size=stl.shape).astype(np.float32)
     colors = rng.integers(0, 256, size=stl.shape, dtype=np.uint8)
     # Above: P . [x, 1] > 0, i.e. z > 525 - 0.01 x - 0.02 y (the surface dips below it).
     plane = np.array([[0.01, 0.02, 1.0, -525.0]])
     # The prediction: the surface with 0.25 mm noise, dense enough for the 0.2 mm down-sampling to
     # drop many points, 2 % outliers over the box and its margin (some beyond it).
-    pred = surface(60000) + rng.normal(0, 0.25, (60000, 3))
-    outliers = rng.uniform(bb[0] - 70, bb[1] + 130, (1200, 3))
+    pred = surface(60000 * scale) + rng.normal(0, 0.25, (60000 * scale, 3))
+    outliers = rng.uniform(bb[0] - 70, bb[1] + 130, (1200 * scale, 3))
     # And a shell 12-28 mm off the surface, about half of it beyond the 20 mm outlier distance.
-    shell = surface(1000)
-    shell[:, 2] += rng.choice([-1, 1], 1000) * rng.uniform(12, 28, 1000)
+    shell = surface(1000 * scale)
+    shell[:, 2] += rng.choice([-1, 1], 1000 * scale) * rng.uniform(12, 28, 1000 * scale)
     pred = np.concatenate([pred, outliers, shell]).astype(np.float32)
     pred = pred[rng.permutation(len(pred))]
 
@@ -195,6 +198,7 @@ def main():
     mk.add_argument("--out", required=True)
     mk.add_argument("--scans", default="1")
     mk.add_argument("--seed", type=int, default=0)
+    mk.add_argument("--scale", type=int, default=1)
     ev = sub.add_parser("eval")
     ev.add_argument("--pred", required=True)
     ev.add_argument("--dataset-dir", required=True)
@@ -203,7 +207,7 @@ def main():
     a = ap.parse_args()
     if a.cmd == "make":
         for k, scan in enumerate(int(s) for s in a.scans.split(",")):
-            make_scan(a.out, scan, np.random.default_rng(a.seed + k))
+            make_scan(a.out, scan, np.random.default_rng(a.seed + k), a.scale)
     else:
         r = evaluate(a.pred, a.dataset_dir, a.scan)
         with open(a.json, "w") as f:
