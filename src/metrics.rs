@@ -798,7 +798,7 @@ pub fn nearest_distances(from: &[[f32; 3]], to: &[[f32; 3]]) -> Vec<f32> {
 }
 
 /// Greedy thinning as DTU's evaluation: points in input order, each kept unless a point kept
-/// before it lies within `spacing`. A grid of cell `spacing` ([`CellGrid`]) finds the kept
+/// before it lies within `spacing`. A grid of cell `spacing` (`CellGrid`) finds the kept
 /// neighbours.
 pub fn thin(points: &[[f32; 3]], spacing: f64) -> Vec<[f32; 3]> {
     if spacing.is_nan() || spacing <= 0.0 {
