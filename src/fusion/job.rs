@@ -123,19 +123,6 @@ impl FuseJob {
         if let Some(t) = self.prob_thresholds.iter().find(|t| !t.is_finite()) {
             return bad(format!("prob_thresholds: {t} is not a number"));
         }
-        if let Some(v) = self.voxel {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(format!("voxel {v} must be > 0"));
-            }
-            if self.mode == FusionMode::Official {
-                return bad(
-                    "voxel (--voxel) is not reproduced by the official mode (Open3D's voxel \
-                     grid is anchored at the cloud's minimum bound, ours at the origin): drop it \
-                     or use mode ours"
-                        .into(),
-                );
-            }
-        }
         for (name, x) in [
             ("pixel_threshold", self.pixel_threshold),
             ("depth_threshold", self.depth_threshold),
@@ -210,12 +197,5 @@ mod tests {
 
         let e = FuseJob::default().validate().unwrap_err().to_string();
         assert!(e.contains("`depth` is not set (--depth)"), "{e}");
-        let official_voxel = FuseJob {
-            voxel: Some(0.1),
-            mode: FusionMode::Official,
-            ..job
-        };
-        let e = official_voxel.validate().unwrap_err().to_string();
-        assert!(e.contains("voxel"), "{e}");
     }
 }

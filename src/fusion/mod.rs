@@ -438,27 +438,8 @@ fn filter(
             )));
         }
     }
-    if !data.is_dir() {
-        return Err(Error::invalid(
-            data,
-            "not a folder (expected the inference output)",
-        ));
-    }
+    let names = open_output(data, cfg)?;
     let (scratch, scratch_tmp) = scratch_dir(cfg)?;
-    if let Some(m) = &cfg.masks_dir {
-        std::fs::create_dir_all(m).map_err(|e| Error::io(m, e))?;
-    }
-    let names = OutputNames::detect(data)?;
-    if names.stages() > cfg.prob_thresholds.len() {
-        return Err(Error::invalid(
-            data,
-            format!(
-                "outputs of a {}-stage network, but fusion has probability thresholds for {} stages",
-                names.stages(),
-                cfg.prob_thresholds.len()
-            ),
-        ));
-    }
     let store = store::DepthStore::new(&scratch, cfg.cache_views);
     let mut summary = FusionSummary::default();
     // Pass 0: load, check and photometrically filter every view.
@@ -512,6 +493,32 @@ fn filter(
         summary,
         _scratch: scratch_tmp,
     })
+}
+
+/// The file names of the inference output `data`, once it is known to be one whose stages the
+/// thresholds of `cfg` cover; creates the masks folder when `cfg` asks for masks.
+pub(super) fn open_output(data: &Path, cfg: &FusionConfig) -> Result<OutputNames> {
+    if !data.is_dir() {
+        return Err(Error::invalid(
+            data,
+            "not a folder (expected the inference output)",
+        ));
+    }
+    if let Some(m) = &cfg.masks_dir {
+        std::fs::create_dir_all(m).map_err(|e| Error::io(m, e))?;
+    }
+    let names = OutputNames::detect(data)?;
+    if names.stages() > cfg.prob_thresholds.len() {
+        return Err(Error::invalid(
+            data,
+            format!(
+                "outputs of a {}-stage network, but fusion has probability thresholds for {} stages",
+                names.stages(),
+                cfg.prob_thresholds.len()
+            ),
+        ));
+    }
+    Ok(names)
 }
 
 /// The scratch folder for the passes' depth maps: `cfg.scratch_dir`, or a temporary folder

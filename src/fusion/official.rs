@@ -290,26 +290,7 @@ fn fuse_official_reporting(
                 .to_string(),
         ));
     }
-    if !data.is_dir() {
-        return Err(Error::invalid(
-            data,
-            "not a folder (expected the inference output)",
-        ));
-    }
-    if let Some(m) = &cfg.masks_dir {
-        std::fs::create_dir_all(m).map_err(|e| Error::io(m, e))?;
-    }
-    let names = OutputNames::detect(data)?;
-    if names.stages() > cfg.prob_thresholds.len() {
-        return Err(Error::invalid(
-            data,
-            format!(
-                "outputs of a {}-stage network, but fusion has probability thresholds for {} stages",
-                names.stages(),
-                cfg.prob_thresholds.len()
-            ),
-        ));
-    }
+    let names = super::open_output(data, cfg)?;
     let _no_grad = tch::no_grad_guard();
     let mut summary = FusionSummary::default();
 

@@ -585,52 +585,43 @@ impl Reader<'_> {
             ));
         }
         let le = self.little;
-        // One stored value as f64 (exact for every stored type except 64-bit integers > 2^53),
+        // One stored value of type `$t`, in the file's byte order.
+        macro_rules! word {
+            ($c:expr, $t:ty) => {{
+                let a = $c.try_into().expect("chunks of the type's size");
+                if le {
+                    <$t>::from_le_bytes(a)
+                } else {
+                    <$t>::from_be_bytes(a)
+                }
+            }};
+        }
+        // A stored value as f64 (exact for every stored type except 64-bit integers > 2^53),
         // and as i128 for the integer classes, so that no integer is rounded through a float.
         let as_f64 = |c: &[u8]| -> f64 {
-            macro_rules! num {
-                ($t:ty) => {{
-                    let a = c.try_into().unwrap();
-                    (if le {
-                        <$t>::from_le_bytes(a)
-                    } else {
-                        <$t>::from_be_bytes(a)
-                    }) as f64
-                }};
-            }
             match ty {
                 MI_INT8 => c[0] as i8 as f64,
                 MI_UINT8 => c[0] as f64,
-                MI_INT16 => num!(i16),
-                MI_UINT16 => num!(u16),
-                MI_INT32 => num!(i32),
-                MI_UINT32 => num!(u32),
-                MI_SINGLE => num!(f32),
-                MI_DOUBLE => num!(f64),
-                MI_INT64 => num!(i64),
-                _ => num!(u64),
+                MI_INT16 => word!(c, i16) as f64,
+                MI_UINT16 => word!(c, u16) as f64,
+                MI_INT32 => word!(c, i32) as f64,
+                MI_UINT32 => word!(c, u32) as f64,
+                MI_SINGLE => word!(c, f32) as f64,
+                MI_DOUBLE => word!(c, f64),
+                MI_INT64 => word!(c, i64) as f64,
+                _ => word!(c, u64) as f64,
             }
         };
         let as_int = |c: &[u8]| -> std::result::Result<i128, String> {
-            macro_rules! int {
-                ($t:ty) => {{
-                    let a = c.try_into().unwrap();
-                    (if le {
-                        <$t>::from_le_bytes(a)
-                    } else {
-                        <$t>::from_be_bytes(a)
-                    }) as i128
-                }};
-            }
             Ok(match ty {
                 MI_INT8 => c[0] as i8 as i128,
                 MI_UINT8 => c[0] as i128,
-                MI_INT16 => int!(i16),
-                MI_UINT16 => int!(u16),
-                MI_INT32 => int!(i32),
-                MI_UINT32 => int!(u32),
-                MI_INT64 => int!(i64),
-                MI_UINT64 => int!(u64),
+                MI_INT16 => word!(c, i16) as i128,
+                MI_UINT16 => word!(c, u16) as i128,
+                MI_INT32 => word!(c, i32) as i128,
+                MI_UINT32 => word!(c, u32) as i128,
+                MI_INT64 => word!(c, i64) as i128,
+                MI_UINT64 => word!(c, u64) as i128,
                 _ => {
                     let v = as_f64(c);
                     if v.fract() != 0.0 || !v.is_finite() {
