@@ -323,8 +323,9 @@ fn dtu_eval_reports_a_failed_scan_and_scores_the_others() {
         "--json",
         json.to_str().unwrap(),
     ]);
-    assert!(!run.status.success());
     let stderr = String::from_utf8_lossy(&run.stderr);
+    // Some items failed, the others are reported: exit status 1 (docs/cli.md).
+    assert_eq!(run.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("ObsMask7_10.mat"), "{stderr}");
     assert!(
         stderr.contains("1 of 2 scans could not be scored"),
@@ -345,7 +346,8 @@ fn dtu_eval_reports_a_failed_scan_and_scores_the_others() {
         "--scan",
         "1,4",
     ]);
-    assert!(!run.status.success());
+    // Refused as a whole: exit status 2.
+    assert_eq!(run.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&run.stderr).contains("{scan}"));
 }
 

@@ -167,9 +167,7 @@ impl InferConfig {
         // Relative paths of the file are relative to its folder (docs/config.md).
         let base = path.parent().unwrap_or(Path::new(""));
         for p in [&mut cfg.data, &mut cfg.checkpoint, &mut cfg.out] {
-            if p.is_relative() && !p.as_os_str().is_empty() {
-                *p = base.join(&*p);
-            }
+            crate::config::relative_to(base, p);
         }
         Ok(cfg)
     }

@@ -120,11 +120,7 @@ impl TrainConfig {
     /// Joins the relative paths of the config (`data.root`, `val.root`, `train.run_dir`,
     /// `train.init`) to `base`, the config file's folder.
     pub fn resolve_paths(&mut self, base: &Path) {
-        let fix = |p: &mut PathBuf| {
-            if p.is_relative() && !p.as_os_str().is_empty() {
-                *p = base.join(&*p);
-            }
-        };
+        let fix = |p: &mut PathBuf| crate::config::relative_to(base, p);
         fix(&mut self.data.root);
         if let Some(v) = &mut self.val {
             fix(&mut v.root);
