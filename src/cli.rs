@@ -121,6 +121,23 @@ pub fn rewrite(
     out
 }
 
+/// Replaces the fields of a config section by the flags that were given (flag > file >
+/// default): `override_fields!(job, args; depth, pair)` for flags `Option<T>` over fields `T`.
+#[macro_export]
+macro_rules! override_fields {
+    ($target:expr, $flags:expr; $($f:ident),* $(,)?) => {
+        $( if let Some(v) = $flags.$f { $target.$f = v; } )*
+    };
+}
+
+/// [`override_fields!`] for optional fields: flags `Option<T>` over fields `Option<T>`.
+#[macro_export]
+macro_rules! override_options {
+    ($target:expr, $flags:expr; $($f:ident),* $(,)?) => {
+        $( if $flags.$f.is_some() { $target.$f = $flags.$f; } )*
+    };
+}
+
 /// Ends the process with the exit status of docs/cli.md: 0 when `outcome` is `Ok(true)`, 1 when
 /// it is `Ok(false)` (some items failed; the binary reported them), 2 with the error on stderr
 /// when the run failed as a whole.

@@ -75,19 +75,8 @@ impl ImportArgs {
             Some(p) => ImportJob::load(p)?,
             None => ImportJob::default(),
         };
-        macro_rules! set {
-            ($($f:ident),*) => { $( if let Some(v) = self.$f { j.$f = v; } )* };
-        }
-        set!(
-            sparse,
-            images,
-            out,
-            max_d,
-            interval_scale,
-            theta0,
-            sigma1,
-            sigma2,
-            top
+        vismvsnet::override_fields!(j, self;
+            sparse, images, out, max_d, interval_scale, theta0, sigma1, sigma2, top
         );
         Ok(j)
     }

@@ -125,14 +125,10 @@ impl DepthArgs {
     /// The config's `eval.depth` (or the defaults) with the given flags applied.
     fn resolve(self) -> anyhow::Result<DepthJob> {
         let mut j = section(&self.config)?.depth;
-        set(&mut j.depth, self.depth);
-        set(&mut j.data, self.data);
-        set_opt(&mut j.layout, self.layout);
-        set_opt(&mut j.scan, self.scan);
-        set_opt(&mut j.max_d, self.max_d);
-        set_opt(&mut j.interval_scale, self.interval_scale);
-        set_opt(&mut j.uncert_pattern, self.uncert_pattern);
-        set_opt(&mut j.json, self.json);
+        vismvsnet::override_fields!(j, self; depth, data);
+        vismvsnet::override_options!(j, self;
+            layout, scan, max_d, interval_scale, uncert_pattern, json
+        );
         Ok(j)
     }
 }
@@ -170,13 +166,8 @@ impl PointsArgs {
     /// The config's `eval.points` (or the defaults) with the given flags applied.
     fn resolve(self) -> anyhow::Result<PointsJob> {
         let mut j = section(&self.config)?.points;
-        set(&mut j.pred, self.pred);
-        set(&mut j.gt, self.gt);
-        set_opt(&mut j.tau, self.tau);
-        set_opt(&mut j.thin, self.thin);
-        set_opt(&mut j.max_dist, self.max_dist);
-        set_opt(&mut j.error_ply, self.error_ply);
-        set_opt(&mut j.json, self.json);
+        vismvsnet::override_fields!(j, self; pred, gt);
+        vismvsnet::override_options!(j, self; tau, thin, max_dist, error_ply, json);
         Ok(j)
     }
 }
@@ -221,14 +212,13 @@ impl DtuArgs {
     /// The config's `eval.dtu` (or the defaults) with the given flags applied.
     fn resolve(self) -> anyhow::Result<DtuJob> {
         let mut j = section(&self.config)?.dtu;
-        set(&mut j.pred, self.pred);
-        set(&mut j.dataset_dir, self.dataset_dir);
-        set(&mut j.scan, self.scan.map(ScanList::Text));
-        set(&mut j.downsample_density, self.downsample_density);
-        set(&mut j.patch_size, self.patch_size);
-        set(&mut j.max_dist, self.max_dist);
-        set_opt(&mut j.shuffle_seed, self.shuffle_seed);
-        set_opt(&mut j.json, self.json);
+        if let Some(scan) = self.scan {
+            j.scan = ScanList::Text(scan);
+        }
+        vismvsnet::override_fields!(j, self;
+            pred, dataset_dir, downsample_density, patch_size, max_dist
+        );
+        vismvsnet::override_options!(j, self; shuffle_seed, json);
         Ok(j)
     }
 }
@@ -278,17 +268,11 @@ impl TntArgs {
     /// The config's `eval.tnt` (or the defaults) with the given flags applied.
     fn resolve(self) -> anyhow::Result<TntJob> {
         let mut j = section(&self.config)?.tnt;
-        set(&mut j.pred, self.pred);
-        set(&mut j.dataset_dir, self.dataset_dir);
-        set(&mut j.scene, self.scene);
-        set_opt(&mut j.tau, self.tau);
-        set_opt(&mut j.log, self.log);
         if self.refine || self.no_refine {
             j.refine = self.refine;
         }
-        set(&mut j.seed, self.seed);
-        set_opt(&mut j.plot, self.plot);
-        set_opt(&mut j.json, self.json);
+        vismvsnet::override_fields!(j, self; pred, dataset_dir, scene, seed);
+        vismvsnet::override_options!(j, self; tau, log, plot, json);
         Ok(j)
     }
 }
@@ -299,20 +283,6 @@ fn section(config: &Option<PathBuf>) -> anyhow::Result<EvalSection> {
         Some(p) => EvalSection::load(p)?,
         None => EvalSection::default(),
     })
-}
-
-/// A flag given replaces the field.
-fn set<T>(field: &mut T, flag: Option<T>) {
-    if let Some(v) = flag {
-        *field = v;
-    }
-}
-
-/// A flag given replaces the optional field.
-fn set_opt<T>(field: &mut Option<T>, flag: Option<T>) {
-    if flag.is_some() {
-        *field = flag;
-    }
 }
 
 fn read_json(path: &std::path::Path) -> anyhow::Result<serde_json::Value> {

@@ -79,23 +79,11 @@ impl Args {
             Some(p) => FuseJob::load(p)?,
             None => FuseJob::default(),
         };
-        macro_rules! set {
-            ($($f:ident),*) => { $( if let Some(v) = self.$f { j.$f = v; } )* };
-        }
-        set!(
-            depth,
-            pair,
-            out,
-            min_consistent,
-            sources,
-            pixel_threshold,
-            depth_threshold,
+        vismvsnet::override_fields!(j, self;
+            depth, pair, out, min_consistent, sources, pixel_threshold, depth_threshold,
             cache_views
         );
-        macro_rules! set_opt {
-            ($($f:ident),*) => { $( if self.$f.is_some() { j.$f = self.$f; } )* };
-        }
-        set_opt!(voxel, masks, json);
+        vismvsnet::override_options!(j, self; voxel, masks, json);
         if let Some(t) = self.prob_thresholds {
             j.prob_thresholds = t.as_slice().try_into().map_err(|_| {
                 anyhow::anyhow!(

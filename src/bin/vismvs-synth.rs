@@ -76,26 +76,10 @@ impl Args {
             Some(p) => SynthJob::load(p)?,
             None => SynthJob::default(),
         };
-        macro_rules! set {
-            ($($f:ident),*) => { $( if let Some(v) = self.$f { j.$f = v; } )* };
-        }
-        set!(
-            out,
-            scenes,
-            views,
-            width,
-            height,
-            seed,
-            depth_num,
-            supersampling,
-            noise
+        vismvsnet::override_fields!(j, self;
+            out, scenes, views, width, height, seed, depth_num, supersampling, noise
         );
-        if self.photos.is_some() {
-            j.photos = self.photos;
-        }
-        if self.preview.is_some() {
-            j.preview = self.preview;
-        }
+        vismvsnet::override_options!(j, self; photos, preview);
         j.plain |= self.plain;
         if let Some(f) = self.image_format {
             j.image_format = match f {

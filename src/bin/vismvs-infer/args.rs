@@ -138,10 +138,9 @@ impl InferArgs {
             Some(p) => InferConfig::load(p)?,
             None => InferConfig::default(),
         };
-        macro_rules! set {
-            ($($f:ident),*) => { $( if let Some(v) = self.$f { c.$f = v; } )* };
-        }
-        set!(data, layout, checkpoint, out, device, threads, precision);
+        vismvsnet::override_fields!(c, self;
+            data, layout, checkpoint, out, device, threads, precision
+        );
         // A plain flag and its --no- form: the one given last wins (clap's overrides_with).
         let switch = |on: bool, off: bool, v: &mut bool| {
             if on || off {
@@ -156,18 +155,8 @@ impl InferArgs {
         );
         switch(self.previews, self.no_previews, &mut c.previews);
         switch(self.colmap, self.no_colmap, &mut c.colmap);
-        macro_rules! set_opt {
-            ($($f:ident),*) => { $( if self.$f.is_some() { c.$f = self.$f; } )* };
-        }
-        set_opt!(
-            scan,
-            num_src,
-            max_dim,
-            depth_nums,
-            interval_scale,
-            max_d,
-            views,
-            shard
+        vismvsnet::override_options!(c, self;
+            scan, num_src, max_dim, depth_nums, interval_scale, max_d, views, shard
         );
         if let (Some(width), Some(height)) = (self.width, self.height) {
             c.size = Some(Size::new(width, height));
