@@ -665,6 +665,19 @@ fn refine_passes(
     Ok(geometric)
 }
 
+/// The camera of a view and its depth line, refused when the intrinsics cannot be inverted
+/// (both fusions back-project with the inverse).
+pub(super) fn read_camera(files: &ViewFiles) -> Result<(Camera, crate::DepthRange)> {
+    let (camera, range) = crate::io::cam::read_cam(&files.camera)?;
+    if !camera.intrinsic_is_invertible() {
+        return Err(Error::invalid(
+            &files.camera,
+            "the intrinsic matrix is not invertible",
+        ));
+    }
+    Ok((camera, range))
+}
+
 /// Loads view `id`, checks its files against each other, applies the photometric filter and
 /// stores the filtered depth as pass 0.
 fn load_view(
@@ -674,13 +687,7 @@ fn load_view(
     store: &store::DepthStore,
 ) -> Result<LoadedView> {
     let files = ViewFiles::new(names, id);
-    let (camera, _) = crate::io::cam::read_cam(&files.camera)?;
-    if !camera.intrinsic_is_invertible() {
-        return Err(Error::invalid(
-            &files.camera,
-            "the intrinsic matrix is not invertible",
-        ));
-    }
+    let (camera, _) = read_camera(&files)?;
     let mut depth = crate::io::pfm::read_pfm_map(&files.depth)?;
     let mut pixels = 0;
     for d in depth.as_slice_mut() {

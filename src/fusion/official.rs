@@ -447,13 +447,7 @@ pub fn fuse_official_to_ply(
 /// the photometric filter (`prob_filter`, then `depth *= mask`).
 fn load_view(names: &OutputNames, id: usize, cfg: &FusionConfig) -> Result<View> {
     let files = ViewFiles::new(names, id);
-    let (camera, range) = crate::io::cam::read_cam(&files.camera)?;
-    if !camera.intrinsic_is_invertible() {
-        return Err(Error::invalid(
-            &files.camera,
-            "the intrinsic matrix is not invertible",
-        ));
-    }
+    let (camera, range) = super::read_camera(&files)?;
     let mut depth = crate::io::pfm::read_pfm_map(&files.depth)?;
     let mut pixels = 0;
     for d in depth.as_slice_mut() {
